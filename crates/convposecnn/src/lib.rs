@@ -1,0 +1,4 @@
+//! Orchestration of ConvPoseCNN: the only crate that sees both tensors and dataset files.
+//!
+//! It turns frames into tensors, runs the network, moves its outputs to the CPU once, and calls
+//! Hough voting, quaternion aggregation and the metrics: estimation, training, evaluation and benchmarks.

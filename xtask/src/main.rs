@@ -1,0 +1,85 @@
+//! Project automation, run as `cargo xtask <task>` (see <https://github.com/matklad/cargo-xtask/>).
+//!
+//! xtask owns conventions (paths, release builds, run folders) and orchestrates cargo; it builds
+//! nothing of ours itself and depends on no project crate.
+#![allow(
+    clippy::print_stdout,
+    clippy::print_stderr,
+    reason = "xtask is a user-facing printer"
+)]
+
+mod ci;
+mod demo;
+mod run;
+mod tidy;
+
+use anyhow::{Result, bail};
+use std::path::PathBuf;
+
+const HELP: &str = "\
+cargo xtask <task> [args]
+
+tasks:
+  ci                 fmt check, the test suite, clippy -D warnings, rustdoc -D warnings, tidy
+  tidy               check the architecture invariants and file conventions only
+  demo [--quick]     synthesize a small dataset, train the small preset on the CPU, evaluate it
+                     next to the untrained model and print the AUC table (run folder: runs/demo)
+  train [ARGS]       `convposecnn train` in a release build; default --out runs/<name>
+  eval [ARGS]        `convposecnn eval` in a release build; default --out runs/<name>/eval
+  bench [ARGS]       `convposecnn bench` in a release build
+
+Any task accepts --features cuda after the task name to build the CUDA variant.";
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let Some((task, rest)) = args.split_first() else {
+        println!("{HELP}");
+        return Ok(());
+    };
+    match task.as_str() {
+        "ci" => ci::run(),
+        "tidy" => tidy::run(),
+        "demo" => demo::run(rest),
+        "train" => run::train(rest),
+        "eval" => run::eval(rest),
+        "bench" => run::bench(rest),
+        "-h" | "--help" | "help" => {
+            println!("{HELP}");
+            Ok(())
+        }
+        other => bail!("unknown task `{other}`\n\n{HELP}"),
+    }
+}
+
+/// The workspace root: the parent of xtask's manifest folder.
+fn project_root() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    dir.parent().map(PathBuf::from).unwrap_or(dir)
+}
+
+/// The cargo that runs us, so that the pinned toolchain is used throughout.
+fn cargo() -> std::process::Command {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let mut cmd = std::process::Command::new(cargo);
+    cmd.current_dir(project_root());
+    cmd
+}
+
+/// Runs `cmd`, echoing it first, and fails with its exit status.
+fn run_checked(mut cmd: std::process::Command) -> Result<()> {
+    eprintln!("$ {}", describe(&cmd));
+    let status = cmd.status()?;
+    if !status.success() {
+        bail!("`{}` failed with {status}", describe(&cmd));
+    }
+    Ok(())
+}
+
+fn describe(cmd: &std::process::Command) -> String {
+    let mut s = cmd.get_program().to_string_lossy().into_owned();
+    for a in cmd.get_args() {
+        s.push(' ');
+        s.push_str(&a.to_string_lossy());
+    }
+    s
+}
