@@ -1,0 +1,2 @@
+//! Criterion benches of the ConvPoseCNN forward pass and training step.
+fn main() {}

@@ -1,0 +1,143 @@
+//! Checkpoints as safetensors bytes: weights, momentum buffers, step and configuration.
+//!
+//! Layout: each variable under its own name; each momentum buffer under
+//! `optimizer.momentum.<name>`; metadata `format`, `preset`, `config` (JSON) and `step`.
+//! Tensors are stored as raw little-endian values, so a round trip is bit-identical.
+
+use crate::config::ModelConfig;
+use crate::error::{Error, Result};
+use crate::optim::SgdMomentum;
+use crate::weights::snapshot;
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use std::collections::{BTreeMap, HashMap};
+
+/// The `format` metadata value of this crate's checkpoints.
+pub const CHECKPOINT_FORMAT: &str = "convposecnn-checkpoint-v1";
+/// Name prefix of the momentum buffers inside a checkpoint.
+pub const MOMENTUM_PREFIX: &str = "optimizer.momentum.";
+
+/// A decoded checkpoint.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    /// The configuration the weights belong to.
+    pub config: ModelConfig,
+    /// Optimiser steps taken.
+    pub step: u64,
+    /// Variables by name.
+    pub weights: BTreeMap<String, Tensor>,
+    /// Momentum buffers by variable name (empty for a weights-only checkpoint).
+    pub momentum: BTreeMap<String, Tensor>,
+}
+
+impl Checkpoint {
+    /// Writes the weights into `varmap` and, when given, the state into `optimizer`.
+    ///
+    /// Every variable of `varmap` must be in the checkpoint with the same shape.
+    pub fn restore(&self, varmap: &VarMap, optimizer: Option<&mut SgdMomentum>) -> Result<()> {
+        let data = varmap.data().lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let mut missing = Vec::new();
+        let mut mismatched = Vec::new();
+        for (name, var) in data.iter() {
+            match self.weights.get(name) {
+                None => missing.push(name.clone()),
+                Some(t) if t.dims() != var.dims() => {
+                    mismatched.push(format!("{name}: expected {:?}, got {:?}", var.dims(), t.dims()))
+                }
+                Some(_) => {}
+            }
+        }
+        if !missing.is_empty() || !mismatched.is_empty() {
+            missing.sort();
+            mismatched.sort();
+            return Err(Error::InvalidCheckpoint {
+                reason: format!("missing [{}]; mis-shaped [{}]", missing.join(", "), mismatched.join(", ")),
+            });
+        }
+        for (name, var) in data.iter() {
+            if let Some(t) = self.weights.get(name) {
+                var.set(&t.to_device(var.device())?)?;
+            }
+        }
+        if let Some(optimizer) = optimizer {
+            let device = data.values().next().map(|v| v.device().clone()).unwrap_or(Device::Cpu);
+            let momentum = self
+                .momentum
+                .iter()
+                .map(|(n, t)| Ok((n.clone(), t.to_device(&device)?)))
+                .collect::<Result<BTreeMap<_, _>>>()?;
+            optimizer.restore_state(self.step, momentum);
+        }
+        Ok(())
+    }
+}
+
+/// Serialises the variables of `varmap`, the optimiser's momentum (when given), `step` and
+/// `config` to safetensors bytes.
+pub fn checkpoint_to_bytes(
+    varmap: &VarMap,
+    optimizer: Option<&SgdMomentum>,
+    step: u64,
+    config: &ModelConfig,
+) -> Result<Vec<u8>> {
+    let mut tensors: Vec<(String, Tensor)> = snapshot(varmap).into_iter().collect();
+    if let Some(optimizer) = optimizer {
+        tensors.extend(optimizer.velocity().iter().map(|(n, t)| (format!("{MOMENTUM_PREFIX}{n}"), t.clone())));
+    }
+    let config_json = serde_json::to_string(config)
+        .map_err(|e| Error::InvalidCheckpoint { reason: format!("encoding the config: {e}") })?;
+    let metadata = HashMap::from([
+        ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
+        ("preset".to_string(), config.preset.name().to_string()),
+        ("config".to_string(), config_json),
+        ("step".to_string(), step.to_string()),
+    ]);
+    safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata))
+        .map_err(|e| Error::InvalidCheckpoint { reason: format!("serialising: {e}") })
+}
+
+fn metadata_field<'a>(metadata: &'a HashMap<String, String>, key: &str) -> Result<&'a str> {
+    metadata
+        .get(key)
+        .map(String::as_str)
+        .ok_or_else(|| Error::InvalidCheckpoint { reason: format!("metadata has no `{key}`") })
+}
+
+/// Decodes checkpoint bytes onto `device`, refusing one written for a configuration other than
+/// `expected`.
+pub fn checkpoint_from_bytes(bytes: &[u8], expected: &ModelConfig, device: &Device) -> Result<Checkpoint> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| Error::InvalidCheckpoint { reason: format!("reading the header: {e}") })?;
+    let metadata = header
+        .metadata()
+        .as_ref()
+        .ok_or_else(|| Error::InvalidCheckpoint { reason: "no metadata".to_string() })?;
+    let format = metadata_field(metadata, "format")?;
+    if format != CHECKPOINT_FORMAT {
+        return Err(Error::InvalidCheckpoint { reason: format!("format `{format}`, expected `{CHECKPOINT_FORMAT}`") });
+    }
+    let config_json = metadata_field(metadata, "config")?;
+    let config: ModelConfig = serde_json::from_str(config_json)
+        .map_err(|e| Error::InvalidCheckpoint { reason: format!("decoding the config {config_json}: {e}") })?;
+    if &config != expected {
+        return Err(Error::PresetMismatch {
+            expected: expected.preset.name().to_string(),
+            found: config.preset.name().to_string(),
+            expected_config: serde_json::to_string(expected).unwrap_or_default(),
+            found_config: config_json.to_string(),
+        });
+    }
+    let step_text = metadata_field(metadata, "step")?;
+    let step = step_text
+        .parse()
+        .map_err(|e| Error::InvalidCheckpoint { reason: format!("step `{step_text}`: {e}") })?;
+    let mut weights = BTreeMap::new();
+    let mut momentum = BTreeMap::new();
+    for (name, tensor) in candle_core::safetensors::load_buffer(bytes, device)? {
+        match name.strip_prefix(MOMENTUM_PREFIX) {
+            Some(var) => momentum.insert(var.to_string(), tensor),
+            None => weights.insert(name, tensor),
+        };
+    }
+    Ok(Checkpoint { config, step, weights, momentum })
+}

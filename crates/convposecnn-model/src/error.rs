@@ -1,0 +1,38 @@
+//! The errors of the weight-loading and checkpoint boundaries.
+
+/// What can go wrong when tensors or checkpoint bytes enter the model.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A backbone tensor set lacks tensors or has tensors of the wrong shape.
+    #[error("backbone weights do not fit the model: missing [{}]; mis-shaped [{}]", missing.join(", "), mismatched.join(", "))]
+    BackboneWeights {
+        /// Names that were expected and absent.
+        missing: Vec<String>,
+        /// `name: expected [..], got [..]` entries.
+        mismatched: Vec<String>,
+    },
+    /// A checkpoint was written for a different network configuration.
+    #[error("checkpoint is for preset `{found}` ({found_config}), but the model is preset `{expected}` ({expected_config})")]
+    PresetMismatch {
+        /// The model's preset name.
+        expected: String,
+        /// The checkpoint's preset name.
+        found: String,
+        /// The model's full configuration, as JSON.
+        expected_config: String,
+        /// The checkpoint's full configuration, as JSON.
+        found_config: String,
+    },
+    /// The bytes are not a checkpoint of this crate.
+    #[error("invalid checkpoint: {reason}")]
+    InvalidCheckpoint {
+        /// What is wrong.
+        reason: String,
+    },
+    /// A tensor operation failed.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;

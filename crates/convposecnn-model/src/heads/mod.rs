@@ -1,0 +1,137 @@
+//! The three dense heads; each is the same FCN pattern with its own widths and activations.
+//!
+//! conv4_3 → 1×1 (or k×k) embedding; conv5_3 → embedding → ×2 bilinear; sum; dropout;
+//! ×8 bilinear; score conv. This is PoseCNN's `vgg16_convs.py` structure.
+
+mod quaternion;
+mod segmentation;
+mod vertex;
+
+pub use quaternion::{QUAT_KERNEL, QuaternionHead};
+pub use segmentation::SegmentationHead;
+pub use vertex::VertexHead;
+
+use crate::backbone::BackboneFeatures;
+use crate::conv::SameConv2d;
+use crate::seeded::{splitmix64, uniform};
+use crate::upsample::upsample_bilinear;
+use candle_core::{Module, Result, Tensor};
+use candle_nn::VarBuilder;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// What follows a head's convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// `max(0, x)`.
+    Relu,
+    /// No non-linearity.
+    Linear,
+}
+
+impl Activation {
+    fn apply(self, xs: Tensor) -> Result<Tensor> {
+        match self {
+            Activation::Relu => xs.relu(),
+            Activation::Linear => Ok(xs),
+        }
+    }
+}
+
+/// Names, widths and activations of one dense branch.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BranchSpec {
+    pub(crate) conv4_name: &'static str,
+    pub(crate) conv5_name: &'static str,
+    pub(crate) score_name: &'static str,
+    pub(crate) in_channels: usize,
+    pub(crate) units: usize,
+    pub(crate) out_channels: usize,
+    pub(crate) kernel: usize,
+    pub(crate) embed_activation: Activation,
+    pub(crate) score_activation: Activation,
+}
+
+/// The shared FCN structure of the three heads.
+#[derive(Debug, Clone)]
+pub(crate) struct DenseBranch {
+    conv4_embed: SameConv2d,
+    conv5_embed: SameConv2d,
+    score: SameConv2d,
+    embed_activation: Activation,
+    score_activation: Activation,
+}
+
+/// Stride of conv5_3 relative to conv4_3.
+const CONV5_TO_CONV4: usize = 2;
+/// Stride of conv4_3 relative to the input.
+const CONV4_TO_INPUT: usize = 8;
+
+impl DenseBranch {
+    pub(crate) fn new(spec: BranchSpec, vb: &VarBuilder) -> Result<Self> {
+        let conv = |c_in, c_out, name| SameConv2d::new(c_in, c_out, spec.kernel, vb.pp(name));
+        Ok(Self {
+            conv4_embed: conv(spec.in_channels, spec.units, spec.conv4_name)?,
+            conv5_embed: conv(spec.in_channels, spec.units, spec.conv5_name)?,
+            score: conv(spec.units, spec.out_channels, spec.score_name)?,
+            embed_activation: spec.embed_activation,
+            score_activation: spec.score_activation,
+        })
+    }
+
+    pub(crate) fn forward_t(
+        &self,
+        features: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+    ) -> Result<Tensor> {
+        let conv4 = self.embed_activation.apply(self.conv4_embed.forward(&features.conv4_3)?)?;
+        let conv5 = self.embed_activation.apply(self.conv5_embed.forward(&features.conv5_3)?)?;
+        let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
+        let sum = if train { dropout.apply(&sum)? } else { sum };
+        let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
+        self.score_activation.apply(self.score.forward(&full)?)
+    }
+}
+
+/// Inverted dropout with masks drawn from a seeded counter-based generator.
+///
+/// Each call uses a fresh counter value, so a run with the same seed and call order draws the
+/// same masks. Kept elements are scaled by `1/keep`.
+#[derive(Debug)]
+pub struct SeededDropout {
+    keep: f32,
+    seed: u64,
+    calls: AtomicU64,
+}
+
+impl SeededDropout {
+    /// A dropout that keeps each element with probability `keep`.
+    pub fn new(keep: f32, seed: u64) -> Self {
+        Self { keep, seed, calls: AtomicU64::new(0) }
+    }
+
+    /// How many masks have been drawn.
+    pub fn calls(&self) -> u64 {
+        self.calls.load(Ordering::Relaxed)
+    }
+
+    /// Sets the mask counter, e.g. to continue a run from a checkpoint.
+    pub fn set_calls(&self, calls: u64) {
+        self.calls.store(calls, Ordering::Relaxed);
+    }
+
+    /// `xs · mask / keep` with a Bernoulli(keep) mask; the identity when keep ≥ 1.
+    pub fn apply(&self, xs: &Tensor) -> Result<Tensor> {
+        if self.keep >= 1.0 {
+            return Ok(xs.clone());
+        }
+        let call = self.calls.fetch_add(1, Ordering::Relaxed);
+        let stream = splitmix64(self.seed ^ splitmix64(call));
+        let scale = 1.0 / self.keep;
+        let mask: Vec<f32> = (0..xs.elem_count() as u64)
+            .map(|i| if uniform(stream, i) < self.keep { scale } else { 0.0 })
+            .collect();
+        let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?.to_dtype(xs.dtype())?;
+        xs * mask
+    }
+}
