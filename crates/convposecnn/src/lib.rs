@@ -2,3 +2,11 @@
 //!
 //! It turns frames into tensors, runs the network, moves its outputs to the CPU once, and calls
 //! Hough voting, quaternion aggregation and the metrics: estimation, training, evaluation and benchmarks.
+
+pub mod atomic;
+pub mod error;
+pub mod options;
+pub mod progress;
+pub mod report;
+
+pub use error::{Error, Result};

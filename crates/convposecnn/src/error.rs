@@ -1,0 +1,72 @@
+//! The crate's one error type: every failure names the file or value it concerns.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong while estimating, training, evaluating or benchmarking.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file or folder could not be read, written or renamed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder concerned.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
+    /// A JSON or JSONL file could not be parsed or written.
+    #[error("{path}: {source}")]
+    Json {
+        /// The file concerned.
+        path: PathBuf,
+        /// The parser's error.
+        source: serde_json::Error,
+    },
+    /// An image could not be decoded or encoded.
+    #[error("{path}: {source}")]
+    Image {
+        /// The image file concerned.
+        path: PathBuf,
+        /// The codec's error.
+        source: image::ImageError,
+    },
+    /// A user-supplied value is malformed or out of range.
+    #[error("invalid {what} `{value}`: {reason}")]
+    InvalidValue {
+        /// Which option or field the value belongs to.
+        what: &'static str,
+        /// The value as given.
+        value: String,
+        /// Why it is rejected, with the accepted forms where useful.
+        reason: String,
+    },
+    /// A run folder or checkpoint is missing something the command needs.
+    #[error("{path}: {reason}")]
+    Run {
+        /// The run folder or checkpoint file.
+        path: PathBuf,
+        /// What is missing or inconsistent.
+        reason: String,
+    },
+}
+
+/// The crate's result alias.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// A malformed user value.
+    pub fn invalid(what: &'static str, value: impl ToString, reason: impl ToString) -> Self {
+        Self::InvalidValue {
+            what,
+            value: value.to_string(),
+            reason: reason.to_string(),
+        }
+    }
+}

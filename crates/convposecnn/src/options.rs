@@ -1,0 +1,344 @@
+//! The options of each command, as plain structs that the command-line program fills in.
+
+use crate::error::{Error, Result};
+use std::path::PathBuf;
+use std::str::FromStr;
+
+/// The network size: the paper's widths, or a narrow variant for CPU training at reduced resolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// A width multiplier on every layer, for CPU training.
+    Small,
+    /// The paper's ConvPoseCNN (VGG16 backbone, 64/128 head units).
+    Full,
+}
+
+impl FromStr for Preset {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "small" => Ok(Self::Small),
+            "full" => Ok(Self::Full),
+            _ => Err(Error::invalid("preset", s, "expected `small` or `full`")),
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Small => "small",
+            Self::Full => "full",
+        })
+    }
+}
+
+/// The orientation loss of the dense quaternion branch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RotLoss {
+    /// Pixel-wise L2 between predicted and ground-truth quaternions.
+    L2,
+    /// Pixel-wise log(ε + 1 − |q̄·q|).
+    Qloss,
+    /// ShapeMatch (PLoss, SLoss for symmetric classes) on the naive per-object average.
+    Shape,
+}
+
+impl FromStr for RotLoss {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "l2" => Ok(Self::L2),
+            "qloss" => Ok(Self::Qloss),
+            "shape" => Ok(Self::Shape),
+            _ => Err(Error::invalid(
+                "rotation loss",
+                s,
+                "expected `l2`, `qloss` or `shape`",
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for RotLoss {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::L2 => "l2",
+            Self::Qloss => "qloss",
+            Self::Shape => "shape",
+        })
+    }
+}
+
+/// Where the network runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceKind {
+    /// The CPU (always available).
+    Cpu,
+    /// The first CUDA GPU (needs the `cuda` build).
+    Cuda,
+}
+
+impl FromStr for DeviceKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
+        }
+    }
+}
+
+/// Which dense quaternions belong to an object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Selection {
+    /// The pixels the segmentation labels with the object's class (the paper's default).
+    Segmentation,
+    /// The Hough inlier pixels that voted for the object's centre.
+    HoughInliers,
+}
+
+impl FromStr for Selection {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "seg" | "segmentation" => Ok(Self::Segmentation),
+            "inliers" | "hough-inliers" => Ok(Self::HoughInliers),
+            _ => Err(Error::invalid(
+                "selection",
+                s,
+                "expected `seg` or `inliers`",
+            )),
+        }
+    }
+}
+
+/// Camera intrinsics in pixels, parsed from `fx,fy,cx,cy`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Focal length along u, in pixels.
+    pub fx: f64,
+    /// Focal length along v, in pixels.
+    pub fy: f64,
+    /// Principal point column, in pixels.
+    pub cx: f64,
+    /// Principal point row, in pixels.
+    pub cy: f64,
+}
+
+impl FromStr for Intrinsics {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = |reason: &str| Error::invalid("intrinsics", s, reason);
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|p| p.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| bad("expected four numbers `fx,fy,cx,cy`"))?;
+        let [fx, fy, cx, cy] = v[..] else {
+            return Err(bad("expected four numbers `fx,fy,cx,cy`"));
+        };
+        if !(fx > 0.0
+            && fy > 0.0
+            && cx.is_finite()
+            && cy.is_finite()
+            && fx.is_finite()
+            && fy.is_finite())
+        {
+            return Err(bad("focal lengths must be positive and all values finite"));
+        }
+        Ok(Self { fx, fy, cx, cy })
+    }
+}
+
+/// An inclusive range `A..B` of object counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CountRange {
+    /// The smallest count.
+    pub min: usize,
+    /// The largest count.
+    pub max: usize,
+}
+
+impl FromStr for CountRange {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || {
+            Error::invalid(
+                "range",
+                s,
+                "expected `A..B` with 1 ≤ A ≤ B, for example `3..6`",
+            )
+        };
+        let (a, b) = s.split_once("..").ok_or_else(bad)?;
+        let min: usize = a.trim().parse().map_err(|_| bad())?;
+        let max: usize = b.trim().parse().map_err(|_| bad())?;
+        if min == 0 || min > max {
+            return Err(bad());
+        }
+        Ok(Self { min, max })
+    }
+}
+
+/// `convposecnn synth`.
+#[derive(Debug, Clone)]
+pub struct SynthOptions {
+    /// The dataset folder to create.
+    pub out: PathBuf,
+    /// Frames to render.
+    pub frames: usize,
+    /// Random seed; the same seed gives byte-identical files.
+    pub seed: u64,
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// Objects per frame.
+    pub objects_per_frame: CountRange,
+    /// A folder of JPG/PNG backgrounds; procedural backgrounds when `None`.
+    pub backgrounds: Option<PathBuf>,
+}
+
+/// `convposecnn train`.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The dataset root.
+    pub data: PathBuf,
+    /// The run folder: checkpoints, the JSONL log and the run's configuration.
+    pub out: PathBuf,
+    /// The network size.
+    pub preset: Preset,
+    /// Training iterations in total (a resumed run continues up to this count).
+    pub iters: u64,
+    /// Images per batch.
+    pub batch: usize,
+    /// The orientation loss.
+    pub rot_loss: RotLoss,
+    /// torchvision VGG16 weights (`.pth` or `.safetensors`) for the backbone; random init when `None`.
+    pub vgg16: Option<PathBuf>,
+    /// Where the network runs.
+    pub device: DeviceKind,
+    /// Continue from the run folder's checkpoint.
+    pub resume: bool,
+    /// Seed of initialisation, sampling and augmentation.
+    pub seed: u64,
+    /// Base learning rate of momentum SGD.
+    pub lr: f64,
+    /// Training resolution (width, height), divisible by 16; the dataset's own when `None`.
+    pub resolution: Option<(u32, u32)>,
+    /// The image set trained on.
+    pub train_split: String,
+    /// The image set validated on.
+    pub val_split: String,
+    /// Validate every this many iterations (0: only at the end).
+    pub val_every: u64,
+    /// Frames used per validation.
+    pub val_frames: usize,
+    /// Stop after this many validations without improvement (0: never).
+    pub patience: u32,
+    /// Write a checkpoint every this many iterations (and always at the end).
+    pub checkpoint_every: u64,
+    /// Probability of drawing a synthetic (`data_syn/`) frame when the dataset has them.
+    pub syn_ratio: f64,
+    /// Background images for synthetic frames.
+    pub backgrounds: Option<PathBuf>,
+}
+
+/// `convposecnn eval`.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// The dataset root.
+    pub data: PathBuf,
+    /// The image set evaluated.
+    pub split: String,
+    /// A run folder or checkpoint file; not needed by the oracle.
+    pub checkpoint: Option<PathBuf>,
+    /// Aggregation specs (quat-agg names) or `all`.
+    pub aggs: String,
+    /// Use the ground-truth segmentation instead of the predicted one.
+    pub gt_seg: bool,
+    /// Replace the network by each frame's ground-truth fields.
+    pub oracle: bool,
+    /// Angular noise (degrees, standard deviation) added to the oracle's quaternions.
+    pub oracle_noise_deg: f64,
+    /// How an object's dense quaternions are selected.
+    pub selection: Selection,
+    /// The report folder.
+    pub out: PathBuf,
+    /// Evaluate at most this many frames of the split.
+    pub max_frames: Option<usize>,
+    /// Where the network runs.
+    pub device: DeviceKind,
+    /// Seed of the RANSAC aggregations and the oracle noise.
+    pub seed: u64,
+}
+
+/// `convposecnn infer`.
+#[derive(Debug, Clone)]
+pub struct InferOptions {
+    /// A run folder or checkpoint file.
+    pub checkpoint: PathBuf,
+    /// The colour image.
+    pub image: PathBuf,
+    /// Intrinsics; from the image's `-meta.mat` sibling, else YCB-Video's first camera scaled to the image.
+    pub intrinsics: Option<Intrinsics>,
+    /// The aggregation spec.
+    pub agg: String,
+    /// How an object's dense quaternions are selected.
+    pub selection: Selection,
+    /// The output folder.
+    pub out: PathBuf,
+    /// Where the network runs.
+    pub device: DeviceKind,
+}
+
+/// `convposecnn bench`.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// The network size.
+    pub preset: Preset,
+    /// Input resolution (width, height), divisible by 16.
+    pub resolution: (u32, u32),
+    /// Images per training batch.
+    pub batch: usize,
+    /// Timed training iterations.
+    pub train_iters: u32,
+    /// Timed inference frames.
+    pub frames: u32,
+    /// Aggregation specs timed, or `all`.
+    pub aggs: String,
+    /// Where the network runs.
+    pub device: DeviceKind,
+    /// Seed of the inputs and the weights.
+    pub seed: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn intrinsics_parse_and_reject_malformed_values() {
+        let k: Intrinsics = "1066.778, 1067.487,312.9869,241.3109".parse().unwrap();
+        assert_eq!(k.fx, 1066.778);
+        assert_eq!(k.cy, 241.3109);
+        for bad in ["1,2,3", "a,b,c,d", "0,1,2,3", "1,2,3,4,5", "1,2,nan,4"] {
+            let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
+            assert!(err.contains(bad), "{err}");
+        }
+    }
+
+    #[test]
+    fn ranges_parse_and_reject_malformed_values() {
+        assert_eq!(
+            "3..6".parse::<CountRange>().unwrap(),
+            CountRange { min: 3, max: 6 }
+        );
+        for bad in ["6..3", "0..2", "3", "a..b"] {
+            assert!(bad.parse::<CountRange>().is_err(), "{bad}");
+        }
+    }
+}

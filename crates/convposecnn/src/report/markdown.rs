@@ -1,0 +1,201 @@
+//! `report.md`: the paper's tables (weighting, pruning, clustering, the summary and class-wise AUC) from a [`Report`].
+
+use super::{MethodReport, Report};
+use std::fmt::Write;
+
+/// The table of the paper a method belongs in, decided by its spec name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Family {
+    Weighting,
+    Pruning,
+    Clustering,
+}
+
+fn family(name: &str) -> Family {
+    if name.starts_with("pruned") || name == "single" {
+        Family::Pruning
+    } else if name.starts_with("ransac") || name.starts_with("wransac") {
+        Family::Clustering
+    } else {
+        Family::Weighting
+    }
+}
+
+/// A header line followed by its separator line.
+fn header(out: &mut String, cols: &[&str]) {
+    let _ = writeln!(out, "| {} |", cols.join(" | "));
+    let seps: Vec<String> = cols
+        .iter()
+        .enumerate()
+        .map(|(i, _)| if i == 0 { "---".into() } else { "---:".into() })
+        .collect();
+    let _ = writeln!(out, "| {} |", seps.join(" | "));
+}
+
+fn family_table(out: &mut String, title: &str, methods: &[&MethodReport]) {
+    if methods.is_empty() {
+        return;
+    }
+    let _ = writeln!(out, "## {title}\n");
+    header(
+        out,
+        &[
+            "Method",
+            "6D pose ADD",
+            "6D pose ADD-S",
+            "Rotation only ADD",
+            "Rotation only ADD-S",
+        ],
+    );
+    for m in methods {
+        let _ = writeln!(
+            out,
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            m.name, m.auc_add, m.auc_adds, m.rot_auc_add, m.rot_auc_adds
+        );
+    }
+    out.push('\n');
+}
+
+/// Translation error in centimetres with one decimal, or `–` when nothing was detected.
+fn cm(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".into(), |m| format!("{:.1}", m * 100.0))
+}
+
+/// Renders the whole report as Markdown; `title` is the first heading (for example the data and split).
+pub fn render(report: &Report, title: &str) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# {title}\n");
+    let _ = writeln!(
+        out,
+        "{} frames, {} ground-truth instances, segmentation IoU {:.3}.",
+        report.frames, report.instances, report.segmentation_iou
+    );
+    let _ = writeln!(
+        out,
+        "AUCs are in percent (VOCap, 0.1 m cap); a missed instance counts as an infinite error.\n"
+    );
+    for (fam, title) in [
+        (Family::Weighting, "Weighting strategies"),
+        (Family::Pruning, "Pruning"),
+        (Family::Clustering, "Clustering"),
+    ] {
+        let methods: Vec<&MethodReport> = report
+            .methods
+            .iter()
+            .filter(|m| family(&m.name) == fam)
+            .collect();
+        family_table(&mut out, title, &methods);
+    }
+
+    let _ = writeln!(out, "## Summary\n");
+    header(
+        &mut out,
+        &[
+            "Method",
+            "6D pose ADD",
+            "6D pose ADD-S",
+            "Rotation only ADD",
+            "Rotation only ADD-S",
+            "NonSymC ADD",
+            "SymC ADD-S",
+            "Translation error [cm]",
+            "Segm. IoU",
+        ],
+    );
+    for m in &report.methods {
+        let _ = writeln!(
+            out,
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {:.3} |",
+            m.name,
+            m.auc_add,
+            m.auc_adds,
+            m.rot_auc_add,
+            m.rot_auc_adds,
+            m.nonsym_auc_add,
+            m.sym_auc_adds,
+            cm(m.mean_translation_error_m),
+            report.segmentation_iou
+        );
+    }
+    out.push('\n');
+
+    let _ = writeln!(out, "## Class-wise AUC (ADD / ADD-S)\n");
+    let mut cols = vec!["Class".to_string(), "Instances".to_string()];
+    cols.extend(report.methods.iter().map(|m| m.name.clone()));
+    let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
+    header(&mut out, &col_refs);
+    if let Some(first) = report.methods.first() {
+        for (row, class) in first.per_class.iter().enumerate() {
+            let _ = write!(out, "| {} | {} |", class.name, class.instances);
+            for m in &report.methods {
+                match m.per_class.get(row) {
+                    Some(c) => {
+                        let _ = write!(out, " {:.1} / {:.1} |", c.auc_add, c.auc_adds);
+                    }
+                    None => out.push_str(" – |"),
+                }
+            }
+            out.push('\n');
+        }
+        let _ = write!(out, "| **All (pooled)** | {} |", report.instances);
+        for m in &report.methods {
+            let _ = write!(out, " {:.1} / {:.1} |", m.auc_add, m.auc_adds);
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::ClassReport;
+
+    fn method(name: &str, auc: f64) -> MethodReport {
+        MethodReport {
+            name: name.into(),
+            auc_add: auc,
+            auc_adds: auc + 10.0,
+            rot_auc_add: auc + 1.0,
+            rot_auc_adds: auc + 11.0,
+            nonsym_auc_add: auc,
+            sym_auc_adds: auc,
+            mean_translation_error_m: Some(0.0234),
+            per_class: vec![ClassReport {
+                class_id: 13,
+                name: "024_bowl".into(),
+                instances: 3,
+                auc_add: 40.0,
+                auc_adds: 80.0,
+            }],
+        }
+    }
+
+    #[test]
+    fn methods_land_in_their_paper_tables() {
+        let report = Report {
+            frames: 2,
+            instances: 3,
+            segmentation_iou: 0.5,
+            methods: vec![
+                method("markley", 50.0),
+                method("pruned(0.75)", 51.0),
+                method("wransac(0.2)", 52.0),
+            ],
+        };
+        let md = render(&report, "test");
+        let section = |name: &str| {
+            let start = md.find(name).unwrap();
+            let rest = &md[start..];
+            let end = rest[3..].find("## ").map_or(rest.len(), |e| e + 3);
+            rest[..end].to_string()
+        };
+        assert!(section("## Weighting").contains("| markley | 50.0 | 60.0 | 51.0 | 61.0 |"));
+        assert!(!section("## Weighting").contains("pruned"));
+        assert!(section("## Pruning").contains("pruned(0.75)"));
+        assert!(section("## Clustering").contains("wransac(0.2)"));
+        assert!(section("## Summary").contains("| 2.3 | 0.500 |"));
+        assert!(md.contains("| 024_bowl | 3 | 40.0 / 80.0 | 40.0 / 80.0 | 40.0 / 80.0 |"));
+    }
+}

@@ -1,0 +1,251 @@
+//! Accuracy–threshold curves drawn as PNG pictures with the built-in bitmap font.
+
+use super::font::{self, GLYPH_H, draw_text, put, text_width};
+use image::{Rgb, RgbImage};
+
+/// One line of a plot: its legend text and its (threshold, accuracy in 0..=1) points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend text, for example `markley (AUC 52.1)`.
+    pub label: String,
+    /// Points in increasing threshold order.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// What a plot shows: title, x-axis label and range.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlotSpec {
+    /// Title above the plot area.
+    pub title: String,
+    /// Label of the x axis, with its unit.
+    pub x_label: String,
+    /// The largest threshold on the x axis (the AUC cap).
+    pub x_max: f64,
+}
+
+const WIDTH: u32 = 720;
+const HEIGHT: u32 = 520;
+const LEFT: i64 = 70;
+const RIGHT: i64 = 20;
+const TOP: i64 = 40;
+const BOTTOM: i64 = 56;
+const SCALE: u32 = 2;
+const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
+const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
+const GRID: Rgb<u8> = Rgb([225, 225, 225]);
+/// Distinguishable line colours, cycled when there are more series.
+const PALETTE: [Rgb<u8>; 10] = [
+    Rgb([31, 119, 180]),
+    Rgb([214, 39, 40]),
+    Rgb([44, 160, 44]),
+    Rgb([255, 127, 14]),
+    Rgb([148, 103, 189]),
+    Rgb([140, 86, 75]),
+    Rgb([227, 119, 194]),
+    Rgb([127, 127, 127]),
+    Rgb([188, 189, 34]),
+    Rgb([23, 190, 207]),
+];
+
+/// The colour of series `i`.
+pub(crate) fn series_color(i: usize) -> Rgb<u8> {
+    PALETTE[i % PALETTE.len()]
+}
+
+/// Draws accuracy (0..100 %) against threshold (0..`x_max`) for every series, with a legend.
+pub fn plot_curves(spec: &PlotSpec, series: &[Series]) -> RgbImage {
+    let mut img = RgbImage::from_pixel(WIDTH, HEIGHT, WHITE);
+    let (x0, y0) = (LEFT, TOP);
+    let (x1, y1) = (i64::from(WIDTH) - RIGHT, i64::from(HEIGHT) - BOTTOM);
+    let to_px = |t: f64, a: f64| -> (i64, i64) {
+        let fx = if spec.x_max > 0.0 {
+            t / spec.x_max
+        } else {
+            0.0
+        };
+        let x = x0 as f64 + fx.clamp(0.0, 1.0) * (x1 - x0) as f64;
+        let y = y1 as f64 - a.clamp(0.0, 1.0) * (y1 - y0) as f64;
+        (x.round() as i64, y.round() as i64)
+    };
+    let glyph_h = i64::from(GLYPH_H * SCALE);
+    for k in 0..=5 {
+        let frac = f64::from(k) / 5.0;
+        let (gx, _) = to_px(frac * spec.x_max, 0.0);
+        let (_, gy) = to_px(0.0, frac);
+        line(&mut img, (gx, y0), (gx, y1), GRID, 1);
+        line(&mut img, (x0, gy), (x1, gy), GRID, 1);
+        let xt = format_tick(frac * spec.x_max);
+        let xw = i64::from(text_width(&xt, SCALE));
+        draw_text(&mut img, gx - xw / 2, y1 + 6, &xt, SCALE, BLACK);
+        let yt = format!("{}", k * 20);
+        let yw = i64::from(text_width(&yt, SCALE));
+        draw_text(&mut img, x0 - 8 - yw, gy - glyph_h / 2, &yt, SCALE, BLACK);
+    }
+    line(&mut img, (x0, y1), (x1, y1), BLACK, 1);
+    line(&mut img, (x0, y0), (x0, y1), BLACK, 1);
+    let tw = i64::from(text_width(&spec.title, SCALE));
+    draw_text(
+        &mut img,
+        (i64::from(WIDTH) - tw) / 2,
+        10,
+        &spec.title,
+        SCALE,
+        BLACK,
+    );
+    let xw = i64::from(text_width(&spec.x_label, SCALE));
+    draw_text(
+        &mut img,
+        (x0 + x1 - xw) / 2,
+        y1 + 12 + glyph_h,
+        &spec.x_label,
+        SCALE,
+        BLACK,
+    );
+    draw_text(&mut img, 4, 10, "ACC. %", SCALE, BLACK);
+
+    for (i, s) in series.iter().enumerate() {
+        let color = series_color(i);
+        for pair in s.points.windows(2) {
+            line(
+                &mut img,
+                to_px(pair[0].0, pair[0].1),
+                to_px(pair[1].0, pair[1].1),
+                color,
+                2,
+            );
+        }
+    }
+    draw_legend(&mut img, series, (x0, y0, x1, y1));
+    img
+}
+
+/// The legend goes where the curves are not: bottom right when they end high, top left otherwise.
+fn draw_legend(img: &mut RgbImage, series: &[Series], area: (i64, i64, i64, i64)) {
+    if series.is_empty() {
+        return;
+    }
+    let (x0, y0, x1, y1) = area;
+    let row_h = i64::from(GLYPH_H * SCALE) + 6;
+    let swatch = 18;
+    let widest = series
+        .iter()
+        .map(|s| i64::from(text_width(&s.label, SCALE)))
+        .max()
+        .unwrap_or(0);
+    let box_w = widest + swatch + 18;
+    let box_h = row_h * series.len() as i64 + 8;
+    let mean_end = series
+        .iter()
+        .map(|s| s.points.last().map_or(0.0, |p| p.1))
+        .sum::<f64>()
+        / series.len() as f64;
+    let (bx, by) = if mean_end >= 0.5 {
+        (x1 - box_w - 8, y1 - box_h - 8)
+    } else {
+        (x0 + 8, y0 + 8)
+    };
+    for y in by..by + box_h {
+        for x in bx..bx + box_w {
+            put(img, x, y, WHITE);
+        }
+    }
+    line(img, (bx, by), (bx + box_w, by), BLACK, 1);
+    line(img, (bx, by + box_h), (bx + box_w, by + box_h), BLACK, 1);
+    line(img, (bx, by), (bx, by + box_h), BLACK, 1);
+    line(img, (bx + box_w, by), (bx + box_w, by + box_h), BLACK, 1);
+    for (i, s) in series.iter().enumerate() {
+        let ty = by + 6 + i as i64 * row_h;
+        let mid = ty + i64::from(GLYPH_H * SCALE) / 2;
+        line(
+            img,
+            (bx + 6, mid),
+            (bx + 6 + swatch, mid),
+            series_color(i),
+            3,
+        );
+        font::draw_text(img, bx + swatch + 12, ty, &s.label, SCALE, BLACK);
+    }
+}
+
+/// Tick labels: few digits, no trailing zeros.
+fn format_tick(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s.is_empty() {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
+/// A line of the given thickness (Bresenham, with a square brush).
+pub(crate) fn line(
+    img: &mut RgbImage,
+    a: (i64, i64),
+    b: (i64, i64),
+    color: Rgb<u8>,
+    thickness: i64,
+) {
+    let (mut x, mut y) = a;
+    let dx = (b.0 - a.0).abs();
+    let dy = -(b.1 - a.1).abs();
+    let sx = if a.0 < b.0 { 1 } else { -1 };
+    let sy = if a.1 < b.1 { 1 } else { -1 };
+    let mut err = dx + dy;
+    let lo = -(thickness - 1) / 2;
+    let hi = thickness / 2;
+    loop {
+        for oy in lo..=hi {
+            for ox in lo..=hi {
+                put(img, x + ox, y + oy, color);
+            }
+        }
+        if x == b.0 && y == b.1 {
+            break;
+        }
+        let e2 = 2 * err;
+        if e2 >= dy {
+            err += dy;
+            x += sx;
+        }
+        if e2 <= dx {
+            err += dx;
+            y += sy;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_curve_reaching_full_accuracy_touches_the_top_of_the_plot() {
+        let spec = PlotSpec {
+            title: "ADD".into(),
+            x_label: "threshold [m]".into(),
+            x_max: 0.1,
+        };
+        let s = Series {
+            label: "markley (AUC 50.0)".into(),
+            points: vec![(0.0, 0.0), (0.1, 1.0)],
+        };
+        let img = plot_curves(&spec, &[s]);
+        let color = series_color(0);
+        let top_right = (i64::from(WIDTH) - RIGHT, TOP);
+        let near = img
+            .enumerate_pixels()
+            .filter(|(_, _, p)| **p == color)
+            .any(|(x, y, _)| {
+                (i64::from(x) - top_right.0).abs() <= 2 && (i64::from(y) - top_right.1).abs() <= 2
+            });
+        assert!(near, "the curve should end at the top-right corner");
+    }
+
+    #[test]
+    fn ticks_have_no_trailing_zeros() {
+        assert_eq!(format_tick(0.0), "0");
+        assert_eq!(format_tick(0.02), "0.02");
+        assert_eq!(format_tick(36.0), "36");
+    }
+}
