@@ -1,4 +1,24 @@
 //! Generator of synthetic datasets in the exact YCB-Video layout.
 //!
-//! 21 procedural stand-ins for the YCB-Video objects are rendered by a small CPU rasterizer, so that
-//! training, evaluation and the demo run on a fresh machine without the real dataset.
+//! 21 procedural stand-ins for the YCB-Video objects (Xiang et al., PoseCNN, RSS 2018) are rendered by a
+//! small CPU rasterizer, so that training, evaluation and the demo run on a fresh machine without the
+//! real dataset.
+//!
+//! - [`object_mesh`], [`object_points`] and [`albedo`]: the objects, in metres, with the dataset's extents.
+//! - [`render_frame`]: colour, depth, label and vertmap of posed objects, without touching files.
+//! - [`generate`] with a [`SynthConfig`]: a whole dataset root (`data/`, `data_syn/`, `models/`,
+//!   `image_sets/`, `classes.txt`) that `ycb_data` reads like the real one.
+
+mod error;
+mod generate;
+mod mesh;
+mod objects;
+mod raster;
+mod scene;
+
+pub use error::{Result, SynthError};
+pub use generate::{FACTOR_DEPTH, Summary, SynthConfig, generate};
+pub use mesh::Mesh;
+pub use objects::{POINTS_PER_MODEL, albedo, object_mesh, object_points};
+pub use raster::{Intrinsics, Light, ObjectPose, RenderedFrame, render_frame};
+pub use scene::{ObjectsPerFrame, Scene, SceneOptions, sample_camera, sample_scene};

@@ -1,0 +1,626 @@
+//! The dataset writer: [`SynthConfig`], [`generate`] and the files of one frame.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+use image::ImageEncoder;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use nalgebra::{Isometry3, Point3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use ycb_data::files::write_atomic;
+use ycb_data::meta::matrix_from_isometry;
+use ycb_data::{CLASS_NAMES, ClassId, FrameMeta, NUM_CLASSES, Vertmap};
+
+use crate::error::{Result, SynthError};
+use crate::objects::{object_mesh, object_points};
+use crate::raster::{Intrinsics, ObjectPose, RenderedFrame, render_frame};
+use crate::scene::{
+    BackgroundStyle, ObjectsPerFrame, Scene, SceneOptions, background_pixel, sample_camera,
+    sample_light, sample_scene,
+};
+
+/// Depth PNG units per metre, as in YCB-Video (`factor_depth` = 10000).
+pub const FACTOR_DEPTH: f64 = 10000.0;
+
+/// Views tried per frame before [`generate`] gives up on a scene.
+const MAX_VIEW_ATTEMPTS: usize = 300;
+
+/// Everything [`generate`] needs; start from a preset and change fields.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthConfig {
+    /// The dataset root to write (created if missing).
+    pub out_dir: PathBuf,
+    /// Image width in pixels; the first YCB-Video camera is scaled from 640.
+    pub width: usize,
+    /// Image height in pixels; the first YCB-Video camera is scaled from 480.
+    pub height: usize,
+    /// Frames in `data/`, split over videos of `frames_per_video` frames (at least 2 frames and
+    /// 2 videos, so that train and validation videos are disjoint).
+    pub frames: usize,
+    /// Frames per video in `data/`; each video is one scene seen from a new random view per frame.
+    pub frames_per_video: usize,
+    /// Share of the videos held out for `val.txt` (at least one video, and at least one left for training),
+    /// as YCB-Video holds out 12 of its 92 videos.
+    pub val_fraction: f64,
+    /// Every `keyframe_every`-th frame of the validation videos is listed in `keyframe.txt`.
+    pub keyframe_every: usize,
+    /// Frames in `data_syn/`: independent scenes with an RGBA colour image, transparent background.
+    pub syn_frames: usize,
+    /// Seed of every random choice; the same seed gives byte-identical files.
+    pub seed: u64,
+    /// Objects per scene.
+    pub objects_per_frame: ObjectsPerFrame,
+    /// A view is drawn again until every object shows at least this many label pixels.
+    pub min_pixels: usize,
+    /// A folder of `.jpg`/`.jpeg`/`.png` images used as the backgrounds of `data/` frames
+    /// (resized to the frame); `None` draws a procedural table and wall.
+    pub backgrounds: Option<PathBuf>,
+    /// Objects rest on a table plane (drawn into the procedural background, with depth);
+    /// otherwise they float with random orientations.
+    pub table_plane: bool,
+}
+
+impl SynthConfig {
+    /// A small dataset for the demo and for CPU training: 320×240, 120 frames in 6 videos, 60 synthetic
+    /// frames, 3 to 5 objects on a table.
+    pub fn small(out_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            out_dir: out_dir.into(),
+            width: 320,
+            height: 240,
+            frames: 120,
+            frames_per_video: 20,
+            val_fraction: 0.25,
+            keyframe_every: 2,
+            syn_frames: 60,
+            seed: 0,
+            objects_per_frame: ObjectsPerFrame { min: 3, max: 5 },
+            min_pixels: 150,
+            backgrounds: None,
+            table_plane: true,
+        }
+    }
+
+    /// The same settings at another resolution, with `min_pixels` scaled by the change in image area.
+    pub fn with_resolution(mut self, width: usize, height: usize) -> Self {
+        let ratio = (width * height) as f64 / (self.width * self.height).max(1) as f64;
+        self.min_pixels = ((self.min_pixels as f64 * ratio).round() as usize).max(1);
+        self.width = width;
+        self.height = height;
+        self
+    }
+
+    fn check(&self) -> Result<()> {
+        let bad = |reason: String| Err(SynthError::Config { reason });
+        if self.width < 16 || self.height < 16 || self.width > 4096 || self.height > 4096 {
+            return bad(format!(
+                "image size {}x{} is outside 16..=4096",
+                self.width, self.height
+            ));
+        }
+        if self.frames < 2 {
+            return bad(format!(
+                "frames = {}: at least 2 are needed for disjoint train and val videos",
+                self.frames
+            ));
+        }
+        if self.frames_per_video == 0 || self.keyframe_every == 0 {
+            return bad("frames_per_video and keyframe_every must be at least 1".to_string());
+        }
+        if !(self.val_fraction > 0.0 && self.val_fraction < 1.0) {
+            return bad(format!(
+                "val_fraction = {} is outside (0, 1)",
+                self.val_fraction
+            ));
+        }
+        if self.frames > 999_999 || self.syn_frames > 1_000_000 {
+            return bad("frame numbers have six digits".to_string());
+        }
+        Ok(())
+    }
+}
+
+/// What [`generate`] wrote.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Summary {
+    /// The dataset root.
+    pub root: PathBuf,
+    /// Number of videos in `data/`.
+    pub videos: usize,
+    /// Frames listed in `train.txt`.
+    pub train_frames: usize,
+    /// Frames listed in `val.txt`.
+    pub val_frames: usize,
+    /// Frames listed in `keyframe.txt` (a subset of the validation frames).
+    pub keyframes: usize,
+    /// Frames in `data_syn/`.
+    pub syn_frames: usize,
+    /// Views drawn again because an object showed fewer than `min_pixels` pixels.
+    pub redrawn_views: usize,
+}
+
+/// One frame to write.
+#[derive(Clone, Copy, Debug)]
+enum Job {
+    /// Frame `frame` (1-based) of video `video` in `data/`.
+    Video { video: usize, frame: usize },
+    /// Frame `index` of `data_syn/`.
+    Synthetic { index: usize },
+}
+
+impl Job {
+    fn id(&self) -> String {
+        match self {
+            Job::Video { video, frame } => format!("data/{video:04}/{frame:06}"),
+            Job::Synthetic { index } => format!("data_syn/{index:06}"),
+        }
+    }
+}
+
+/// Independent random streams of a generation run.
+const STREAM_SCENE: u64 = 1;
+const STREAM_VIEW: u64 = 2;
+const STREAM_SYN: u64 = 3;
+
+/// A generator for item `index` of stream `stream`, independent of the order items are processed in.
+fn stream_rng(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(stream);
+    rng.set_word_pos(u128::from(index) << 24);
+    ChaCha8Rng::seed_from_u64(rng.random())
+}
+
+/// Writes a whole dataset in the YCB-Video layout under `cfg.out_dir`.
+///
+/// `progress(done, total)` is called on the calling thread after each frame (in completion order);
+/// frames are rendered and written in parallel on rayon's pool. Files already present are overwritten.
+pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<Summary> {
+    cfg.check()?;
+    let root = cfg.out_dir.as_path();
+    let backgrounds = match &cfg.backgrounds {
+        Some(dir) => load_backgrounds(dir, cfg.width, cfg.height)?,
+        None => Vec::new(),
+    };
+
+    // Videos, their frame counts, and which are held out.
+    let videos = cfg.frames.div_ceil(cfg.frames_per_video).max(2);
+    let frames_in = |video: usize| cfg.frames / videos + usize::from(video < cfg.frames % videos);
+    let val_videos = ((videos as f64 * cfg.val_fraction).round() as usize).clamp(1, videos - 1);
+    let first_val = videos - val_videos;
+
+    write_static_files(root)?;
+    for video in 0..videos {
+        create_dir(&root.join("data").join(format!("{video:04}")))?;
+    }
+    if cfg.syn_frames > 0 {
+        create_dir(&root.join("data_syn"))?;
+    }
+
+    let scene_options = SceneOptions {
+        objects_per_frame: cfg.objects_per_frame,
+        table_plane: cfg.table_plane,
+    };
+    let scenes: Vec<(Scene, BackgroundStyle, usize)> = (0..videos)
+        .map(|video| {
+            let mut rng = stream_rng(cfg.seed, STREAM_SCENE, video as u64);
+            let scene = sample_scene(&scene_options, &mut rng);
+            let style = BackgroundStyle::sample(&mut rng);
+            let background = if backgrounds.is_empty() {
+                0
+            } else {
+                rng.random_range(0..backgrounds.len())
+            };
+            (scene, style, background)
+        })
+        .collect();
+
+    let mut jobs: Vec<Job> = (0..videos)
+        .flat_map(|video| (1..=frames_in(video)).map(move |frame| Job::Video { video, frame }))
+        .collect();
+    jobs.extend((0..cfg.syn_frames).map(|index| Job::Synthetic { index }));
+    let total = jobs.len();
+
+    let context = FrameContext {
+        cfg,
+        intrinsics: Intrinsics::ycb_first_camera(cfg.width, cfg.height),
+        scene_options,
+        scenes: &scenes,
+        backgrounds: &backgrounds,
+    };
+    let (sender, receiver) = mpsc::channel::<usize>();
+    let outcome = std::thread::scope(|s| {
+        let worker = s.spawn(|| {
+            jobs.par_iter().try_for_each_with(sender, |sender, job| {
+                let redraws = context.write_frame(root, *job)?;
+                // The receiver lives until every sender is gone, so this cannot fail.
+                let _ = sender.send(redraws);
+                Ok::<(), SynthError>(())
+            })
+        });
+        let mut done = 0;
+        let mut redrawn = 0;
+        for redraws in receiver {
+            done += 1;
+            redrawn += redraws;
+            progress(done, total);
+        }
+        match worker.join() {
+            Ok(result) => result.map(|()| redrawn),
+            // A panic in a worker is re-raised as it is: it is a bug, not bad input.
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
+    });
+    let redrawn_views = outcome?;
+
+    let mut train = Vec::new();
+    let mut val = Vec::new();
+    let mut keyframes = Vec::new();
+    for video in 0..videos {
+        for frame in 1..=frames_in(video) {
+            let id = format!("{video:04}/{frame:06}");
+            if video >= first_val {
+                if (frame - 1) % cfg.keyframe_every == 0 {
+                    keyframes.push(id.clone());
+                }
+                val.push(id);
+            } else {
+                train.push(id);
+            }
+        }
+    }
+    let sets = root.join("image_sets");
+    for (name, list) in [
+        ("train.txt", &train),
+        ("val.txt", &val),
+        ("keyframe.txt", &keyframes),
+    ] {
+        write_lines(&sets.join(name), list.iter().map(String::as_str))?;
+    }
+    let mut trainval = train.clone();
+    trainval.extend(val.iter().cloned());
+    write_lines(
+        &sets.join("trainval.txt"),
+        trainval.iter().map(String::as_str),
+    )?;
+
+    Ok(Summary {
+        root: root.to_path_buf(),
+        videos,
+        train_frames: train.len(),
+        val_frames: val.len(),
+        keyframes: keyframes.len(),
+        syn_frames: cfg.syn_frames,
+        redrawn_views,
+    })
+}
+
+fn create_dir(path: &Path) -> Result<()> {
+    std::fs::create_dir_all(path).map_err(|e| SynthError::io(path, e))
+}
+
+fn write_lines<'a>(path: &Path, lines: impl Iterator<Item = &'a str>) -> Result<()> {
+    let mut text = String::new();
+    for line in lines {
+        text.push_str(line);
+        text.push('\n');
+    }
+    Ok(write_atomic(path, text.as_bytes())?)
+}
+
+/// `classes.txt` (at the root and in `image_sets/`) and `models/<name>/points.xyz`.
+fn write_static_files(root: &Path) -> Result<()> {
+    create_dir(&root.join("image_sets"))?;
+    let names = &CLASS_NAMES[1..NUM_CLASSES];
+    write_lines(&root.join("classes.txt"), names.iter().copied())?;
+    write_lines(
+        &root.join("image_sets").join("classes.txt"),
+        names.iter().copied(),
+    )?;
+    for class in ClassId::objects() {
+        let dir = root.join("models").join(class.name());
+        create_dir(&dir)?;
+        let mut text = String::new();
+        for p in object_points(class).unwrap_or_default() {
+            text.push_str(&format!("{:.6} {:.6} {:.6}\n", p.x, p.y, p.z));
+        }
+        write_atomic(&dir.join("points.xyz"), text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Background images, resized to the frame, as RGB8.
+fn load_backgrounds(dir: &Path, width: usize, height: usize) -> Result<Vec<Vec<u8>>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| SynthError::io(dir, e))?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+        })
+        .collect();
+    // read_dir's order depends on the file system; sorting keeps runs reproducible.
+    paths.sort();
+    if paths.is_empty() {
+        return Err(SynthError::NoBackgrounds {
+            path: dir.to_path_buf(),
+        });
+    }
+    paths
+        .par_iter()
+        .map(|path| {
+            let img = image::open(path).map_err(|e| SynthError::Background {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?;
+            let resized = img.resize_to_fill(
+                width as u32,
+                height as u32,
+                image::imageops::FilterType::Triangle,
+            );
+            Ok(resized.to_rgb8().into_raw())
+        })
+        .collect()
+}
+
+/// What every frame of a run shares.
+struct FrameContext<'a> {
+    cfg: &'a SynthConfig,
+    intrinsics: Intrinsics,
+    scene_options: SceneOptions,
+    scenes: &'a [(Scene, BackgroundStyle, usize)],
+    backgrounds: &'a [Vec<u8>],
+}
+
+/// A frame ready to be written.
+struct ComposedFrame {
+    rendered: RenderedFrame,
+    poses: Vec<ObjectPose>,
+    cam_from_world: Isometry3<f64>,
+    redraws: usize,
+}
+
+impl FrameContext<'_> {
+    /// Renders views of `scene` until every object shows at least `min_pixels` pixels.
+    fn render_view(&self, job: Job, scene: &Scene, rng: &mut ChaCha8Rng) -> Result<ComposedFrame> {
+        let (w, h) = (self.cfg.width, self.cfg.height);
+        for attempt in 0..MAX_VIEW_ATTEMPTS {
+            let cam_from_world = sample_camera(scene, rng);
+            let light = sample_light(rng);
+            let poses: Vec<ObjectPose> = scene
+                .objects
+                .iter()
+                .map(|(class, world_from_obj)| ObjectPose {
+                    class: *class,
+                    cam_from_obj: cam_from_world * world_from_obj,
+                })
+                .collect();
+            let rendered = render_frame(&poses, &self.intrinsics, w, h, &light);
+            let mut counts = [0usize; NUM_CLASSES];
+            for &l in &rendered.label {
+                counts[usize::from(l)] += 1;
+            }
+            if poses
+                .iter()
+                .all(|p| counts[p.class.index()] >= self.cfg.min_pixels)
+            {
+                let mut frame = ComposedFrame {
+                    rendered,
+                    poses,
+                    cam_from_world,
+                    redraws: attempt,
+                };
+                if let Job::Video { video, .. } = job {
+                    self.paint_background(&mut frame, video, &light);
+                }
+                return Ok(frame);
+            }
+        }
+        Err(SynthError::NoValidView {
+            frame: job.id(),
+            attempts: MAX_VIEW_ATTEMPTS,
+            min_pixels: self.cfg.min_pixels,
+        })
+    }
+
+    fn paint_background(
+        &self,
+        frame: &mut ComposedFrame,
+        video: usize,
+        light: &crate::raster::Light,
+    ) {
+        let (scene, style, background) = &self.scenes[video];
+        let world_from_cam = frame.cam_from_world.inverse();
+        let r = &mut frame.rendered;
+        for v in 0..r.height {
+            for u in 0..r.width {
+                let i = v * r.width + u;
+                if r.label[i] != 0 {
+                    continue;
+                }
+                if let Some(image) = self.backgrounds.get(*background) {
+                    r.color[3 * i..3 * i + 3].copy_from_slice(&image[3 * i..3 * i + 3]);
+                } else {
+                    let px = background_pixel(
+                        style,
+                        scene,
+                        &world_from_cam,
+                        &self.intrinsics,
+                        light,
+                        u,
+                        v,
+                    );
+                    for k in 0..3 {
+                        r.color[3 * i + k] = (px.rgb[k] * 255.0).round().clamp(0.0, 255.0) as u8;
+                    }
+                    r.depth_m[i] = px.depth_m;
+                }
+            }
+        }
+    }
+
+    /// Renders and writes one frame; returns how many views were drawn again.
+    fn write_frame(&self, root: &Path, job: Job) -> Result<usize> {
+        let (frame, base) = match job {
+            Job::Video { video, frame } => {
+                let mut rng = stream_rng(
+                    self.cfg.seed,
+                    STREAM_VIEW,
+                    ((video as u64) << 24) | frame as u64,
+                );
+                let scene = &self.scenes[video].0;
+                let composed = self.render_view(job, scene, &mut rng)?;
+                (
+                    composed,
+                    root.join("data")
+                        .join(format!("{video:04}"))
+                        .join(format!("{frame:06}")),
+                )
+            }
+            Job::Synthetic { index } => {
+                let mut rng = stream_rng(self.cfg.seed, STREAM_SYN, index as u64);
+                let scene = sample_scene(&self.scene_options, &mut rng);
+                let composed = self.render_view(job, &scene, &mut rng)?;
+                (composed, root.join("data_syn").join(format!("{index:06}")))
+            }
+        };
+        let path = |suffix: &str| {
+            let mut name = base
+                .file_name()
+                .map(|n| n.to_os_string())
+                .unwrap_or_default();
+            name.push(suffix);
+            base.with_file_name(name)
+        };
+        let r = &frame.rendered;
+        let (w, h) = (r.width as u32, r.height as u32);
+        match job {
+            Job::Video { .. } => write_png(
+                &path("-color.png"),
+                &r.color,
+                w,
+                h,
+                image::ExtendedColorType::Rgb8,
+            )?,
+            Job::Synthetic { .. } => {
+                let mut rgba = Vec::with_capacity(r.color.len() / 3 * 4);
+                for (rgb, &l) in r.color.chunks_exact(3).zip(&r.label) {
+                    rgba.extend_from_slice(rgb);
+                    rgba.push(if l == 0 { 0 } else { 255 });
+                }
+                write_png(
+                    &path("-color.png"),
+                    &rgba,
+                    w,
+                    h,
+                    image::ExtendedColorType::Rgba8,
+                )?;
+            }
+        }
+        let depth: Vec<u8> = r
+            .depth_m
+            .iter()
+            .flat_map(|&d| {
+                ((f64::from(d) * FACTOR_DEPTH).round().clamp(0.0, 65535.0) as u16).to_be_bytes()
+            })
+            .collect();
+        write_png(
+            &path("-depth.png"),
+            &depth,
+            w,
+            h,
+            image::ExtendedColorType::L16,
+        )?;
+        write_png(
+            &path("-label.png"),
+            &r.label,
+            w,
+            h,
+            image::ExtendedColorType::L8,
+        )?;
+        let meta = self.meta(&frame);
+        ycb_data::mat::write_meta(&path("-meta.mat"), &meta)?;
+        if let Job::Video { .. } = job {
+            write_atomic(&path("-box.txt"), self.boxes(&frame.poses).as_bytes())?;
+        }
+        Ok(frame.redraws)
+    }
+
+    fn meta(&self, frame: &ComposedFrame) -> FrameMeta {
+        let k = self.intrinsics.matrix();
+        let r = &frame.rendered;
+        FrameMeta {
+            cls_indexes: frame.poses.iter().map(|p| p.class).collect(),
+            poses: frame
+                .poses
+                .iter()
+                .map(|p| matrix_from_isometry(&p.cam_from_obj))
+                .collect(),
+            center: frame
+                .poses
+                .iter()
+                .map(|p| {
+                    let c = k * p.cam_from_obj.translation.vector;
+                    [c.x / c.z, c.y / c.z]
+                })
+                .collect(),
+            factor_depth: FACTOR_DEPTH,
+            intrinsic_matrix: k,
+            rotation_translation_matrix: Some(matrix_from_isometry(&frame.cam_from_world)),
+            vertmap: Some(Vertmap {
+                width: r.width,
+                height: r.height,
+                data: r.vertmap.clone(),
+            }),
+        }
+    }
+
+    /// `-box.txt`: per object, the box of its whole projected mesh (occluded parts included), clipped
+    /// to the image, with two decimals as in the dataset.
+    fn boxes(&self, poses: &[ObjectPose]) -> String {
+        let (w, h) = (self.cfg.width as f64 - 1.0, self.cfg.height as f64 - 1.0);
+        let mut text = String::new();
+        for pose in poses {
+            let Some(mesh) = object_mesh(pose.class) else {
+                continue;
+            };
+            let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+            for p in &mesh.positions {
+                let q: Point3<f64> = pose.cam_from_obj * p.cast::<f64>();
+                let uv = self.intrinsics.project(&q);
+                for a in 0..2 {
+                    lo[a] = lo[a].min(uv[a]);
+                    hi[a] = hi[a].max(uv[a]);
+                }
+            }
+            text.push_str(&format!(
+                "{} {:.2} {:.2} {:.2} {:.2}\n",
+                pose.class.name(),
+                lo[0].clamp(0.0, w),
+                lo[1].clamp(0.0, h),
+                hi[0].clamp(0.0, w),
+                hi[1].clamp(0.0, h)
+            ));
+        }
+        text
+    }
+}
+
+fn write_png(
+    path: &Path,
+    pixels: &[u8],
+    width: u32,
+    height: u32,
+    color: image::ExtendedColorType,
+) -> Result<()> {
+    let mut bytes = Vec::new();
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(pixels, width, height, color)
+        .map_err(|e| ycb_data::Error::ImageEncode {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    Ok(write_atomic(path, &bytes)?)
+}
