@@ -1,4 +1,16 @@
 //! The YCB-Video dataset on disk: MAT v5 meta files, PNG frames, image sets, point models,
 //! training targets and a prefetching batch loader.
 //!
-//! This is the only crate that knows the dataset's layout; it returns plain structs and never tensors.
+//! This is the only crate that knows the dataset's layout (Xiang et al., PoseCNN, RSS 2018);
+//! it returns plain structs and never tensors.
+//! The layout itself is described in `docs/ycb-video-format.md`.
+
+pub mod classes;
+pub mod error;
+pub mod files;
+pub mod mat;
+pub mod meta;
+
+pub use classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, NUM_OBJECTS, SYMMETRIC_CLASSES};
+pub use error::{Error, Result};
+pub use meta::{FrameMeta, Vertmap};

@@ -1,0 +1,183 @@
+//! The crate's error type: every variant names the file, field or value at fault.
+
+use std::path::PathBuf;
+
+/// Result alias for this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Everything that can go wrong reading or writing the YCB-Video layout.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A file could not be opened, read, written or renamed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// A MAT file written with `-v7.3`, which is HDF5 and not MAT v5.
+    #[error(
+        "{path}: MAT v7.3 (HDF5) files are not supported; save it with `-v7` or scipy.io.savemat"
+    )]
+    MatV73 {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A MAT file whose bytes do not form a MAT v5 file.
+    #[error("{path}: corrupt MAT v5 file at byte {offset}: {reason}")]
+    MatCorrupt {
+        /// The file.
+        path: PathBuf,
+        /// Byte offset of the problem (inside the decompressed element for compressed data).
+        offset: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A required MAT variable is absent.
+    #[error("{path}: MAT field `{field}` is missing")]
+    MissingField {
+        /// The file.
+        path: PathBuf,
+        /// The variable name.
+        field: String,
+    },
+    /// A MAT variable has a shape other than the one the layout defines.
+    #[error("{path}: MAT field `{field}` has shape {found:?}, expected {expected}")]
+    FieldShape {
+        /// The file.
+        path: PathBuf,
+        /// The variable name.
+        field: String,
+        /// The dimensions found.
+        found: Vec<usize>,
+        /// The dimensions expected, in words.
+        expected: String,
+    },
+    /// A MAT variable holds a value the layout does not allow.
+    #[error("{path}: MAT field `{field}`: {reason}")]
+    FieldValue {
+        /// The file.
+        path: PathBuf,
+        /// The variable name.
+        field: String,
+        /// What was wrong.
+        reason: String,
+    },
+    /// An image that could not be decoded (truncated, corrupt, not a PNG or JPEG).
+    #[error("{path}: cannot decode image: {reason}")]
+    ImageDecode {
+        /// The file.
+        path: PathBuf,
+        /// The decoder's message.
+        reason: String,
+    },
+    /// An image with an unexpected pixel format.
+    #[error("{path}: image is {found}, expected {expected}")]
+    ImageFormat {
+        /// The file.
+        path: PathBuf,
+        /// The format found.
+        found: String,
+        /// The format expected.
+        expected: String,
+    },
+    /// An image whose size differs from the frame's.
+    #[error(
+        "{path}: image is {found_width}x{found_height}, expected {expected_width}x{expected_height}"
+    )]
+    ImageSize {
+        /// The file.
+        path: PathBuf,
+        /// Width found.
+        found_width: u32,
+        /// Height found.
+        found_height: u32,
+        /// Width expected.
+        expected_width: u32,
+        /// Height expected.
+        expected_height: u32,
+    },
+    /// An image could not be encoded or written.
+    #[error("{path}: cannot encode image: {reason}")]
+    ImageEncode {
+        /// The file.
+        path: PathBuf,
+        /// The encoder's message.
+        reason: String,
+    },
+    /// A label pixel outside the class range 0..=21.
+    #[error("{path}: label id {value} at pixel (u {u}, v {v}) is outside 0..=21")]
+    LabelOutOfRange {
+        /// The label file.
+        path: PathBuf,
+        /// The id found.
+        value: u8,
+        /// Column of the first offending pixel.
+        u: u32,
+        /// Row of the first offending pixel.
+        v: u32,
+    },
+    /// The label image shows a class that the meta's `cls_indexes` does not list.
+    #[error(
+        "{path}: label image shows class {class_id} ({pixels} pixels) but cls_indexes is {cls_indexes:?}"
+    )]
+    LabelMetaMismatch {
+        /// The label file.
+        path: PathBuf,
+        /// The class in the label image.
+        class_id: u8,
+        /// How many pixels carry it.
+        pixels: usize,
+        /// The meta's class list.
+        cls_indexes: Vec<u8>,
+    },
+    /// A text file (image set, classes, box, points) with a malformed line.
+    #[error("{path}:{line}: {reason}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What was wrong.
+        reason: String,
+    },
+    /// A frame id that is neither `NNNN/NNNNNN` nor `data_syn/NNNNNN`.
+    #[error(
+        "invalid frame id `{text}`: expected `NNNN/NNNNNN`, `data/NNNN/NNNNNN` or `data_syn/NNNNNN`"
+    )]
+    FrameId {
+        /// The text given.
+        text: String,
+    },
+    /// A value that must be a class id 1..=21 but is not.
+    #[error("{context}: class id {value} is outside 1..=21")]
+    ClassOutOfRange {
+        /// Where the value came from.
+        context: String,
+        /// The value.
+        value: u32,
+    },
+    /// A configuration value outside its documented range.
+    #[error("invalid configuration: {reason}")]
+    Config {
+        /// What was wrong.
+        reason: String,
+    },
+    /// The loader's worker threads have stopped.
+    #[error("the loader's worker threads stopped: {reason}")]
+    LoaderStopped {
+        /// Why.
+        reason: String,
+    },
+}
+
+impl Error {
+    /// Wraps an I/O error with the path it concerns.
+    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
