@@ -1,0 +1,166 @@
+//! Averaging aggregations: naive average, Markley's weighted average, pruning, and the single best sample.
+
+use nalgebra::UnitQuaternion;
+
+use crate::moments::{LANES, accumulate_dense, gather, norms_squared};
+use crate::sample::{
+    DenseSample, Weighting, canonical, is_usable_norm_squared, unit_quat_from_wxyz,
+};
+use crate::spec::DropFraction;
+
+/// Which hemisphere each sample is put in before the naive sum.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Hemisphere {
+    /// Every normalised sample is summed with its predicted sign, as inside the ShapeMatch loss,
+    /// where the targets (w ≥ 0) keep the predictions in one hemisphere.
+    AsPredicted,
+    /// Every normalised sample is first flipped into the hemisphere of this reference (q·r ≥ 0),
+    /// which makes the sum invariant to the sign of any sample; this is the form used for evaluation.
+    AlignedTo(UnitQuaternion<f32>),
+}
+
+/// The naive average: the normalised sum of the normalised samples ("Loss Functions", ShapeMatch loss).
+///
+/// Unusable samples (zero, NaN or infinite) are skipped. `None` when no sample is usable or the sum
+/// cancels to zero. The result lies in the hemisphere w ≥ 0.
+pub fn naive_average(
+    samples: &[DenseSample],
+    hemisphere: Hemisphere,
+) -> Option<UnitQuaternion<f32>> {
+    let reference = match hemisphere {
+        Hemisphere::AsPredicted => None,
+        Hemisphere::AlignedTo(r) => Some([r.w, r.i, r.j, r.k]),
+    };
+    let mut total = [0.0_f64; 4];
+    for block in samples.chunks(1024) {
+        let mut lanes = [[0.0_f32; LANES]; 4];
+        for group in block.chunks(LANES) {
+            let (q, _) = gather(group);
+            let n2 = norms_squared(&q);
+            for l in 0..LANES {
+                let sign = match reference {
+                    Some(r) => {
+                        let dot = r[0] * q[0][l] + r[1] * q[1][l] + r[2] * q[2][l] + r[3] * q[3][l];
+                        if dot < 0.0 { -1.0 } else { 1.0 }
+                    }
+                    None => 1.0,
+                };
+                let usable = is_usable_norm_squared(n2[l]);
+                let scale = if usable { sign / n2[l].sqrt() } else { 0.0 };
+                for c in 0..4 {
+                    let component = if usable { q[c][l] } else { 0.0 };
+                    lanes[c][l] += scale * component;
+                }
+            }
+        }
+        for (t, lane) in total.iter_mut().zip(&lanes) {
+            *t += lane.iter().map(|&v| f64::from(v)).sum::<f64>();
+        }
+    }
+    let sum = total.map(|v| v as f32);
+    unit_quat_from_wxyz(sum).map(canonical)
+}
+
+/// Markley et al. 2007's weighted average: the unit eigenvector of the largest eigenvalue of
+/// Σ wᵢ qᵢ qᵢᵀ over the normalised samples ("Aggregation of Dense Orientation Predictions", Table 1).
+///
+/// It minimises Σ wᵢ ‖R(q) − R(qᵢ)‖²_F exactly and is invariant to the sign of each sample.
+/// Unusable samples and samples whose weight is not finite and positive are skipped.
+/// `None` when nothing remains; when the largest eigenvalue is repeated (for example two equally
+/// weighted rotations π apart) the average is not unique and one of the candidates is returned.
+/// The result lies in the hemisphere w ≥ 0.
+pub fn markley_average(
+    samples: &[DenseSample],
+    weighting: Weighting,
+) -> Option<UnitQuaternion<f32>> {
+    // With q the raw sample, w q̂ q̂ᵀ = (w / ‖q‖²) q qᵀ, so only the factor differs between weightings.
+    let moments = match weighting {
+        Weighting::Unit => accumulate_dense(samples, |n2, _| 1.0 / n2),
+        Weighting::Norm => accumulate_dense(samples, |n2, _| 1.0 / n2.sqrt()),
+        Weighting::Segmentation => accumulate_dense(samples, |n2, confidence| confidence / n2),
+    };
+    moments.dominant_rotation()
+}
+
+/// The index of the usable sample with the largest norm weight; the first one on ties.
+pub fn most_confident_index(samples: &[DenseSample]) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, sample) in samples.iter().enumerate() {
+        let n2 = sample.norm_squared();
+        if is_usable_norm_squared(n2) && best.is_none_or(|(_, b)| n2 > b) {
+            best = Some((i, n2));
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// The most confident sample, normalised: the largest norm weight ("Prediction Averaging", Table 2, "single").
+///
+/// `None` when no sample is usable. The result lies in the hemisphere w ≥ 0.
+pub fn most_confident(samples: &[DenseSample]) -> Option<UnitQuaternion<f32>> {
+    let best = most_confident_index(samples)?;
+    unit_quat_from_wxyz(samples[best].wxyz).map(canonical)
+}
+
+/// Quaternion pruning ("Prediction Averaging", Table 2): drop the fraction λ of the usable samples with
+/// the lowest norm weights, then take the norm-weighted Markley average of the rest.
+///
+/// Of n usable samples, the n − ⌊λn⌋ most confident ones are kept, and always at least one.
+/// Samples tied with the last kept weight are all kept, so the result does not depend on the input order.
+/// `None` when no sample is usable. The paper sorts by confidence; a selection gives the same set in O(n).
+pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<UnitQuaternion<f32>> {
+    let mut keys: Vec<f32> = samples
+        .iter()
+        .map(DenseSample::norm_squared)
+        .filter(|&n2| is_usable_norm_squared(n2))
+        .collect();
+    let usable = keys.len();
+    if usable == 0 {
+        return None;
+    }
+    // λ < 1 makes ⌊λn⌋ < n, so at least one sample is kept; `max(1)` guards the f64 rounding anyway.
+    let dropped = (f64::from(drop_fraction.get()) * usable as f64).floor() as usize;
+    let kept = usable.saturating_sub(dropped).max(1);
+    // The kept samples are those whose squared norm is at least the kept-th largest one.
+    let (_, threshold, _) = keys.select_nth_unstable_by(kept - 1, |a, b| b.total_cmp(a));
+    let threshold = *threshold;
+    accumulate_dense(samples, |n2, _| {
+        if n2 >= threshold {
+            1.0 / n2.sqrt()
+        } else {
+            0.0
+        }
+    })
+    .dominant_rotation()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(q: UnitQuaternion<f32>, norm: f32) -> DenseSample {
+        DenseSample::new([q.w, q.i, q.j, q.k].map(|c| c * norm), 1.0)
+    }
+
+    #[test]
+    fn markley_of_two_close_rotations_is_the_midway_rotation() {
+        let a = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2);
+        let b = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4);
+        let mean = markley_average(&[sample(a, 1.0), sample(b, 3.0)], Weighting::Unit).unwrap();
+        assert!(mean.angle_to(&UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3)) < 1e-5);
+    }
+
+    #[test]
+    fn pruning_keeps_samples_tied_with_the_last_kept_weight() {
+        let a = sample(UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2), 2.0);
+        let b = sample(UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4), 2.0);
+        let c = sample(UnitQuaternion::from_euler_angles(2.0, 0.0, 0.0), 1.0);
+        let d = sample(UnitQuaternion::from_euler_angles(0.0, 1.0, 0.0), 1.0);
+        // λ = 0.75 keeps one of four, but a and b tie, so both stay whatever the order.
+        let lambda = DropFraction::new(0.75).unwrap();
+        let midway = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3);
+        for order in [[a, b, c, d], [d, c, b, a], [b, d, a, c]] {
+            assert!(pruned(&order, lambda).unwrap().angle_to(&midway) < 1e-5);
+        }
+    }
+}

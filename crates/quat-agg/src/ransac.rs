@@ -1,0 +1,282 @@
+//! RANSAC and weighted RANSAC over dense quaternion samples ("Aggregation of Dense Orientation Predictions").
+
+use std::num::NonZeroUsize;
+
+use nalgebra::{Quaternion, UnitQuaternion};
+use rand::Rng;
+
+use crate::moments::{LANES, accumulate_components};
+use crate::sample::{DenseSample, Weighting, canonical, is_usable_norm_squared, is_usable_weight};
+use crate::spec::InlierThreshold;
+
+/// How hypotheses are drawn and scored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RansacVariant {
+    /// RANSAC: hypotheses are drawn uniformly and scored by their inlier count.
+    Uniform,
+    /// W-RANSAC: hypotheses are drawn with probability proportional to their weight and scored by the
+    /// weight sum of their inliers. The paper weights by the quaternion norm (Table 3 note).
+    Weighted(Weighting),
+}
+
+/// The knobs of [`ransac`]. The paper's settings are [`RansacConfig::convposecnn`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RansacConfig {
+    /// Uniform or weighted hypotheses and scores.
+    pub variant: RansacVariant,
+    /// A sample is an inlier of a hypothesis q̂ when 2·acos(|q·q̂|) < this angle.
+    pub inlier_threshold: InlierThreshold,
+    /// How many hypotheses are drawn; each draw may repeat an earlier sample.
+    pub iterations: NonZeroUsize,
+    /// Whether to also compute the Markley average of the winner's inliers, weighted as the variant weights.
+    pub refine: bool,
+}
+
+impl RansacConfig {
+    /// The paper's iteration count ("Prediction Clustering": 50 RANSAC iterations).
+    pub const PAPER_ITERATIONS: NonZeroUsize = NonZeroUsize::new(50).unwrap();
+
+    /// The paper's setting: 50 iterations, returning the winning hypothesis itself, without refinement.
+    pub fn convposecnn(variant: RansacVariant, inlier_threshold: InlierThreshold) -> Self {
+        Self {
+            variant,
+            inlier_threshold,
+            iterations: Self::PAPER_ITERATIONS,
+            refine: false,
+        }
+    }
+}
+
+/// What [`ransac`] found.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RansacOutcome {
+    /// The winning hypothesis, normalised, in the hemisphere w ≥ 0; this is the paper's result.
+    pub rotation: UnitQuaternion<f32>,
+    /// The index of the winning hypothesis in the input slice.
+    pub hypothesis_index: usize,
+    /// How many samples are inliers of the winner, the winner included.
+    pub inlier_count: usize,
+    /// The weight sum of the winner's inliers; equal to the count for [`RansacVariant::Uniform`].
+    pub inlier_weight: f64,
+    /// The Markley average of the winner's inliers when [`RansacConfig::refine`] is set, else `None`.
+    pub refined: Option<UnitQuaternion<f32>>,
+}
+
+/// The normalised usable samples split into components, with their sampling weights.
+///
+/// An unusable sample (or one with an unusable weight) is stored as the zero quaternion with weight 0:
+/// it is never drawn, and |0·q̂| = 0 is never above the inlier bound, which is at least 0.
+struct UnitComponents {
+    w: Vec<f32>,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    weight: Vec<f32>,
+}
+
+impl UnitComponents {
+    fn new(samples: &[DenseSample], variant: RansacVariant) -> Self {
+        let n = samples.len();
+        let mut components = Self {
+            w: vec![0.0; n],
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            z: vec![0.0; n],
+            weight: vec![0.0; n],
+        };
+        let Self { w, x, y, z, weight } = &mut components;
+        for (i, sample) in samples.iter().enumerate() {
+            let n2 = sample.norm_squared();
+            let norm = n2.sqrt();
+            let raw_weight = match variant {
+                RansacVariant::Uniform | RansacVariant::Weighted(Weighting::Unit) => 1.0,
+                RansacVariant::Weighted(Weighting::Norm) => norm,
+                RansacVariant::Weighted(Weighting::Segmentation) => sample.seg_confidence,
+            };
+            let usable = is_usable_norm_squared(n2) && is_usable_weight(raw_weight);
+            let inverse = 1.0 / norm;
+            let [qw, qx, qy, qz] = if usable { sample.wxyz } else { [0.0; 4] };
+            w[i] = qw * inverse;
+            x[i] = qx * inverse;
+            y[i] = qy * inverse;
+            z[i] = qz * inverse;
+            weight[i] = if usable { raw_weight } else { 0.0 };
+        }
+        components
+    }
+
+    fn rotation(&self, i: usize) -> [f32; 4] {
+        [self.w[i], self.x[i], self.y[i], self.z[i]]
+    }
+
+    /// The inlier count and inlier weight sum of hypothesis `h`; the weights are summed only if `WEIGHTED`.
+    #[inline(always)]
+    fn score<const WEIGHTED: bool>(&self, h: [f32; 4], abs_dot_bound: f32) -> (usize, f64) {
+        const BLOCK: usize = 1024;
+        let mut count = 0_usize;
+        let mut weight_sum = 0.0_f64;
+        let blocks = self
+            .w
+            .chunks(BLOCK)
+            .zip(self.x.chunks(BLOCK))
+            .zip(self.y.chunks(BLOCK))
+            .zip(self.z.chunks(BLOCK))
+            .zip(self.weight.chunks(BLOCK));
+        for ((((w, x), y), z), weight) in blocks {
+            let mut counts = [0_u32; LANES];
+            let mut sums = [0.0_f32; LANES];
+            let groups = w
+                .chunks_exact(LANES)
+                .zip(x.chunks_exact(LANES))
+                .zip(y.chunks_exact(LANES))
+                .zip(z.chunks_exact(LANES))
+                .zip(weight.chunks_exact(LANES));
+            for ((((w, x), y), z), weight) in groups {
+                for l in 0..LANES {
+                    let dot = h[0] * w[l] + h[1] * x[l] + h[2] * y[l] + h[3] * z[l];
+                    let inlier = dot.abs() > abs_dot_bound;
+                    counts[l] += u32::from(inlier);
+                    if WEIGHTED {
+                        sums[l] += if inlier { weight[l] } else { 0.0 };
+                    }
+                }
+            }
+            let tail = w.len() - w.len() % LANES;
+            for i in tail..w.len() {
+                let dot = h[0] * w[i] + h[1] * x[i] + h[2] * y[i] + h[3] * z[i];
+                if dot.abs() > abs_dot_bound {
+                    count += 1;
+                    weight_sum += f64::from(weight[i]);
+                }
+            }
+            count += counts.iter().map(|&c| c as usize).sum::<usize>();
+            weight_sum += sums.iter().map(|&s| f64::from(s)).sum::<f64>();
+        }
+        if !WEIGHTED {
+            weight_sum = count as f64;
+        }
+        (count, weight_sum)
+    }
+}
+
+/// Draws `iterations` sample indices with probability proportional to `weight`, in draw order.
+///
+/// All random numbers are drawn first, one f64 per iteration, and then resolved in one pass over the
+/// running weight sum, which is computed in the same order as `total`, so every draw below `total` lands.
+fn draw_hypotheses(weight: &[f32], iterations: usize, rng: &mut impl Rng) -> Option<Vec<usize>> {
+    let total: f64 = weight.iter().map(|&w| f64::from(w)).sum();
+    if !(total > 0.0 && total.is_finite()) {
+        return None;
+    }
+    let mut draws: Vec<(f64, usize)> = (0..iterations)
+        .map(|iteration| (rng.random::<f64>() * total, iteration))
+        .collect();
+    draws.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut chosen = vec![usize::MAX; iterations];
+    let mut next = 0;
+    let mut running = 0.0_f64;
+    let mut last_positive = 0;
+    for (i, &w) in weight.iter().enumerate() {
+        if w > 0.0 {
+            running += f64::from(w);
+            last_positive = i;
+            while next < draws.len() && draws[next].0 < running {
+                chosen[draws[next].1] = i;
+                next += 1;
+            }
+        }
+    }
+    // A product that rounded up to `total` belongs to the last sample with weight.
+    for &(_, iteration) in &draws[next..] {
+        chosen[iteration] = last_positive;
+    }
+    Some(chosen)
+}
+
+/// RANSAC over dense quaternions ("Aggregation of Dense Orientation Predictions", Table 3).
+///
+/// Each iteration takes one usable sample q̂ as the hypothesis, drawn uniformly ([`RansacVariant::Uniform`])
+/// or with probability proportional to its weight ([`RansacVariant::Weighted`]). Its inliers are the samples
+/// with angular distance 2·acos(|q·q̂|) below the threshold, tested as |q·q̂| > cos(t/2) without an acos.
+/// The winner has the largest inlier count (uniform) or inlier weight sum (weighted); ties go to the
+/// earliest iteration. All randomness comes from `rng`, so one seed gives one result.
+///
+/// Unusable samples and samples with unusable weights are skipped. `None` when none remains.
+pub fn ransac(
+    samples: &[DenseSample],
+    config: &RansacConfig,
+    rng: &mut impl Rng,
+) -> Option<RansacOutcome> {
+    let components = UnitComponents::new(samples, config.variant);
+    let hypotheses = draw_hypotheses(&components.weight, config.iterations.get(), rng)?;
+    let bound = config.inlier_threshold.abs_dot_bound();
+    let weighted = matches!(config.variant, RansacVariant::Weighted(_));
+    let mut scored: Vec<(usize, (usize, f64))> = Vec::with_capacity(hypotheses.len());
+    let mut best: Option<(usize, (usize, f64))> = None;
+    for &index in &hypotheses {
+        // A repeated draw has the score computed before; scoring is the only O(n) step of an iteration.
+        let score = match scored.iter().find(|(i, _)| *i == index) {
+            Some(&(_, score)) => score,
+            None => {
+                let h = components.rotation(index);
+                let score = if weighted {
+                    components.score::<true>(h, bound)
+                } else {
+                    components.score::<false>(h, bound)
+                };
+                scored.push((index, score));
+                score
+            }
+        };
+        if best.is_none_or(|(_, (_, best_weight))| score.1 > best_weight) {
+            best = Some((index, score));
+        }
+    }
+    let (index, (inlier_count, inlier_weight)) = best?;
+    let h = components.rotation(index);
+    let rotation = canonical(UnitQuaternion::new_unchecked(Quaternion::new(
+        h[0], h[1], h[2], h[3],
+    )));
+    let refined = if config.refine {
+        let UnitComponents { w, x, y, z, weight } = &components;
+        accumulate_components([w, x, y, z], |i| {
+            let dot = h[0] * w[i] + h[1] * x[i] + h[2] * y[i] + h[3] * z[i];
+            if dot.abs() > bound { weight[i] } else { 0.0 }
+        })
+        .dominant_rotation()
+    } else {
+        None
+    };
+    Some(RansacOutcome {
+        rotation,
+        hypothesis_index: index,
+        inlier_count,
+        inlier_weight,
+        refined,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand::rngs::StdRng;
+
+    #[test]
+    fn draws_follow_the_weights() {
+        let weight = [0.0, 1.0, 0.0, 3.0];
+        let mut rng = StdRng::seed_from_u64(7);
+        let chosen = draw_hypotheses(&weight, 4000, &mut rng).unwrap();
+        let threes = chosen.iter().filter(|&&i| i == 3).count();
+        assert!(chosen.iter().all(|&i| i == 1 || i == 3));
+        // Expected 3000 of 4000, with a standard deviation of about 27.
+        assert!((2850..3150).contains(&threes), "{threes}");
+    }
+
+    #[test]
+    fn no_weight_draws_nothing() {
+        let mut rng = StdRng::seed_from_u64(7);
+        assert!(draw_hypotheses(&[0.0, 0.0], 5, &mut rng).is_none());
+        assert!(draw_hypotheses(&[], 5, &mut rng).is_none());
+    }
+}
