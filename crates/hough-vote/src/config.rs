@@ -94,8 +94,8 @@ impl HoughConfig {
         }
     }
 
-    /// Checks the ranges: `inlier_cosine` in [0.001, 1), `skip_pixels ≥ 1`, finite
-    /// `window_factor`, `roi_scale` and selection thresholds.
+    /// Checks the ranges: `inlier_cosine` in [0.001, 1), `skip_pixels ≥ 1`, finite non-negative
+    /// `window_factor`, finite `roi_scale` and selection thresholds.
     pub fn validate(&self) -> Result<()> {
         let bad = |field: &'static str, value: f64, expected: &'static str| {
             Err(Error::InvalidConfig {
@@ -115,8 +115,8 @@ impl HoughConfig {
         if self.skip_pixels == 0 {
             return bad("skip_pixels", 0.0, "at least 1");
         }
-        if !self.window_factor.is_finite() {
-            return bad("window_factor", self.window_factor.into(), "finite");
+        if !(self.window_factor.is_finite() && self.window_factor >= 0.0) {
+            return bad("window_factor", self.window_factor.into(), "finite and non-negative");
         }
         if !self.roi_scale.is_finite() {
             return bad("roi_scale", self.roi_scale.into(), "finite");

@@ -91,20 +91,32 @@ fn is_local_maximum(votes: &[u32], width: usize, height: usize, cell: usize, rad
     })
 }
 
-/// The vote-weighted centroid of the cells within `radius` of `cell`.
+/// The centroid of the cells within `radius` of `cell`, each weighted by its votes above the
+/// neighbourhood's minimum, so that a flat plateau does not pull the centre to the integer maximum.
 fn refined_center(votes: &[u32], width: usize, height: usize, cell: usize, radius: usize) -> [f32; 2] {
     let (cx, cy) = (cell % width, cell / width);
+    let rows = cy.saturating_sub(radius)..=(cy + radius).min(height - 1);
+    let cols = cx.saturating_sub(radius)..=(cx + radius).min(width - 1);
+    let floor = rows
+        .clone()
+        .flat_map(|y| cols.clone().map(move |x| votes[y * width + x]))
+        .min()
+        .unwrap_or(0);
     let (mut sum, mut sum_u, mut sum_v) = (0f64, 0f64, 0f64);
-    for y in cy.saturating_sub(radius)..=(cy + radius).min(height - 1) {
-        for x in cx.saturating_sub(radius)..=(cx + radius).min(width - 1) {
-            let weight = f64::from(votes[y * width + x]);
+    for y in rows {
+        for x in cols.clone() {
+            let weight = f64::from(votes[y * width + x] - floor);
             sum += weight;
             sum_u += weight * x as f64;
             sum_v += weight * y as f64;
         }
     }
-    // The centre cell itself has at least one vote, so the sum is positive.
-    [(sum_u / sum) as f32, (sum_v / sum) as f32]
+    if sum > 0.0 {
+        [(sum_u / sum) as f32, (sum_v / sum) as f32]
+    } else {
+        // A flat neighbourhood has no preferred point; keep the integer maximum.
+        [cx as f32, cy as f32]
+    }
 }
 
 /// Runs the layer and returns its detections, in class order then raster order of the centre.
