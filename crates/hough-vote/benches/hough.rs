@@ -20,7 +20,14 @@ fn hough(c: &mut Criterion) {
     };
     // The full layer: pixel lists, accumulator, maxima, depth, box and inliers.
     c.bench_function("hough/640x480/5-objects", |b| {
-        b.iter(|| vote(black_box(&field_of()), &frame.extents_m, &frame.camera, &cfg))
+        b.iter(|| {
+            vote(
+                black_box(&field_of()),
+                &frame.extents_m,
+                &frame.camera,
+                &cfg,
+            )
+        })
     });
     let field = field_of();
     c.bench_function("hough/640x480/5-objects/accumulate-only", |b| {

@@ -7,8 +7,8 @@ use crate::error::{Error, Result};
 use crate::field::{CameraIntrinsics, VoteField};
 use crate::geometry::{ConeRows, cosine_to_cell, window_half_size_px, window_reach};
 
-/// Accumulator rows handled by one parallel task; small enough to stay in the L1 cache.
-const BAND_ROWS: usize = 8;
+/// Accumulator rows handled by one parallel task (80 KiB at 640 columns, within L2).
+const BAND_ROWS: usize = 32;
 
 /// The vote counts of one class over every candidate centre.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -209,7 +209,10 @@ fn fill_band(
         };
         let cy_min = (voter.y + dy_min).max(first_row);
         let cy_max = (voter.y + dy_max).min(last_row);
-        let window = ((-voter.reach).max(-voter.x), voter.reach.min(last_col - voter.x));
+        let window = (
+            (-voter.reach).max(-voter.x),
+            voter.reach.min(last_col - voter.x),
+        );
         for cy in cy_min..=cy_max {
             let dy = cy - voter.y;
             let start = (cy - first_row) as usize * width;

@@ -106,17 +106,17 @@ impl HoughConfig {
         };
         // The cone must stay convex with room for the rounding margin of the interval voting.
         if !(self.inlier_cosine >= 1e-3 && self.inlier_cosine < 1.0) {
-            return bad(
-                "inlier_cosine",
-                self.inlier_cosine.into(),
-                "in [0.001, 1)",
-            );
+            return bad("inlier_cosine", self.inlier_cosine.into(), "in [0.001, 1)");
         }
         if self.skip_pixels == 0 {
             return bad("skip_pixels", 0.0, "at least 1");
         }
         if !(self.window_factor.is_finite() && self.window_factor >= 0.0) {
-            return bad("window_factor", self.window_factor.into(), "finite and non-negative");
+            return bad(
+                "window_factor",
+                self.window_factor.into(),
+                "finite and non-negative",
+            );
         }
         if !self.roi_scale.is_finite() {
             return bad("roi_scale", self.roi_scale.into(), "finite");

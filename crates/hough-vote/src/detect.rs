@@ -4,7 +4,8 @@ use crate::accumulate::{ClassVoters, Voter, class_voters, space_from_voters, val
 use crate::config::{HoughConfig, Selection, SubpixelRefinement};
 use crate::error::Result;
 use crate::field::{CameraIntrinsics, VoteField};
-use crate::geometry::{cosine_to_cell, window_half_size_px};
+use crate::geometry::{cosine_to_cell, window_half_size_px, window_reach};
+use rayon::prelude::*;
 
 /// One object instance found by voting.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,7 +37,17 @@ struct CellStatistics {
     inliers: Vec<u32>,
 }
 
+/// The voters on rows `cy − reach ..= cy + reach`; voters are sorted by row (raster order).
+fn voters_near_row(voters: &[Voter], cy: i32, reach: i32) -> &[Voter] {
+    let first = voters.partition_point(|v| v.y < cy - reach);
+    let last = voters.partition_point(|v| v.y <= cy + reach);
+    &voters[first..last.max(first)]
+}
+
 /// Recomputes the original layer's per-cell data with its two passes; `None` without votes.
+///
+/// Only voters whose window can reach the cell's row are visited; the others add nothing, and
+/// the visited ones keep their order, so the depth sum is the original one.
 fn cell_statistics(
     voters: &[Voter],
     cell: (i32, i32),
@@ -45,9 +56,10 @@ fn cell_statistics(
     cfg: &HoughConfig,
 ) -> Option<CellStatistics> {
     let (cx, cy) = cell;
+    let max_reach = voters.iter().filter_map(|v| v.reach).max()?;
     let mut inliers = Vec::new();
     let mut depth_sum = 0f32;
-    for voter in voters {
+    for voter in voters_near_row(voters, cy, max_reach) {
         if voter.votes_for(cx, cy, cfg.inlier_cosine) {
             inliers.push(voter.pixel);
             depth_sum += voter.depth_m;
@@ -60,7 +72,23 @@ fn cell_statistics(
     let depth_m = depth_sum / inliers.len() as f32;
     let half_size = window_half_size_px(extent_m, camera, depth_m, cfg.window_factor);
     let (mut max_dx, mut max_dy) = (-1f32, -1f32);
-    for voter in voters {
+    let reach_cap = voters
+        .iter()
+        .map(|v| v.x.max(v.y))
+        .max()
+        .unwrap_or(0)
+        .max(cx)
+        .max(cy) as u32
+        + 1;
+    let Some(mean_reach) = window_reach(half_size, reach_cap) else {
+        return Some(CellStatistics {
+            votes: inliers.len() as u32,
+            depth_m,
+            box_size_px: [2.0 * max_dy, 2.0 * max_dx],
+            inliers,
+        });
+    };
+    for voter in voters_near_row(voters, cy, mean_reach) {
         if cosine_to_cell(voter.u, voter.v, cx - voter.x, cy - voter.y) > cfg.inlier_cosine {
             let dx = (voter.x - cx).abs() as f32;
             let dy = (voter.y - cy).abs() as f32;
@@ -78,22 +106,41 @@ fn cell_statistics(
     })
 }
 
-/// Whether no cell within `radius` of `cell` (clipped to the image) has strictly more votes.
-fn is_local_maximum(votes: &[u32], width: usize, height: usize, cell: usize, radius: usize) -> bool {
-    let (cx, cy) = (cell % width, cell / width);
-    let here = votes[cell];
-    let rows = cy.saturating_sub(radius)..=(cy + radius).min(height - 1);
-    rows.into_iter().all(|y| {
-        let row = &votes[y * width..(y + 1) * width];
-        row[cx.saturating_sub(radius)..=(cx + radius).min(width - 1)]
-            .iter()
-            .all(|&v| v <= here)
-    })
+/// The maximum over the square of Chebyshev radius `radius` around every cell, clipped to the image.
+fn neighbourhood_maxima(votes: &[u32], width: usize, height: usize, radius: usize) -> Vec<u32> {
+    let mut along_rows = vec![0u32; votes.len()];
+    for (row, out) in votes
+        .chunks_exact(width)
+        .zip(along_rows.chunks_exact_mut(width))
+    {
+        for (x, cell) in out.iter_mut().enumerate() {
+            let cols = x.saturating_sub(radius)..=(x + radius).min(width - 1);
+            *cell = row[cols].iter().copied().max().unwrap_or(0);
+        }
+    }
+    let mut maxima = vec![0u32; votes.len()];
+    for y in 0..height {
+        let rows = y.saturating_sub(radius)..=(y + radius).min(height - 1);
+        for x in 0..width {
+            maxima[y * width + x] = rows
+                .clone()
+                .map(|r| along_rows[r * width + x])
+                .max()
+                .unwrap_or(0);
+        }
+    }
+    maxima
 }
 
 /// The centroid of the cells within `radius` of `cell`, each weighted by its votes above the
 /// neighbourhood's minimum, so that a flat plateau does not pull the centre to the integer maximum.
-fn refined_center(votes: &[u32], width: usize, height: usize, cell: usize, radius: usize) -> [f32; 2] {
+fn refined_center(
+    votes: &[u32],
+    width: usize,
+    height: usize,
+    cell: usize,
+    radius: usize,
+) -> [f32; 2] {
     let (cx, cy) = (cell % width, cell / width);
     let rows = cy.saturating_sub(radius)..=(cy + radius).min(height - 1);
     let cols = cx.saturating_sub(radius)..=(cx + radius).min(width - 1);
@@ -152,13 +199,14 @@ pub fn try_vote(
         match cfg.selection {
             Selection::GlobalArgmax => {
                 // The first index of the maximum, as thrust::max_element returns.
-                let best = votes
-                    .iter()
-                    .enumerate()
-                    .fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
-                        Some((_, b)) if b >= v => best,
-                        _ => Some((i, v)),
-                    });
+                let best =
+                    votes
+                        .iter()
+                        .enumerate()
+                        .fold(None, |best: Option<(usize, u32)>, (i, &v)| match best {
+                            Some((_, b)) if b >= v => best,
+                            _ => Some((i, v)),
+                        });
                 if let Some((cell, count)) = best
                     && count > 0
                     && let Some(stats) = statistics(cell)
@@ -171,24 +219,24 @@ pub fn try_vote(
                 nms_radius_px,
                 min_vote_fraction,
             } => {
-                for (cell, &count) in votes.iter().enumerate() {
-                    // Vote counts are exact in f32, as in the original float accumulator.
-                    if !(count as f32 > vote_threshold)
-                        || !is_local_maximum(votes, width, height, cell, nms_radius_px)
-                    {
-                        continue;
-                    }
-                    let Some(stats) = statistics(cell) else {
-                        continue;
-                    };
-                    let [box_h, box_w] = stats.box_size_px;
-                    if box_h > 0.0
-                        && box_w > 0.0
-                        && count as f32 / (box_h * box_w) >= min_vote_fraction
-                    {
-                        found.push((cell, stats));
-                    }
-                }
+                let maxima = neighbourhood_maxima(votes, width, height, nms_radius_px);
+                // Vote counts are exact in f32, as in the original float accumulator;
+                // a cell survives suppression when no neighbour has strictly more votes.
+                let candidates: Vec<usize> = (0..votes.len())
+                    .filter(|&cell| {
+                        votes[cell] as f32 > vote_threshold && votes[cell] >= maxima[cell]
+                    })
+                    .collect();
+                found = candidates
+                    .into_par_iter()
+                    .filter_map(|cell| {
+                        let stats = statistics(cell)?;
+                        let [box_h, box_w] = stats.box_size_px;
+                        let fraction = votes[cell] as f32 / (box_h * box_w);
+                        (box_h > 0.0 && box_w > 0.0 && fraction >= min_vote_fraction)
+                            .then_some((cell, stats))
+                    })
+                    .collect();
             }
         }
         for (cell, stats) in found {
@@ -215,7 +263,9 @@ fn detection(
     let (width, height) = (field.width(), field.height());
     let (cx, cy) = ((cell % width) as f32, (cell / width) as f32);
     let center_px = match cfg.subpixel {
-        Some(SubpixelRefinement { radius_px }) => refined_center(votes, width, height, cell, radius_px),
+        Some(SubpixelRefinement { radius_px }) => {
+            refined_center(votes, width, height, cell, radius_px)
+        }
         None => [cx, cy],
     };
     let z = stats.depth_m;
@@ -231,7 +281,12 @@ fn detection(
         center_px,
         depth_m: z,
         translation_m,
-        bbox_px: [cx - box_w * grow, cy - box_h * grow, cx + box_w * grow, cy + box_h * grow],
+        bbox_px: [
+            cx - box_w * grow,
+            cy - box_h * grow,
+            cx + box_w * grow,
+            cy + box_h * grow,
+        ],
         votes: stats.votes,
         inliers: stats.inliers,
     }

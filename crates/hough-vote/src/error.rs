@@ -62,7 +62,9 @@ pub enum Error {
         extent_m: [f32; 3],
     },
     /// Focal lengths must be finite and positive, the principal point finite.
-    #[error("camera intrinsics fx={fx} fy={fy} cx={cx} cy={cy} are not finite with positive focal lengths")]
+    #[error(
+        "camera intrinsics fx={fx} fy={fy} cx={cx} cy={cy} are not finite with positive focal lengths"
+    )]
     InvalidIntrinsics {
         /// Focal length along u, pixels.
         fx: f32,

@@ -45,7 +45,8 @@ pub(crate) fn window_half_size_px(
 /// The largest offset `k ≥ 0` with `(k as f32) < half_size`, capped at `cap`; `None` when even
 /// offset 0 fails (a NaN or non-positive window). Offsets up to `cap` are exact in `f32`.
 pub(crate) fn window_reach(half_size: f32, cap: u32) -> Option<i32> {
-    if !(half_size > 0.0) {
+    // NaN fails this test too.
+    if half_size.is_nan() || half_size <= 0.0 {
         return None;
     }
     if half_size > cap as f32 {
@@ -170,7 +171,10 @@ impl ConeRows {
             None
         };
         let (below, above) = Cone::row_sides(nx, ny, outer_cosine);
-        let dy_range = (if above { -reach } else { 0 }, if below { reach } else { 0 });
+        let dy_range = (
+            if above { -reach } else { 0 },
+            if below { reach } else { 0 },
+        );
         Some(Self {
             outer,
             inner,
@@ -183,26 +187,37 @@ impl ConeRows {
     #[inline]
     pub(crate) fn row(&self, dy: i32, window: (i32, i32)) -> Option<RowCells> {
         let dy = f64::from(dy);
-        let (lo, hi) = self.outer.interval(dy);
-        // `as` saturates, so infinite bounds become i64 extremes and clamp below.
-        let possible_lo = (lo.floor() as i64).max(i64::from(window.0));
-        let possible_hi = (hi.ceil() as i64).min(i64::from(window.1));
-        if possible_lo > possible_hi {
+        // Integer cells strictly inside an open interval, clipped to the window. Clamping first keeps
+        // the bounds finite and small, so truncation stands in for floor and ceil (library calls on
+        // baseline x86-64).
+        let (min, max) = (f64::from(window.0) - 1.0, f64::from(window.1) + 1.0);
+        let strictly_inside = |(lo, hi): (f64, f64)| {
+            let (lo, hi) = (lo.clamp(min, max), hi.clamp(min, max));
+            let (lo_trunc, hi_trunc) = (lo as i64, hi as i64);
+            // Smallest integer > lo and largest integer < hi.
+            let first = lo_trunc + i64::from(lo >= lo_trunc as f64);
+            let last = hi_trunc - i64::from(hi <= hi_trunc as f64);
+            (
+                first.max(i64::from(window.0)),
+                last.min(i64::from(window.1)),
+            )
+        };
+        // Cells on or outside the outer cone's edges have a true cosine of at most t − MARGIN.
+        let possible = strictly_inside(self.outer.interval(dy));
+        if possible.0 > possible.1 {
             return None;
         }
         let certain = match &self.inner {
             Some(inner) => {
-                let (lo, hi) = inner.interval(dy);
-                let certain_lo = (lo.floor() as i64).saturating_add(1).max(possible_lo);
-                let certain_hi = (hi.ceil() as i64).saturating_sub(1).min(possible_hi);
-                (certain_lo, certain_hi)
+                let (lo, hi) = strictly_inside(inner.interval(dy));
+                (lo.max(possible.0), hi.min(possible.1))
             }
-            None => (possible_hi + 1, possible_hi),
+            None => (possible.1 + 1, possible.1),
         };
         // All four values lie within the i32 window or are an empty range next to it.
         Some(RowCells {
             certain: (certain.0 as i32, certain.1 as i32),
-            possible: (possible_lo as i32, possible_hi as i32),
+            possible: (possible.0 as i32, possible.1 as i32),
         })
     }
 }
@@ -241,7 +256,13 @@ mod tests {
     #[test]
     fn row_cells_bracket_the_exact_test() {
         let threshold = 0.9f32;
-        for (u, v) in [(1.0f32, 0.0f32), (0.3, -0.8), (-0.7, 0.71), (0.0, 1.0), (-2.0, -0.1)] {
+        for (u, v) in [
+            (1.0f32, 0.0f32),
+            (0.3, -0.8),
+            (-0.7, 0.71),
+            (0.0, 1.0),
+            (-2.0, -0.1),
+        ] {
             let reach = 40;
             let rows = ConeRows::new(u, v, threshold, reach).expect("normal direction");
             for dy in -reach..=reach {

@@ -82,7 +82,10 @@ pub fn ground_truth_vertex(
                 num_classes,
             });
         }
-        let Some(object) = objects.iter().find(|o| o.class_id == class_id && class != 0) else {
+        let Some(object) = objects
+            .iter()
+            .find(|o| o.class_id == class_id && class != 0)
+        else {
             continue;
         };
         let du = object.center_px[0] - (pixel % width) as f32;

@@ -1,7 +1,9 @@
 //! The interval accumulator and the detections equal the brute-force reference on random fields.
 
 use crate::reference::{self, Input};
-use hough_vote::{CameraIntrinsics, Detection, HoughConfig, Selection, VoteField, accumulate, try_vote};
+use hough_vote::{
+    CameraIntrinsics, Detection, HoughConfig, Selection, VoteField, accumulate, try_vote,
+};
 use proptest::prelude::*;
 
 /// Direction components: mostly ordinary values, plus the special cases that stress the exact path.
@@ -25,13 +27,15 @@ fn ln_depth() -> impl Strategy<Value = f32> {
 fn selection() -> impl Strategy<Value = Selection> {
     prop_oneof![
         Just(Selection::GlobalArgmax),
-        (0.0f32..4.0, 0usize..4, 0.0f32..0.3).prop_map(|(vote_threshold, nms_radius_px, min_vote_fraction)| {
-            Selection::LocalMaxima {
-                vote_threshold,
-                nms_radius_px,
-                min_vote_fraction,
+        (0.0f32..4.0, 0usize..4, 0.0f32..0.3).prop_map(
+            |(vote_threshold, nms_radius_px, min_vote_fraction)| {
+                Selection::LocalMaxima {
+                    vote_threshold,
+                    nms_radius_px,
+                    min_vote_fraction,
+                }
             }
-        }),
+        ),
     ]
 }
 
@@ -44,17 +48,26 @@ fn config() -> impl Strategy<Value = HoughConfig> {
         selection(),
         0usize..6,
     )
-        .prop_map(|(inlier_cosine, label_threshold, skip_pixels, window_factor, selection, max_detections)| {
-            HoughConfig {
+        .prop_map(
+            |(
                 inlier_cosine,
                 label_threshold,
                 skip_pixels,
                 window_factor,
                 selection,
                 max_detections,
-                ..HoughConfig::posecnn()
-            }
-        })
+            )| {
+                HoughConfig {
+                    inlier_cosine,
+                    label_threshold,
+                    skip_pixels,
+                    window_factor,
+                    selection,
+                    max_detections,
+                    ..HoughConfig::posecnn()
+                }
+            },
+        )
 }
 
 #[derive(Debug, Clone)]
@@ -80,25 +93,31 @@ fn case() -> impl Strategy<Value = Case> {
             (1.0f32..60.0, 1.0f32..60.0, -5.0f32..25.0, -5.0f32..25.0),
             config(),
         )
-            .prop_map(move |(labels, directions, depths, extents, (fx, fy, cx, cy), cfg)| {
-                // Planar layout: per class, the n_x plane, the n_y plane, then the ln z plane.
-                let mut vertex = Vec::with_capacity(3 * num_classes * area);
-                for class in 0..num_classes {
-                    vertex.extend_from_slice(&directions[2 * class * area..(2 * class + 1) * area]);
-                    vertex.extend_from_slice(&directions[(2 * class + 1) * area..(2 * class + 2) * area]);
-                    vertex.extend_from_slice(&depths[class * area..(class + 1) * area]);
-                }
-                Case {
-                    width,
-                    height,
-                    num_classes,
-                    labels,
-                    vertex,
-                    extents,
-                    camera: CameraIntrinsics { fx, fy, cx, cy },
-                    cfg,
-                }
-            })
+            .prop_map(
+                move |(labels, directions, depths, extents, (fx, fy, cx, cy), cfg)| {
+                    // Planar layout: per class, the n_x plane, the n_y plane, then the ln z plane.
+                    let mut vertex = Vec::with_capacity(3 * num_classes * area);
+                    for class in 0..num_classes {
+                        vertex.extend_from_slice(
+                            &directions[2 * class * area..(2 * class + 1) * area],
+                        );
+                        vertex.extend_from_slice(
+                            &directions[(2 * class + 1) * area..(2 * class + 2) * area],
+                        );
+                        vertex.extend_from_slice(&depths[class * area..(class + 1) * area]);
+                    }
+                    Case {
+                        width,
+                        height,
+                        num_classes,
+                        labels,
+                        vertex,
+                        extents,
+                        camera: CameraIntrinsics { fx, fy, cx, cy },
+                        cfg,
+                    }
+                },
+            )
     })
 }
 
@@ -108,8 +127,18 @@ fn bits(detections: &[Detection]) -> Vec<(u8, Vec<u32>, u32, Vec<u32>)> {
         .iter()
         .map(|d| {
             let depth = [d.depth_m];
-            let floats = d.center_px.iter().chain(&depth).chain(&d.translation_m).chain(&d.bbox_px);
-            (d.class_id, floats.map(|f| f.to_bits()).collect(), d.votes, d.inliers.clone())
+            let floats = d
+                .center_px
+                .iter()
+                .chain(&depth)
+                .chain(&d.translation_m)
+                .chain(&d.bbox_px);
+            (
+                d.class_id,
+                floats.map(|f| f.to_bits()).collect(),
+                d.votes,
+                d.inliers.clone(),
+            )
         })
         .collect()
 }
@@ -159,18 +188,39 @@ fn accumulator_equals_brute_force_on_a_structured_field() {
     for (p, &label) in labels.iter().enumerate() {
         let class = label as usize;
         let centre = centres[class % 2];
-        let (du, dv) = (centre[0] - (p % width) as f32, centre[1] - (p / width) as f32);
+        let (du, dv) = (
+            centre[0] - (p % width) as f32,
+            centre[1] - (p / width) as f32,
+        );
         // Exact and slightly bent directions, so cone edges fall on every kind of row.
-        let bend = if p % 3 == 0 { 0.0 } else { 0.01 * (p % 17) as f32 };
+        let bend = if p % 3 == 0 {
+            0.0
+        } else {
+            0.01 * (p % 17) as f32
+        };
         vertex[3 * class * area + p] = du - bend * dv;
         vertex[(3 * class + 1) * area + p] = dv + bend * du;
         vertex[(3 * class + 2) * area + p] = -0.2 + 0.001 * (p % 13) as f32;
     }
     let extents = vec![[0.0; 3], [0.3, 0.2, 0.1], [0.5, 0.6, 0.2]];
-    let camera = CameraIntrinsics { fx: 90.0, fy: 95.0, cx: 30.0, cy: 25.0 };
+    let camera = CameraIntrinsics {
+        fx: 90.0,
+        fy: 95.0,
+        cx: 30.0,
+        cy: 25.0,
+    };
     for cfg in [
-        HoughConfig { label_threshold: 10, skip_pixels: 1, ..HoughConfig::posecnn() },
-        HoughConfig { label_threshold: 10, skip_pixels: 3, inlier_cosine: 0.99, ..HoughConfig::posecnn_multi_instance() },
+        HoughConfig {
+            label_threshold: 10,
+            skip_pixels: 1,
+            ..HoughConfig::posecnn()
+        },
+        HoughConfig {
+            label_threshold: 10,
+            skip_pixels: 3,
+            inlier_cosine: 0.99,
+            ..HoughConfig::posecnn_multi_instance()
+        },
     ] {
         let field = VoteField::new(width, height, num_classes, &labels, &vertex).unwrap();
         let input = Input {
@@ -184,10 +234,20 @@ fn accumulator_equals_brute_force_on_a_structured_field() {
             cfg,
         };
         let space = accumulate(&field, &extents, &camera, &cfg).unwrap();
-        let fast: Vec<(u8, Vec<u32>)> = space.classes.into_iter().map(|c| (c.class_id, c.votes)).collect();
+        let fast: Vec<(u8, Vec<u32>)> = space
+            .classes
+            .into_iter()
+            .map(|c| (c.class_id, c.votes))
+            .collect();
         assert_eq!(fast.len(), 2);
-        assert!(fast.iter().all(|(_, v)| v.iter().any(|&n| n > 20)), "the field produces real peaks");
+        assert!(
+            fast.iter().all(|(_, v)| v.iter().any(|&n| n > 20)),
+            "the field produces real peaks"
+        );
         assert_eq!(fast, reference::accumulate(&input));
-        assert_eq!(bits(&try_vote(&field, &extents, &camera, &cfg).unwrap()), bits(&reference::detections(&input)));
+        assert_eq!(
+            bits(&try_vote(&field, &extents, &camera, &cfg).unwrap()),
+            bits(&reference::detections(&input))
+        );
     }
 }

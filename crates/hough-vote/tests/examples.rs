@@ -1,10 +1,17 @@
 //! Behaviour on realistic frames: ideal and noisy synthetic fields, presets, inliers, refinement.
 
-use hough_vote::testing::{ObjectCentre, YCB_VIDEO_CAMERA, YCB_VIDEO_EXTENTS_M, ground_truth_vertex, synthetic_frame};
-use hough_vote::{Detection, HoughConfig, Selection, SubpixelRefinement, VoteField, accumulate, vote};
+use hough_vote::testing::{
+    ObjectCentre, YCB_VIDEO_CAMERA, YCB_VIDEO_EXTENTS_M, ground_truth_vertex, synthetic_frame,
+};
+use hough_vote::{
+    Detection, HoughConfig, Selection, SubpixelRefinement, VoteField, accumulate, vote,
+};
 
 fn detection_of(detections: &[Detection], class_id: u8) -> &Detection {
-    let found: Vec<&Detection> = detections.iter().filter(|d| d.class_id == class_id).collect();
+    let found: Vec<&Detection> = detections
+        .iter()
+        .filter(|d| d.class_id == class_id)
+        .collect();
     assert_eq!(found.len(), 1, "exactly one detection of class {class_id}");
     found[0]
 }
@@ -23,18 +30,50 @@ fn presets_carry_the_source_values() {
     let multi = HoughConfig::posecnn_multi_instance();
     assert_eq!(
         multi.selection,
-        Selection::LocalMaxima { vote_threshold: 10.0, nms_radius_px: 3, min_vote_fraction: 0.02 }
+        Selection::LocalMaxima {
+            vote_threshold: 10.0,
+            nms_radius_px: 3,
+            min_vote_fraction: 0.02
+        }
     );
-    assert_eq!(HoughConfig { selection: Selection::GlobalArgmax, ..multi }, cfg);
+    assert_eq!(
+        HoughConfig {
+            selection: Selection::GlobalArgmax,
+            ..multi
+        },
+        cfg
+    );
 }
 
 #[test]
 fn ideal_fields_give_the_true_centre_and_depth() {
     let frame = synthetic_frame(3);
-    let vertex = ground_truth_vertex(frame.width, frame.height, frame.num_classes, &frame.labels, &frame.objects).unwrap();
-    let field = VoteField::new(frame.width, frame.height, frame.num_classes, &frame.labels, &vertex).unwrap();
-    let detections = vote(&field, &frame.extents_m, &frame.camera, &HoughConfig::posecnn());
-    let refine = HoughConfig { subpixel: Some(SubpixelRefinement { radius_px: 2 }), ..HoughConfig::posecnn() };
+    let vertex = ground_truth_vertex(
+        frame.width,
+        frame.height,
+        frame.num_classes,
+        &frame.labels,
+        &frame.objects,
+    )
+    .unwrap();
+    let field = VoteField::new(
+        frame.width,
+        frame.height,
+        frame.num_classes,
+        &frame.labels,
+        &vertex,
+    )
+    .unwrap();
+    let detections = vote(
+        &field,
+        &frame.extents_m,
+        &frame.camera,
+        &HoughConfig::posecnn(),
+    );
+    let refine = HoughConfig {
+        subpixel: Some(SubpixelRefinement { radius_px: 2 }),
+        ..HoughConfig::posecnn()
+    };
     let refined = vote(&field, &frame.extents_m, &frame.camera, &refine);
     assert_eq!(detections.len(), frame.objects.len());
     for object in &frame.objects {
@@ -42,21 +81,35 @@ fn ideal_fields_give_the_true_centre_and_depth() {
         // Ideal directions make a plateau of near-equal cells around the centre; the tie goes to
         // the first cell in raster order, which can sit just over a pixel away.
         for axis in 0..2 {
-            assert!((d.center_px[axis] - object.center_px[axis]).abs() <= 1.5, "{d:?} vs {object:?}");
+            assert!(
+                (d.center_px[axis] - object.center_px[axis]).abs() <= 1.5,
+                "{d:?} vs {object:?}"
+            );
         }
         let r = detection_of(&refined, object.class_id);
         for axis in 0..2 {
-            assert!((r.center_px[axis] - object.center_px[axis]).abs() <= 1.0, "{r:?} vs {object:?}");
+            assert!(
+                (r.center_px[axis] - object.center_px[axis]).abs() <= 1.0,
+                "{r:?} vs {object:?}"
+            );
         }
         // Every inlier carries ln z of the object; the sequential f32 sum of ~2000 inliers rounds.
-        assert!((d.depth_m - object.depth_m).abs() < 1e-4, "{} vs {}", d.depth_m, object.depth_m);
+        assert!(
+            (d.depth_m - object.depth_m).abs() < 1e-4,
+            "{} vs {}",
+            d.depth_m,
+            object.depth_m
+        );
         let c = &frame.camera;
         let truth = [
             (object.center_px[0] - c.cx) / c.fx * object.depth_m,
             (object.center_px[1] - c.cy) / c.fy * object.depth_m,
             object.depth_m,
         ];
-        let error: f32 = (0..3).map(|i| (d.translation_m[i] - truth[i]).powi(2)).sum::<f32>().sqrt();
+        let error: f32 = (0..3)
+            .map(|i| (d.translation_m[i] - truth[i]).powi(2))
+            .sum::<f32>()
+            .sqrt();
         assert!(error < 5e-3, "translation error {error} m");
     }
 }
@@ -66,15 +119,30 @@ fn noisy_frames_find_every_object() {
     for seed in [1, 2] {
         let frame = synthetic_frame(seed);
         let field = frame.field().unwrap();
-        let detections = vote(&field, &frame.extents_m, &frame.camera, &HoughConfig::posecnn());
+        let detections = vote(
+            &field,
+            &frame.extents_m,
+            &frame.camera,
+            &HoughConfig::posecnn(),
+        );
         assert_eq!(detections.len(), 5, "seed {seed}");
         for object in &frame.objects {
             let d = detection_of(&detections, object.class_id);
-            let offset = ((d.center_px[0] - object.center_px[0]).powi(2) + (d.center_px[1] - object.center_px[1]).powi(2)).sqrt();
+            let offset = ((d.center_px[0] - object.center_px[0]).powi(2)
+                + (d.center_px[1] - object.center_px[1]).powi(2))
+            .sqrt();
             assert!(offset < 4.0, "seed {seed}: centre off by {offset} px");
-            assert!((d.depth_m - object.depth_m).abs() < 0.01 * object.depth_m, "seed {seed}: {d:?}");
+            assert!(
+                (d.depth_m - object.depth_m).abs() < 0.01 * object.depth_m,
+                "seed {seed}: {d:?}"
+            );
             let [x1, y1, x2, y2] = d.bbox_px;
-            assert!(x1 < d.center_px[0] && d.center_px[0] < x2 && y1 < d.center_px[1] && d.center_px[1] < y2);
+            assert!(
+                x1 < d.center_px[0]
+                    && d.center_px[0] < x2
+                    && y1 < d.center_px[1]
+                    && d.center_px[1] < y2
+            );
         }
     }
 }
@@ -96,11 +164,23 @@ fn inliers_are_sampled_pixels_of_the_class() {
     for d in vote(&field, &frame.extents_m, &frame.camera, &cfg) {
         assert_eq!(d.inliers.len(), d.votes as usize);
         assert!(d.inliers.windows(2).all(|w| w[0] < w[1]), "raster order");
-        let sampled: Vec<u32> = field.class_pixels(d.class_id).iter().step_by(cfg.skip_pixels).copied().collect();
+        let sampled: Vec<u32> = field
+            .class_pixels(d.class_id)
+            .iter()
+            .step_by(cfg.skip_pixels)
+            .copied()
+            .collect();
         assert!(d.inliers.iter().all(|p| sampled.binary_search(p).is_ok()));
         let z = d.depth_m;
         let c = &frame.camera;
-        assert_eq!(d.translation_m, [(d.center_px[0] - c.cx) / c.fx * z, (d.center_px[1] - c.cy) / c.fy * z, z]);
+        assert_eq!(
+            d.translation_m,
+            [
+                (d.center_px[0] - c.cx) / c.fx * z,
+                (d.center_px[1] - c.cy) / c.fy * z,
+                z
+            ]
+        );
     }
 }
 
@@ -117,7 +197,10 @@ fn votes_are_the_accumulator_maximum() {
         let max = *class.votes.iter().max().unwrap();
         let first = class.votes.iter().position(|&v| v == max).unwrap();
         assert_eq!(d.votes, max);
-        assert_eq!(d.center_px, [(first % space.width) as f32, (first / space.width) as f32]);
+        assert_eq!(
+            d.center_px,
+            [(first % space.width) as f32, (first / space.width) as f32]
+        );
     }
 }
 
@@ -126,12 +209,23 @@ fn subpixel_refinement_is_the_vote_weighted_centroid() {
     let frame = synthetic_frame(9);
     let field = frame.field().unwrap();
     let radius = 2usize;
-    let cfg = HoughConfig { subpixel: Some(SubpixelRefinement { radius_px: radius }), ..HoughConfig::posecnn() };
-    let plain = vote(&field, &frame.extents_m, &frame.camera, &HoughConfig::posecnn());
+    let cfg = HoughConfig {
+        subpixel: Some(SubpixelRefinement { radius_px: radius }),
+        ..HoughConfig::posecnn()
+    };
+    let plain = vote(
+        &field,
+        &frame.extents_m,
+        &frame.camera,
+        &HoughConfig::posecnn(),
+    );
     let refined = vote(&field, &frame.extents_m, &frame.camera, &cfg);
     let space = accumulate(&field, &frame.extents_m, &frame.camera, &cfg).unwrap();
     for ((p, r), class) in plain.iter().zip(&refined).zip(&space.classes) {
-        assert_eq!((p.votes, p.depth_m, &p.inliers, p.bbox_px), (r.votes, r.depth_m, &r.inliers, r.bbox_px));
+        assert_eq!(
+            (p.votes, p.depth_m, &p.inliers, p.bbox_px),
+            (r.votes, r.depth_m, &r.inliers, r.bbox_px)
+        );
         let (cu, cv) = (p.center_px[0] as usize, p.center_px[1] as usize);
         let floor = (cv - radius..=cv + radius)
             .flat_map(|v| (cu - radius..=cu + radius).map(move |u| (u, v)))
@@ -162,11 +256,19 @@ fn two_instances() -> (usize, usize, usize, Vec<u8>, Vec<ObjectCentre>) {
     let labels: Vec<u8> = (0..width * height)
         .map(|p| {
             let (u, v) = ((p % width) as f32, (p / width) as f32);
-            let inside = centres.iter().any(|c| (u - c[0]).abs() < 25.0 && (v - c[1]).abs() < 30.0);
+            let inside = centres
+                .iter()
+                .any(|c| (u - c[0]).abs() < 25.0 && (v - c[1]).abs() < 30.0);
             if inside { 6 } else { 0 }
         })
         .collect();
-    let objects = centres.map(|center_px| ObjectCentre { class_id: 6, center_px, depth_m: 2.5 }).to_vec();
+    let objects = centres
+        .map(|center_px| ObjectCentre {
+            class_id: 6,
+            center_px,
+            depth_m: 2.5,
+        })
+        .to_vec();
     (width, height, num_classes, labels, objects)
 }
 
@@ -180,10 +282,21 @@ fn multi_instance_mode_separates_instances_of_one_class() {
         let own: Vec<u8> = (0..width * height)
             .map(|p| {
                 let u = (p % width) as f32;
-                if labels[p] == 6 && (u - object.center_px[0]).abs() < 40.0 { 6 } else { 0 }
+                if labels[p] == 6 && (u - object.center_px[0]).abs() < 40.0 {
+                    6
+                } else {
+                    0
+                }
             })
             .collect();
-        let part = ground_truth_vertex(width, height, num_classes, &own, std::slice::from_ref(object)).unwrap();
+        let part = ground_truth_vertex(
+            width,
+            height,
+            num_classes,
+            &own,
+            std::slice::from_ref(object),
+        )
+        .unwrap();
         for (value, new) in vertex.iter_mut().zip(part) {
             if new != 0.0 {
                 *value = new;
@@ -192,25 +305,58 @@ fn multi_instance_mode_separates_instances_of_one_class() {
     }
     let field = VoteField::new(width, height, num_classes, &labels, &vertex).unwrap();
     let extents = YCB_VIDEO_EXTENTS_M.to_vec();
-    let single = vote(&field, &extents, &YCB_VIDEO_CAMERA, &HoughConfig { label_threshold: 100, ..HoughConfig::posecnn() });
+    let single = vote(
+        &field,
+        &extents,
+        &YCB_VIDEO_CAMERA,
+        &HoughConfig {
+            label_threshold: 100,
+            ..HoughConfig::posecnn()
+        },
+    );
     assert_eq!(single.len(), 1);
-    let multi_cfg = HoughConfig { label_threshold: 100, ..HoughConfig::posecnn_multi_instance() };
+    let multi_cfg = HoughConfig {
+        label_threshold: 100,
+        ..HoughConfig::posecnn_multi_instance()
+    };
     let multi = vote(&field, &extents, &YCB_VIDEO_CAMERA, &multi_cfg);
     for object in &objects {
         let near: Vec<&Detection> = multi
             .iter()
-            .filter(|d| (d.center_px[0] - object.center_px[0]).abs() <= 1.0 && (d.center_px[1] - object.center_px[1]).abs() <= 1.0)
+            .filter(|d| {
+                (d.center_px[0] - object.center_px[0]).abs() <= 1.0
+                    && (d.center_px[1] - object.center_px[1]).abs() <= 1.0
+            })
             .collect();
-        assert!(!near.is_empty(), "instance at {:?} found in {multi:?}", object.center_px);
+        assert!(
+            !near.is_empty(),
+            "instance at {:?} found in {multi:?}",
+            object.center_px
+        );
     }
     for d in &multi {
         let nearest = objects
             .iter()
-            .map(|o| (d.center_px[0] - o.center_px[0]).abs().max((d.center_px[1] - o.center_px[1]).abs()))
+            .map(|o| {
+                (d.center_px[0] - o.center_px[0])
+                    .abs()
+                    .max((d.center_px[1] - o.center_px[1]).abs())
+            })
             .fold(f32::INFINITY, f32::min);
-        assert!(nearest <= 3.0, "every maximum sits on an instance's plateau: {d:?}");
+        assert!(
+            nearest <= 3.0,
+            "every maximum sits on an instance's plateau: {d:?}"
+        );
     }
-    let capped = vote(&field, &extents, &YCB_VIDEO_CAMERA, &HoughConfig { max_detections: 1, ..multi_cfg });
+    let capped = vote(
+        &field,
+        &extents,
+        &YCB_VIDEO_CAMERA,
+        &HoughConfig {
+            max_detections: 1,
+            ..multi_cfg
+        },
+    );
     assert_eq!(capped.len(), 1);
 }
 
@@ -220,8 +366,14 @@ fn classes_at_or_below_the_label_threshold_are_skipped() {
     let vertex = ground_truth_vertex(width, height, num_classes, &labels, &objects).unwrap();
     let field = VoteField::new(width, height, num_classes, &labels, &vertex).unwrap();
     let count = field.class_pixels(6).len();
-    let at = HoughConfig { label_threshold: count, ..HoughConfig::posecnn() };
-    let below = HoughConfig { label_threshold: count - 1, ..HoughConfig::posecnn() };
+    let at = HoughConfig {
+        label_threshold: count,
+        ..HoughConfig::posecnn()
+    };
+    let below = HoughConfig {
+        label_threshold: count - 1,
+        ..HoughConfig::posecnn()
+    };
     let extents = YCB_VIDEO_EXTENTS_M.to_vec();
     assert!(vote(&field, &extents, &YCB_VIDEO_CAMERA, &at).is_empty());
     assert_eq!(vote(&field, &extents, &YCB_VIDEO_CAMERA, &below).len(), 1);

@@ -94,7 +94,13 @@ fn kept_classes(input: &Input<'_>) -> Vec<usize> {
 }
 
 /// The kernel's two passes for one cell.
-fn cell(input: &Input<'_>, class: usize, samples: &[Sample], cx: i32, cy: i32) -> (CellData, Vec<u32>) {
+fn cell(
+    input: &Input<'_>,
+    class: usize,
+    samples: &[Sample],
+    cx: i32,
+    cy: i32,
+) -> (CellData, Vec<u32>) {
     let t = input.cfg.inlier_cosine;
     let factor = input.cfg.window_factor;
     let mut data = CellData::default();
@@ -194,7 +200,12 @@ pub(crate) fn detections(input: &Input<'_>) -> Vec<Detection> {
                     let mut suppressed = false;
                     for x in cx - k..=cx + k {
                         for y in cy - k..=cy + k {
-                            if x >= 0 && x < w && y >= 0 && y < h && data[(y * w + x) as usize].votes > d.votes {
+                            if x >= 0
+                                && x < w
+                                && y >= 0
+                                && y < h
+                                && data[(y * w + x) as usize].votes > d.votes
+                            {
                                 suppressed = true;
                             }
                         }
