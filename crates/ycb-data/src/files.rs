@@ -30,3 +30,119 @@ fn temporary_path(path: &Path) -> PathBuf {
     name.push(format!(".tmp{}", std::process::id()));
     path.with_file_name(name)
 }
+
+/// Encodes pixels as PNG and writes them atomically.
+fn write_png(path: &Path, pixels: &[u8], width: u32, height: u32, color: image::ExtendedColorType) -> Result<()> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut bytes = Vec::new();
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(pixels, width, height, color)
+        .map_err(|e| Error::ImageEncode {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+    write_atomic(path, &bytes)
+}
+
+fn check_len(path: &Path, len: usize, width: u32, height: u32, channels: usize) -> Result<()> {
+    let expected = width as usize * height as usize * channels;
+    if len == expected {
+        Ok(())
+    } else {
+        Err(Error::ImageEncode {
+            path: path.to_path_buf(),
+            reason: format!("{len} values given for {width}x{height} with {channels} channels ({expected} needed)"),
+        })
+    }
+}
+
+/// Writes an 8-bit RGB colour image (`-color.png` of the real frames), row-major `r, g, b`.
+pub fn write_rgb8_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<()> {
+    check_len(path, rgb.len(), width, height, 3)?;
+    write_png(path, rgb, width, height, image::ExtendedColorType::Rgb8)
+}
+
+/// Writes an 8-bit RGBA colour image (`-color.png` of `data_syn/`, alpha 0 on the background).
+pub fn write_rgba8_png(path: &Path, rgba: &[u8], width: u32, height: u32) -> Result<()> {
+    check_len(path, rgba.len(), width, height, 4)?;
+    write_png(path, rgba, width, height, image::ExtendedColorType::Rgba8)
+}
+
+/// Writes a 16-bit greyscale depth image (`-depth.png`: value = depth_m · factor_depth, 0 = no depth).
+pub fn write_depth_png(path: &Path, depth: &[u16], width: u32, height: u32) -> Result<()> {
+    check_len(path, depth.len(), width, height, 1)?;
+    // The encoder takes 16-bit samples in native byte order and stores them big-endian.
+    let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_ne_bytes()).collect();
+    write_png(path, &bytes, width, height, image::ExtendedColorType::L16)
+}
+
+/// Quantises metres to depth PNG units: `round(depth_m · factor_depth)`, clamped to 0..=65535.
+pub fn depth_png_from_m(depth_m: &[f32], factor_depth: f64) -> Vec<u16> {
+    depth_m
+        .iter()
+        .map(|d| (f64::from(*d) * factor_depth).round().clamp(0.0, f64::from(u16::MAX)) as u16)
+        .collect()
+}
+
+/// Writes an 8-bit greyscale label image (`-label.png`: class id per pixel).
+pub fn write_label_png(path: &Path, label: &[u8], width: u32, height: u32) -> Result<()> {
+    check_len(path, label.len(), width, height, 1)?;
+    write_png(path, label, width, height, image::ExtendedColorType::L8)
+}
+
+/// Decodes an image file (PNG or JPEG, by content), with errors naming the file.
+pub fn decode_image(path: &Path) -> Result<image::DynamicImage> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let format = image::guess_format(&bytes).map_err(|e| Error::ImageDecode {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    image::load_from_memory_with_format(&bytes, format).map_err(|e| Error::ImageDecode {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+/// Reads a 16-bit depth PNG as raw values, returning `(width, height, values)`.
+pub fn read_depth_png(path: &Path) -> Result<(u32, u32, Vec<u16>)> {
+    match decode_image(path)? {
+        image::DynamicImage::ImageLuma16(img) => Ok((img.width(), img.height(), img.into_raw())),
+        other => Err(format_error(path, &other, "16-bit greyscale")),
+    }
+}
+
+/// Reads an 8-bit label PNG, returning `(width, height, ids)`.
+pub fn read_label_png(path: &Path) -> Result<(u32, u32, Vec<u8>)> {
+    match decode_image(path)? {
+        image::DynamicImage::ImageLuma8(img) => Ok((img.width(), img.height(), img.into_raw())),
+        other => Err(format_error(path, &other, "8-bit greyscale")),
+    }
+}
+
+/// Reads an 8-bit colour PNG: RGB as is, RGBA split into RGB and its alpha plane.
+pub fn read_color_png(path: &Path) -> Result<(image::RgbImage, Option<Vec<u8>>)> {
+    match decode_image(path)? {
+        image::DynamicImage::ImageRgb8(img) => Ok((img, None)),
+        image::DynamicImage::ImageRgba8(img) => {
+            let (w, h) = img.dimensions();
+            let raw = img.into_raw();
+            let alpha = raw.iter().skip(3).step_by(4).copied().collect();
+            let rgb: Vec<u8> = raw.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+            let rgb = image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| Error::ImageDecode {
+                path: path.to_path_buf(),
+                reason: "RGBA buffer has the wrong length".to_string(),
+            })?;
+            Ok((rgb, Some(alpha)))
+        }
+        other => Err(format_error(path, &other, "8-bit RGB or RGBA")),
+    }
+}
+
+fn format_error(path: &Path, found: &image::DynamicImage, expected: &str) -> Error {
+    Error::ImageFormat {
+        path: path.to_path_buf(),
+        found: format!("{:?}", found.color()),
+        expected: expected.to_string(),
+    }
+}

@@ -6,11 +6,13 @@
 //! The layout itself is described in `docs/ycb-video-format.md`.
 
 pub mod classes;
+pub mod dataset;
 pub mod error;
 pub mod files;
 pub mod mat;
 pub mod meta;
 
 pub use classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, NUM_OBJECTS, SYMMETRIC_CLASSES};
+pub use dataset::{BoxAnnotation, Dataset, Frame, FrameId, FrameOptions, ObjectModel};
 pub use error::{Error, Result};
 pub use meta::{FrameMeta, Vertmap};
