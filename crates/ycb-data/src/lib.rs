@@ -11,8 +11,12 @@ pub mod error;
 pub mod files;
 pub mod mat;
 pub mod meta;
+pub mod resize;
+pub mod targets;
 
 pub use classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, NUM_OBJECTS, SYMMETRIC_CLASSES};
 pub use dataset::{BoxAnnotation, Dataset, Frame, FrameId, FrameOptions, ObjectModel};
 pub use error::{Error, Result};
 pub use meta::{FrameMeta, Vertmap};
+pub use resize::downsample_frame;
+pub use targets::{ObjectTarget, TrainingTargets, build_targets};

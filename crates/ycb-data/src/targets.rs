@@ -1,0 +1,159 @@
+//! Per-pixel training targets (PoseCNN, Xiang et al. RSS 2018, §3.1 of the facts) in compact form.
+//!
+//! The network has 3·22 vertex and 4·22 quaternion channels, but a pixel only ever carries a
+//! target in the channels of its own ground-truth class; every other channel has target 0 and
+//! weight 0. This module therefore stores one value set per pixel plus the label: the dense
+//! target of channel `3·c + j` at pixel p is `vertex[j][p]` where `label[p] == c` and 0 elsewhere,
+//! and its weight is `vertex_weight[p]` there and 0 elsewhere (likewise `4·c + j` for the
+//! quaternion). A loss that gathers the GT class channel sees exactly the original targets.
+
+use nalgebra::Isometry3;
+
+use crate::classes::ClassId;
+use crate::error::{Error, Result};
+use crate::meta::{FrameMeta, wxyz_from_rotation};
+
+/// Vertex-target weight on an object's pixels (`VERTEX_W_INSIDE`, PoseCNN config.py).
+pub const VERTEX_WEIGHT_INSIDE: f32 = 10.0;
+
+/// Added to the centre distance before normalising the direction (PoseCNN minibatch.py).
+pub const DIRECTION_EPSILON: f64 = 1e-10;
+
+/// One annotated object.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObjectTarget {
+    /// The object class.
+    pub class_id: ClassId,
+    /// `cam_from_obj`, metres.
+    pub cam_from_obj: Isometry3<f64>,
+    /// Its rotation as w, x, y, z with w ≥ 0.
+    pub wxyz: [f32; 4],
+    /// Projected model origin (u, v) in pixels, from the meta.
+    pub center_px: [f64; 2],
+    /// Number of pixels carrying this object in the label image.
+    pub pixels: usize,
+}
+
+/// The targets of one frame, compact per pixel (see the module docs for the dense equivalence).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainingTargets {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Class id per pixel, H·W row-major.
+    pub label: Vec<u8>,
+    /// Planar `[3, H, W]`: n_x, n_y (unit vector from the pixel to the object centre) and ln z of
+    /// the object's origin; 0 where the weight is 0.
+    pub vertex: Vec<f32>,
+    /// `[H, W]`: [`VERTEX_WEIGHT_INSIDE`] on pixels of objects listed in `cls_indexes`, 0 elsewhere.
+    pub vertex_weight: Vec<f32>,
+    /// Planar `[4, H, W]`: w, x, y, z (w ≥ 0) of the pixel's object rotation; 0 where the weight is 0.
+    pub quaternion: Vec<f32>,
+    /// The annotated objects, in `cls_indexes` order.
+    pub objects: Vec<ObjectTarget>,
+}
+
+impl TrainingTargets {
+    /// Number of pixels.
+    pub fn num_pixels(&self) -> usize {
+        self.width * self.height
+    }
+
+    /// The dense vertex target and weight of network channel `3·class + j` at pixel `p`, as the
+    /// original per-class layout defines it.
+    pub fn dense_vertex(&self, class: usize, j: usize, p: usize) -> (f32, f32) {
+        if usize::from(self.label[p]) == class && j < 3 {
+            (self.vertex[j * self.num_pixels() + p], self.vertex_weight[p])
+        } else {
+            (0.0, 0.0)
+        }
+    }
+}
+
+/// Builds the targets from a label image and the frame's meta.
+///
+/// Pixels whose class is not in `cls_indexes`, and objects whose depth is not positive, get
+/// weight 0 (their label is kept). A repeated class uses its first entry.
+pub fn build_targets(meta: &FrameMeta, label: &[u8], width: usize, height: usize) -> Result<TrainingTargets> {
+    let n_px = width * height;
+    if label.len() != n_px {
+        return Err(Error::Config {
+            reason: format!("label has {} pixels, expected {width}x{height}", label.len()),
+        });
+    }
+    // Per class id: (centre u, centre v, ln z, quaternion) of the object that owns its pixels.
+    let mut per_class: [Option<(f64, f64, f32, [f32; 4])>; 256] = [None; 256];
+    let mut objects = Vec::with_capacity(meta.num_objects());
+    for (k, class_id) in meta.cls_indexes.iter().enumerate() {
+        let (Some(iso), Some(c)) = (meta.cam_from_obj(k), meta.center.get(k)) else {
+            continue;
+        };
+        let q = wxyz_from_rotation(&iso.rotation);
+        let wxyz = q.map(|v| v as f32);
+        let z = meta.poses[k][(2, 3)];
+        let slot = &mut per_class[class_id.index()];
+        if slot.is_none() && z > 0.0 {
+            *slot = Some((c[0], c[1], z.ln() as f32, wxyz));
+        } else if z <= 0.0 {
+            log::warn!("object {k} (class {class_id}) has depth {z} m; its pixels get no vertex weight");
+        }
+        objects.push(ObjectTarget {
+            class_id: *class_id,
+            cam_from_obj: iso,
+            wxyz,
+            center_px: *c,
+            pixels: 0,
+        });
+    }
+
+    let mut vertex = vec![0f32; 3 * n_px];
+    let mut vertex_weight = vec![0f32; n_px];
+    let mut quaternion = vec![0f32; 4 * n_px];
+    let mut counts = [0usize; 256];
+    let (vx, rest) = vertex.split_at_mut(n_px);
+    let (vy, vz) = rest.split_at_mut(n_px);
+    for v in 0..height {
+        let row = v * width;
+        for u in 0..width {
+            let p = row + u;
+            let class = usize::from(label[p]);
+            counts[class] += 1;
+            if class == 0 {
+                continue;
+            }
+            let Some((cu, cv, ln_z, q)) = per_class[class] else {
+                continue;
+            };
+            let dx = cu - u as f64;
+            let dy = cv - v as f64;
+            let norm = (dx * dx + dy * dy).sqrt() + DIRECTION_EPSILON;
+            vx[p] = (dx / norm) as f32;
+            vy[p] = (dy / norm) as f32;
+            vz[p] = ln_z;
+            vertex_weight[p] = VERTEX_WEIGHT_INSIDE;
+            for (j, value) in q.iter().enumerate() {
+                quaternion[j * n_px + p] = *value;
+            }
+        }
+    }
+    for object in &mut objects {
+        object.pixels = counts[object.class_id.index()];
+    }
+    Ok(TrainingTargets {
+        width,
+        height,
+        label: label.to_vec(),
+        vertex,
+        vertex_weight,
+        quaternion,
+        objects,
+    })
+}
+
+impl crate::dataset::Frame {
+    /// The training targets of this frame.
+    pub fn targets(&self) -> Result<TrainingTargets> {
+        build_targets(&self.meta, &self.label, self.width as usize, self.height as usize)
+    }
+}
