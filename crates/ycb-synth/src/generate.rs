@@ -9,7 +9,6 @@ use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use ycb_data::files::write_atomic;
 use ycb_data::meta::matrix_from_isometry;
 use ycb_data::{CLASS_NAMES, ClassId, FrameMeta, NUM_CLASSES, Vertmap};
 
@@ -306,7 +305,7 @@ fn write_lines<'a>(path: &Path, lines: impl Iterator<Item = &'a str>) -> Result<
         text.push_str(line);
         text.push('\n');
     }
-    Ok(write_atomic(path, text.as_bytes())?)
+    write_atomic(path, text.as_bytes())
 }
 
 /// `classes.txt` (at the root and in `image_sets/`) and `models/<name>/points.xyz`.
@@ -519,12 +518,10 @@ impl FrameContext<'_> {
                 )?;
             }
         }
-        let depth: Vec<u8> = r
-            .depth_m
+        // The encoder takes 16-bit samples in native byte order and stores them big-endian.
+        let depth: Vec<u8> = ycb_data::files::depth_png_from_m(&r.depth_m, FACTOR_DEPTH)
             .iter()
-            .flat_map(|&d| {
-                ((f64::from(d) * FACTOR_DEPTH).round().clamp(0.0, 65535.0) as u16).to_be_bytes()
-            })
+            .flat_map(|d| d.to_ne_bytes())
             .collect();
         write_png(
             &path("-depth.png"),
@@ -541,7 +538,8 @@ impl FrameContext<'_> {
             image::ExtendedColorType::L8,
         )?;
         let meta = self.meta(&frame);
-        ycb_data::mat::write_meta(&path("-meta.mat"), &meta)?;
+        let bytes = ycb_data::mat::encode_meta(&meta, &ycb_data::mat::WriteOptions::compressed())?;
+        write_atomic(&path("-meta.mat"), &bytes)?;
         if let Job::Video { .. } = job {
             write_atomic(&path("-box.txt"), self.boxes(&frame.poses).as_bytes())?;
         }
@@ -622,5 +620,24 @@ fn write_png(
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
-    Ok(write_atomic(path, &bytes)?)
+    write_atomic(path, &bytes)
+}
+
+/// Writes `bytes` to a temporary file beside `path` and renames it into place, so that no reader sees
+/// a half-written file. There is no fsync: a generated dataset is cheap to write again after a crash,
+/// and syncing every file would make generation disk-bound.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let mut name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".tmp");
+    let tmp = path.with_file_name(name);
+    std::fs::write(&tmp, bytes)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| {
+            // Best effort: the temporary file is garbage once the write failed.
+            let _ = std::fs::remove_file(&tmp);
+            SynthError::io(path, e)
+        })
 }

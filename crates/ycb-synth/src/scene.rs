@@ -215,7 +215,7 @@ pub fn sample_scene(options: &SceneOptions, rng: &mut impl Rng) -> Scene {
 }
 
 /// Camera distance to the scene centre, in metres (YCB-Video's objects are mostly 0.5–1.2 m away).
-const CAMERA_DISTANCE_M: std::ops::Range<f64> = 0.6..1.05;
+const CAMERA_DISTANCE_M: std::ops::Range<f64> = 0.75..1.25;
 
 /// A random view of `scene`: `cam_from_world` with the camera's x right, y down and z forward.
 ///
@@ -284,9 +284,11 @@ pub(crate) struct BackgroundStyle {
 
 impl BackgroundStyle {
     pub(crate) fn sample(rng: &mut impl Rng) -> Self {
+        let table = TABLE_COLOURS[rng.random_range(0..TABLE_COLOURS.len())];
         let mut colour = |lo: f32, hi: f32| [0; 3].map(|_| rng.random_range(lo..hi));
-        let table = colour(0.25, 0.75);
-        let table_alt = table.map(|c| c * 0.8);
+        let tint = colour(0.85, 1.0);
+        let table = [0, 1, 2].map(|k| table[k] * tint[k]);
+        let table_alt = table.map(|c| c * 0.82);
         let (wall_low, wall_high) = (colour(0.2, 0.6), colour(0.5, 0.95));
         BackgroundStyle {
             table,
@@ -298,6 +300,16 @@ impl BackgroundStyle {
         }
     }
 }
+
+/// Table tops: light and dark wood, grey, white, green felt and blue laminate.
+const TABLE_COLOURS: [[f32; 3]; 6] = [
+    [0.72, 0.55, 0.36],
+    [0.45, 0.3, 0.18],
+    [0.55, 0.55, 0.55],
+    [0.85, 0.85, 0.82],
+    [0.25, 0.45, 0.3],
+    [0.35, 0.45, 0.6],
+];
 
 /// Half size of the square table around the scene centre, in metres.
 const TABLE_HALF_M: f64 = 0.7;
@@ -346,7 +358,7 @@ pub(crate) fn background_pixel(
                     style.table_alt
                 }
             } else {
-                let grain = 0.5 + 0.5 * (local.x * 60.0 + 3.0 * (local.y * 9.0).sin()).sin() as f32;
+                let grain = 0.5 + 0.5 * (local.x * 45.0 + 2.0 * (local.y * 7.0).sin()).sin() as f32;
                 [0, 1, 2]
                     .map(|k| style.table_alt[k] + (style.table[k] - style.table_alt[k]) * grain)
             };
