@@ -2,7 +2,9 @@
 
 use nalgebra::UnitQuaternion;
 
-use crate::moments::{LANES, accumulate_dense, gather, norms_squared};
+use wide::{CmpGe, CmpGt, CmpLt, f32x4};
+
+use crate::moments::{LANES, accumulate_dense, load_group, norms_squared, padded_group};
 use crate::sample::{
     DenseSample, Weighting, canonical, is_usable_norm_squared, unit_quat_from_wxyz,
 };
@@ -29,32 +31,35 @@ pub fn naive_average(
 ) -> Option<UnitQuaternion<f32>> {
     let reference = match hemisphere {
         Hemisphere::AsPredicted => None,
-        Hemisphere::AlignedTo(r) => Some([r.w, r.i, r.j, r.k]),
+        Hemisphere::AlignedTo(r) => Some([r.w, r.i, r.j, r.k].map(f32x4::splat)),
     };
     let mut total = [0.0_f64; 4];
-    for block in samples.chunks(1024) {
-        let mut lanes = [[0.0_f32; LANES]; 4];
-        for group in block.chunks(LANES) {
-            let (q, _) = gather(group);
-            let n2 = norms_squared(&q);
-            for l in 0..LANES {
-                let sign = match reference {
-                    Some(r) => {
-                        let dot = r[0] * q[0][l] + r[1] * q[1][l] + r[2] * q[2][l] + r[3] * q[3][l];
-                        if dot < 0.0 { -1.0 } else { 1.0 }
-                    }
-                    None => 1.0,
-                };
-                let usable = is_usable_norm_squared(n2[l]);
-                let scale = if usable { sign / n2[l].sqrt() } else { 0.0 };
-                for c in 0..4 {
-                    let component = if usable { q[c][l] } else { 0.0 };
-                    lanes[c][l] += scale * component;
-                }
+    let add_group = |lanes: &mut [f32x4; 4], group: &[DenseSample; LANES]| {
+        let (q, _) = load_group(group);
+        let n2 = norms_squared(&q);
+        let sign = match reference {
+            Some(r) => {
+                let dot = q[0] * r[0] + q[1] * r[1] + q[2] * r[2] + q[3] * r[3];
+                dot.cmp_lt(f32x4::ZERO)
+                    .blend(f32x4::splat(-1.0), f32x4::ONE)
             }
+            None => f32x4::ONE,
+        };
+        let usable = n2.cmp_gt(f32x4::ZERO) & f32x4::splat(f32::INFINITY).cmp_gt(n2);
+        let scale = usable.blend(sign * n2.sqrt().recip(), f32x4::ZERO);
+        for (lane, component) in lanes.iter_mut().zip(q) {
+            *lane += scale * usable.blend(component, f32x4::ZERO);
         }
+    };
+    for block in samples.chunks(1024) {
+        let mut lanes = [f32x4::ZERO; 4];
+        let (groups, tail) = block.as_chunks::<LANES>();
+        for group in groups {
+            add_group(&mut lanes, group);
+        }
+        add_group(&mut lanes, &padded_group(tail));
         for (t, lane) in total.iter_mut().zip(&lanes) {
-            *t += lane.iter().map(|&v| f64::from(v)).sum::<f64>();
+            *t += lane.to_array().iter().map(|&v| f64::from(v)).sum::<f64>();
         }
     }
     let sum = total.map(|v| v as f32);
@@ -75,8 +80,8 @@ pub fn markley_average(
 ) -> Option<UnitQuaternion<f32>> {
     // With q the raw sample, w q̂ q̂ᵀ = (w / ‖q‖²) q qᵀ, so only the factor differs between weightings.
     let moments = match weighting {
-        Weighting::Unit => accumulate_dense(samples, |n2, _| 1.0 / n2),
-        Weighting::Norm => accumulate_dense(samples, |n2, _| 1.0 / n2.sqrt()),
+        Weighting::Unit => accumulate_dense(samples, |n2, _| n2.recip()),
+        Weighting::Norm => accumulate_dense(samples, |n2, _| n2.sqrt().recip()),
         Weighting::Segmentation => accumulate_dense(samples, |n2, confidence| confidence / n2),
     };
     moments.dominant_rotation()
@@ -123,13 +128,9 @@ pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<Un
     let kept = usable.saturating_sub(dropped).max(1);
     // The kept samples are those whose squared norm is at least the kept-th largest one.
     let (_, threshold, _) = keys.select_nth_unstable_by(kept - 1, |a, b| b.total_cmp(a));
-    let threshold = *threshold;
+    let threshold = f32x4::splat(*threshold);
     accumulate_dense(samples, |n2, _| {
-        if n2 >= threshold {
-            1.0 / n2.sqrt()
-        } else {
-            0.0
-        }
+        n2.cmp_ge(threshold).blend(n2.sqrt().recip(), f32x4::ZERO)
     })
     .dominant_rotation()
 }

@@ -1,18 +1,20 @@
 //! The 4×4 moment matrix Σ fᵢ qᵢ qᵢᵀ, accumulated in f32 lanes, and its dominant eigenvector.
 
 use nalgebra::{Matrix4, Quaternion, SymmetricEigen, UnitQuaternion};
+use wide::{CmpGt, f32x4};
 
-use crate::sample::{DenseSample, canonical, is_usable_norm_squared};
+use crate::sample::{DenseSample, canonical};
 
-/// Samples per lane group; eight f32 lanes fill one AVX register or two SSE registers.
-pub(crate) const LANES: usize = 8;
+/// Samples per lane group, one SSE register of f32; the ten partial sums, the four components and the
+/// factor then fit in the sixteen vector registers of x86-64 without spilling.
+pub(crate) const LANES: usize = 4;
 
 /// Samples summed in f32 before the partial sums move to f64. Each lane then adds at most
 /// `FLUSH_EVERY / LANES` terms, which keeps the f32 rounding error below about 1e-5 relative.
 const FLUSH_EVERY: usize = 1024;
 
 /// One lane group of quaternion components, w, x, y, z.
-pub(crate) type Lanes4 = [[f32; LANES]; 4];
+pub(crate) type Lanes4 = [f32x4; 4];
 
 /// The ten distinct entries of the symmetric 4×4 matrix Σ fᵢ qᵢ qᵢᵀ, in the order
 /// ww, wx, wy, wz, xx, xy, xz, yy, yz, zz.
@@ -22,137 +24,129 @@ pub(crate) struct Moments {
 }
 
 /// Per-lane f32 partial sums of the ten entries.
-struct LaneSums([[f32; LANES]; 10]);
+struct LaneSums([f32x4; 10]);
 
 impl LaneSums {
-    const ZERO: Self = Self([[0.0; LANES]; 10]);
+    const ZERO: Self = Self([f32x4::ZERO; 10]);
 
     /// Adds fₗ qₗ qₗᵀ for every lane; a lane with f = 0 and q = 0 adds nothing.
     #[inline(always)]
-    fn add(&mut self, q: &Lanes4, factor: &[f32; LANES]) {
-        let [w, x, y, z] = q;
+    fn add(&mut self, q: &Lanes4, factor: f32x4) {
+        let [w, x, y, z] = *q;
+        let (fw, fx, fy, fz) = (factor * w, factor * x, factor * y, factor * z);
         let s = &mut self.0;
-        for l in 0..LANES {
-            let (fw, fx, fy, fz) = (
-                factor[l] * w[l],
-                factor[l] * x[l],
-                factor[l] * y[l],
-                factor[l] * z[l],
-            );
-            s[0][l] += fw * w[l];
-            s[1][l] += fw * x[l];
-            s[2][l] += fw * y[l];
-            s[3][l] += fw * z[l];
-            s[4][l] += fx * x[l];
-            s[5][l] += fx * y[l];
-            s[6][l] += fx * z[l];
-            s[7][l] += fy * y[l];
-            s[8][l] += fy * z[l];
-            s[9][l] += fz * z[l];
-        }
+        s[0] += fw * w;
+        s[1] += fw * x;
+        s[2] += fw * y;
+        s[3] += fw * z;
+        s[4] += fx * x;
+        s[5] += fx * y;
+        s[6] += fx * z;
+        s[7] += fy * y;
+        s[8] += fy * z;
+        s[9] += fz * z;
     }
 
     /// Moves the partial sums into f64 and clears them.
     fn flush_into(&mut self, moments: &mut Moments) {
         for (total, lanes) in moments.sum.iter_mut().zip(&self.0) {
-            *total += lanes.iter().map(|&v| f64::from(v)).sum::<f64>();
+            *total += lanes.to_array().iter().map(|&v| f64::from(v)).sum::<f64>();
         }
         *self = Self::ZERO;
     }
 }
 
-/// Copies up to `LANES` samples into lane arrays; missing lanes stay zero and are thus unusable.
+/// Loads four samples as component vectors with one load and a 4×4 transpose, plus their confidences.
 #[inline(always)]
-pub(crate) fn gather(chunk: &[DenseSample]) -> (Lanes4, [f32; LANES]) {
-    let mut q = [[0.0; LANES]; 4];
-    let mut confidence = [0.0; LANES];
-    for (l, sample) in chunk.iter().enumerate().take(LANES) {
-        for c in 0..4 {
-            q[c][l] = sample.wxyz[c];
-        }
-        confidence[l] = sample.seg_confidence;
-    }
+pub(crate) fn load_group(group: &[DenseSample; LANES]) -> (Lanes4, f32x4) {
+    let rows = group.each_ref().map(|s| f32x4::new(s.wxyz));
+    let q = f32x4::transpose(rows);
+    let confidence = f32x4::new(group.each_ref().map(|s| s.seg_confidence));
     (q, confidence)
+}
+
+/// Pads fewer than `LANES` samples with zero samples, which are unusable and so add nothing.
+#[inline]
+pub(crate) fn padded_group(tail: &[DenseSample]) -> [DenseSample; LANES] {
+    let mut group = [DenseSample::default(); LANES];
+    for (slot, sample) in group.iter_mut().zip(tail) {
+        *slot = *sample;
+    }
+    group
 }
 
 /// The squared norm of every lane.
 #[inline(always)]
-pub(crate) fn norms_squared(q: &Lanes4) -> [f32; LANES] {
-    let mut n2 = [0.0; LANES];
-    for (l, n) in n2.iter_mut().enumerate() {
-        *n = q[0][l] * q[0][l] + q[1][l] * q[1][l] + q[2][l] * q[2][l] + q[3][l] * q[3][l];
-    }
-    n2
+pub(crate) fn norms_squared(q: &Lanes4) -> f32x4 {
+    let [w, x, y, z] = *q;
+    w * w + x * x + y * y + z * z
 }
 
-/// Σ fᵢ qᵢ qᵢᵀ over raw samples, where `factor(n2, confidence)` gives fᵢ from the squared norm and the
-/// segmentation confidence of each sample. Unusable samples, and samples whose factor is not finite and
-/// positive, contribute nothing; the factor is evaluated for every sample, so it must not panic.
+/// Σ fᵢ qᵢ qᵢᵀ over raw samples, where `factor(n2, confidence)` gives the lanes' fᵢ from their squared
+/// norms and segmentation confidences. Unusable samples, and samples whose factor is not finite and
+/// positive, contribute nothing; the factor sees every lane, unusable ones included.
 #[inline(always)]
 pub(crate) fn accumulate_dense(
     samples: &[DenseSample],
-    factor: impl Fn(f32, f32) -> f32,
+    factor: impl Fn(f32x4, f32x4) -> f32x4,
 ) -> Moments {
     let mut moments = Moments::default();
     let mut lanes = LaneSums::ZERO;
     for block in samples.chunks(FLUSH_EVERY) {
-        let mut groups = block.chunks_exact(LANES);
-        for group in &mut groups {
+        let (groups, tail) = block.as_chunks::<LANES>();
+        for group in groups {
             add_dense_group(&mut lanes, group, &factor);
         }
-        add_dense_group(&mut lanes, groups.remainder(), &factor);
+        add_dense_group(&mut lanes, &padded_group(tail), &factor);
         lanes.flush_into(&mut moments);
     }
     moments
 }
 
 #[inline(always)]
-fn add_dense_group(lanes: &mut LaneSums, group: &[DenseSample], factor: &impl Fn(f32, f32) -> f32) {
-    let (mut q, confidence) = gather(group);
+fn add_dense_group(
+    lanes: &mut LaneSums,
+    group: &[DenseSample; LANES],
+    factor: &impl Fn(f32x4, f32x4) -> f32x4,
+) {
+    let (q, confidence) = load_group(group);
     let n2 = norms_squared(&q);
-    let mut f = [0.0; LANES];
-    for l in 0..LANES {
-        let candidate = factor(n2[l], confidence[l]);
-        // Comparisons with NaN are false, so NaN samples and NaN factors are dropped here.
-        let keep = is_usable_norm_squared(n2[l]) && candidate > 0.0 && candidate < f32::INFINITY;
-        f[l] = if keep { candidate } else { 0.0 };
-        for c in q.iter_mut() {
-            c[l] = if keep { c[l] } else { 0.0 };
-        }
-    }
-    lanes.add(&q, &f);
+    let f = factor(n2, confidence);
+    // Comparisons with NaN are false, so NaN samples and NaN factors fail this mask.
+    let infinity = f32x4::splat(f32::INFINITY);
+    let keep =
+        n2.cmp_gt(f32x4::ZERO) & infinity.cmp_gt(n2) & f.cmp_gt(f32x4::ZERO) & infinity.cmp_gt(f);
+    let q = q.map(|c| keep.blend(c, f32x4::ZERO));
+    lanes.add(&q, keep.blend(f, f32x4::ZERO));
 }
 
-/// Σ fᵢ qᵢ qᵢᵀ over samples already split into component slices, with fᵢ = `factor(i)`;
-/// the caller guarantees that a zero factor goes with a finite quaternion.
-#[inline(always)]
+/// Σ fᵢ qᵢ qᵢᵀ over samples already split into component slices of equal length, with fᵢ = `factor(i)`;
+/// the caller guarantees finite components, and a zero factor removes a sample.
 pub(crate) fn accumulate_components(
     components: [&[f32]; 4],
     factor: impl Fn(usize) -> f32,
 ) -> Moments {
-    let [w, x, y, z] = components;
-    let n = w.len().min(x.len()).min(y.len()).min(z.len());
+    let n = components.iter().map(|c| c.len()).min().unwrap_or(0);
     let mut moments = Moments::default();
     let mut lanes = LaneSums::ZERO;
-    let mut start = 0;
-    while start < n {
-        let end = (start + FLUSH_EVERY).min(n);
-        let mut i = start;
-        while i < end {
-            let mut q = [[0.0; LANES]; 4];
-            let mut f = [0.0; LANES];
-            for l in 0..LANES.min(end - i) {
-                q[0][l] = w[i + l];
-                q[1][l] = x[i + l];
-                q[2][l] = y[i + l];
-                q[3][l] = z[i + l];
-                f[l] = factor(i + l);
-            }
-            lanes.add(&q, &f);
-            i += LANES;
+    for block_start in (0..n).step_by(FLUSH_EVERY) {
+        let block_end = (block_start + FLUSH_EVERY).min(n);
+        for start in (block_start..block_end).step_by(LANES) {
+            let lane = |c: &[f32]| {
+                f32x4::new(std::array::from_fn(|l| {
+                    c.get(start + l).copied().unwrap_or(0.0)
+                }))
+            };
+            let f = f32x4::new(std::array::from_fn(|l| {
+                if start + l < block_end {
+                    factor(start + l)
+                } else {
+                    0.0
+                }
+            }));
+            lanes.add(&components.map(lane), f);
         }
         lanes.flush_into(&mut moments);
-        start = end;
     }
     moments
 }

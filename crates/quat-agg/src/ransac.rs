@@ -4,8 +4,9 @@ use std::num::NonZeroUsize;
 
 use nalgebra::{Quaternion, UnitQuaternion};
 use rand::Rng;
+use wide::{CmpGt, f32x8};
 
-use crate::moments::{LANES, accumulate_components};
+use crate::moments::accumulate_components;
 use crate::sample::{DenseSample, Weighting, canonical, is_usable_norm_squared, is_usable_weight};
 use crate::spec::InlierThreshold;
 
@@ -112,45 +113,50 @@ impl UnitComponents {
     /// The inlier count and inlier weight sum of hypothesis `h`; the weights are summed only if `WEIGHTED`.
     #[inline(always)]
     fn score<const WEIGHTED: bool>(&self, h: [f32; 4], abs_dot_bound: f32) -> (usize, f64) {
+        const LANES: usize = 8;
+        // Per block each lane counts at most BLOCK / LANES = 128 inliers, exact in f32.
         const BLOCK: usize = 1024;
+        let n = self.weight.len();
+        let [hw, hx, hy, hz] = h.map(f32x8::splat);
+        let bound = f32x8::splat(abs_dot_bound);
+        let one = f32x8::ONE;
         let mut count = 0_usize;
         let mut weight_sum = 0.0_f64;
-        let blocks = self
-            .w
-            .chunks(BLOCK)
-            .zip(self.x.chunks(BLOCK))
-            .zip(self.y.chunks(BLOCK))
-            .zip(self.z.chunks(BLOCK))
-            .zip(self.weight.chunks(BLOCK));
-        for ((((w, x), y), z), weight) in blocks {
-            let mut counts = [0_u32; LANES];
-            let mut sums = [0.0_f32; LANES];
-            let groups = w
-                .chunks_exact(LANES)
-                .zip(x.chunks_exact(LANES))
-                .zip(y.chunks_exact(LANES))
-                .zip(z.chunks_exact(LANES))
-                .zip(weight.chunks_exact(LANES));
-            for ((((w, x), y), z), weight) in groups {
-                for l in 0..LANES {
-                    let dot = h[0] * w[l] + h[1] * x[l] + h[2] * y[l] + h[3] * z[l];
-                    let inlier = dot.abs() > abs_dot_bound;
-                    counts[l] += u32::from(inlier);
-                    if WEIGHTED {
-                        sums[l] += if inlier { weight[l] } else { 0.0 };
-                    }
+        for start in (0..n).step_by(BLOCK) {
+            let end = (start + BLOCK).min(n);
+            let (w, w_tail) = self.w[start..end].as_chunks::<LANES>();
+            let (x, x_tail) = self.x[start..end].as_chunks::<LANES>();
+            let (y, y_tail) = self.y[start..end].as_chunks::<LANES>();
+            let (z, z_tail) = self.z[start..end].as_chunks::<LANES>();
+            let (weight, weight_tail) = self.weight[start..end].as_chunks::<LANES>();
+            let mut counts = f32x8::ZERO;
+            let mut sums = f32x8::ZERO;
+            let groups = w.iter().zip(x).zip(y).zip(z).zip(weight);
+            for ((((&w, &x), &y), &z), &weight) in groups {
+                let dot = hw * f32x8::new(w)
+                    + hx * f32x8::new(x)
+                    + hy * f32x8::new(y)
+                    + hz * f32x8::new(z);
+                let inlier = dot.abs().cmp_gt(bound);
+                counts += inlier & one;
+                if WEIGHTED {
+                    sums += inlier & f32x8::new(weight);
                 }
             }
-            let tail = w.len() - w.len() % LANES;
-            for i in tail..w.len() {
-                let dot = h[0] * w[i] + h[1] * x[i] + h[2] * y[i] + h[3] * z[i];
-                if dot.abs() > abs_dot_bound {
+            let tails = w_tail
+                .iter()
+                .zip(x_tail)
+                .zip(y_tail)
+                .zip(z_tail)
+                .zip(weight_tail);
+            for ((((w, x), y), z), weight) in tails {
+                if (h[0] * w + h[1] * x + h[2] * y + h[3] * z).abs() > abs_dot_bound {
                     count += 1;
-                    weight_sum += f64::from(weight[i]);
+                    weight_sum += f64::from(*weight);
                 }
             }
-            count += counts.iter().map(|&c| c as usize).sum::<usize>();
-            weight_sum += sums.iter().map(|&s| f64::from(s)).sum::<f64>();
+            count += counts.reduce_add() as usize;
+            weight_sum += sums.to_array().iter().map(|&s| f64::from(s)).sum::<f64>();
         }
         if !WEIGHTED {
             weight_sum = count as f64;
