@@ -1,4 +1,8 @@
 //! End-to-end tests: one binary, one module per boundary.
 
+/// The fuzz seed corpus and the fuzzers' regression inputs.
+mod fuzz_corpus;
+/// Hough voting on the real sample frame's ground-truth fields.
+mod hough_real;
 /// The sample locator itself.
 mod sample;
