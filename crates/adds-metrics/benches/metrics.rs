@@ -53,8 +53,9 @@ fn random_pose(rng: &mut StdRng) -> Isometry3<f32> {
     )
 }
 
-/// An estimate a few degrees and centimetres off the ground truth, as a trained network gives.
-fn perturbed(rng: &mut StdRng, gt: &Isometry3<f32>) -> Isometry3<f32> {
+/// An estimate up to `trans_m` and `rot_rad` per axis off the ground truth, about the object's
+/// own origin.
+fn perturbed(rng: &mut StdRng, gt: &Isometry3<f32>, trans_m: f32, rot_rad: f32) -> Isometry3<f32> {
     let small = |rng: &mut StdRng, s: f32| {
         Vector3::new(
             rng.random_range(-s..s),
@@ -62,19 +63,32 @@ fn perturbed(rng: &mut StdRng, gt: &Isometry3<f32>) -> Isometry3<f32> {
             rng.random_range(-s..s),
         )
     };
-    let delta = Isometry3::new(small(rng, 0.03), small(rng, 0.15));
-    delta * gt
+    let delta = Isometry3::new(small(rng, trans_m), small(rng, rot_rad));
+    gt * delta
 }
+
+/// A trained network's typical error: the paper's mean translation error is about 4 cm, and
+/// rotation errors are around ten degrees.
+const TYPICAL_TRANS_M: f32 = 0.025;
+const TYPICAL_ROT_RAD: f32 = 0.15;
 
 fn bench_adds(c: &mut Criterion) {
     let mut rng = StdRng::seed_from_u64(7);
     let model = ModelPoints::new(&surface_points(&mut rng, [0.1, 0.07, 0.2]))
         .expect("sampled points are finite");
     let gt = random_pose(&mut rng);
-    let est = perturbed(&mut rng, &gt);
+    let est = perturbed(&mut rng, &gt, TYPICAL_TRANS_M, TYPICAL_ROT_RAD);
+    let close = perturbed(&mut rng, &gt, 0.005, 0.03);
+    let far = perturbed(&mut rng, &gt, 0.1, 0.5);
     let mut group = c.benchmark_group("adds");
     group.bench_function(BenchmarkId::new("kdtree", MODEL_POINTS), |b| {
         b.iter(|| add_s(black_box(&model), black_box(&est), black_box(&gt)))
+    });
+    group.bench_function(BenchmarkId::new("kdtree_close", MODEL_POINTS), |b| {
+        b.iter(|| add_s(black_box(&model), black_box(&close), black_box(&gt)))
+    });
+    group.bench_function(BenchmarkId::new("kdtree_far", MODEL_POINTS), |b| {
+        b.iter(|| add_s(black_box(&model), black_box(&far), black_box(&gt)))
     });
     group.bench_function(BenchmarkId::new("brute_force", MODEL_POINTS), |b| {
         b.iter(|| add_s_brute_force(black_box(&model), black_box(&est), black_box(&gt)))
@@ -106,7 +120,8 @@ fn bench_test_set(c: &mut Criterion) {
                 .map(|(class, gt)| InstanceJob {
                     model: &models[*class],
                     class_id: (*class + 1) as u8,
-                    est: (!rng.random_bool(0.05)).then(|| perturbed(&mut rng, gt)),
+                    est: (!rng.random_bool(0.05))
+                        .then(|| perturbed(&mut rng, gt, TYPICAL_TRANS_M, TYPICAL_ROT_RAD)),
                     gt: *gt,
                 })
                 .collect()

@@ -3,7 +3,11 @@
 use nalgebra::Point3;
 
 /// Leaves hold at most this many points; scanning a few contiguous points beats descending further.
-const LEAF_SIZE: usize = 8;
+const LEAF_SIZE: usize = 16;
+
+/// Pending siblings: at most one per level of the current path, and a balanced tree over
+/// u32-indexed points has at most 33 levels.
+const STACK_DEPTH: usize = 64;
 
 /// A balanced k-d tree whose points are stored contiguously in tree order.
 #[derive(Debug, Clone)]
@@ -14,12 +18,28 @@ pub(crate) struct KdTree {
     nodes: Vec<Node>,
 }
 
+/// One node: the bounding box of its points and, for inner nodes, where the right child is.
 #[derive(Debug, Clone, Copy)]
-enum Node {
-    /// Points `start..end` of the tree-ordered array.
-    Leaf { start: u32, end: u32 },
-    /// Left subtree: coordinate `axis` ≤ `split`; right subtree (at `right`): coordinate ≥ `split`.
-    Inner { axis: u8, split: f32, right: u32 },
+struct Node {
+    lo: [f32; 3],
+    hi: [f32; 3],
+    /// The node's points are `start..end` of the tree-ordered array.
+    start: u32,
+    end: u32,
+    /// Index of the right child; 0 marks a leaf (the root is never a child).
+    right: u32,
+}
+
+impl Node {
+    /// Squared distance from `q` to the box (0 inside): a lower bound for every point in it.
+    fn box_dist_sq(&self, q: [f32; 3]) -> f32 {
+        let mut d = 0.0;
+        for k in 0..3 {
+            let gap = (self.lo[k] - q[k]).max(q[k] - self.hi[k]).max(0.0);
+            d += gap * gap;
+        }
+        d
+    }
 }
 
 /// The nearest point found for one query.
@@ -56,31 +76,50 @@ impl KdTree {
             index: seed,
             dist_sq: dist_sq(query, self.points[seed]),
         };
-        self.search(0, query, &mut best);
-        best
-    }
-
-    fn search(&self, node: usize, query: [f32; 3], best: &mut Nearest) {
-        match self.nodes[node] {
-            Node::Leaf { start, end } => {
-                for index in start as usize..end as usize {
+        // Pending far children with the lower bound they had when pushed.
+        let mut pending = [(0u32, 0.0f32); STACK_DEPTH];
+        let mut top = 0;
+        let mut node = 0;
+        loop {
+            let n = &self.nodes[node];
+            if n.right == 0 {
+                for index in n.start as usize..n.end as usize {
                     let d = dist_sq(query, self.points[index]);
-                    if d < best.dist_sq {
-                        *best = Nearest { index, dist_sq: d };
-                    }
+                    // Selects rather than branches: which point wins is unpredictable.
+                    let better = d < best.dist_sq;
+                    best.index = if better { index } else { best.index };
+                    best.dist_sq = if better { d } else { best.dist_sq };
+                }
+            } else {
+                let (left, right) = (node + 1, n.right as usize);
+                let d_left = self.nodes[left].box_dist_sq(query);
+                let d_right = self.nodes[right].box_dist_sq(query);
+                let (near, d_near, far, d_far) = if d_left <= d_right {
+                    (left, d_left, right, d_right)
+                } else {
+                    (right, d_right, left, d_left)
+                };
+                // A balanced tree over u32-indexed points is at most 33 levels deep, so the
+                // stack (one entry per level) cannot overflow.
+                if d_far < best.dist_sq {
+                    pending[top] = (far as u32, d_far);
+                    top += 1;
+                }
+                if d_near < best.dist_sq {
+                    node = near;
+                    continue;
                 }
             }
-            Node::Inner { axis, split, right } => {
-                let diff = query[usize::from(axis)] - split;
-                let (near, far) = if diff < 0.0 {
-                    (node + 1, right as usize)
-                } else {
-                    (right as usize, node + 1)
-                };
-                self.search(near, query, best);
-                // Every point beyond the split plane is at least |diff| away.
-                if diff * diff < best.dist_sq {
-                    self.search(far, query, best);
+            loop {
+                if top == 0 {
+                    return best;
+                }
+                top -= 1;
+                let (candidate, bound) = pending[top];
+                // The best distance may have shrunk since the node was pushed.
+                if bound < best.dist_sq {
+                    node = candidate as usize;
+                    break;
                 }
             }
         }
@@ -97,51 +136,41 @@ pub(crate) fn dist_sq(a: [f32; 3], b: [f32; 3]) -> f32 {
 
 /// Builds the subtree over `points` (which start at `offset` in the whole array) in pre-order.
 fn build(points: &mut [[f32; 3]], offset: usize, nodes: &mut Vec<Node>) {
-    if points.len() <= LEAF_SIZE {
-        // Model sizes are far below u32::MAX points (YCB-Video models have 2,621).
-        nodes.push(Node::Leaf {
-            start: offset as u32,
-            end: (offset + points.len()) as u32,
-        });
-        return;
-    }
-    let axis = widest_axis(points);
-    let mid = points.len() / 2;
-    points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
-    let split = points[mid][axis];
-    let this = nodes.len();
-    nodes.push(Node::Inner {
-        axis: axis as u8,
-        split,
-        right: 0,
-    });
-    let (left, right) = points.split_at_mut(mid);
-    build(left, offset, nodes);
-    let right_index = nodes.len() as u32;
-    if let Node::Inner { right, .. } = &mut nodes[this] {
-        *right = right_index;
-    }
-    build(right, offset + mid, nodes);
-}
-
-/// The axis along which the points' bounding box is longest.
-fn widest_axis(points: &[[f32; 3]]) -> usize {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
-    for p in points {
+    for p in points.iter() {
         for k in 0..3 {
             lo[k] = lo[k].min(p[k]);
             hi[k] = hi[k].max(p[k]);
         }
     }
+    let this = nodes.len();
+    // Model sizes are far below u32::MAX points (YCB-Video models have 2,621).
+    nodes.push(Node {
+        lo,
+        hi,
+        start: offset as u32,
+        end: (offset + points.len()) as u32,
+        right: 0,
+    });
+    if points.len() <= LEAF_SIZE {
+        return;
+    }
+    // Split at the median of the widest axis, so that the tree stays balanced.
     let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    if extent[0] >= extent[1] && extent[0] >= extent[2] {
+    let axis = if extent[0] >= extent[1] && extent[0] >= extent[2] {
         0
     } else if extent[1] >= extent[2] {
         1
     } else {
         2
-    }
+    };
+    let mid = points.len() / 2;
+    points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
+    let (left, right) = points.split_at_mut(mid);
+    build(left, offset, nodes);
+    nodes[this].right = nodes.len() as u32;
+    build(right, offset + mid, nodes);
 }
 
 #[cfg(test)]
