@@ -39,6 +39,26 @@ pub enum Error {
         /// Why it is rejected, with the accepted forms where useful.
         reason: String,
     },
+    /// The network failed: building, loading weights, a checkpoint or a forward pass.
+    #[error("{context}: {source}")]
+    Model {
+        /// What was being done.
+        context: String,
+        /// The model crate's error.
+        source: convposecnn_model::Error,
+    },
+    /// The dataset generator failed.
+    #[error(transparent)]
+    Synth(#[from] ycb_synth::SynthError),
+    /// Reading the dataset failed.
+    #[error(transparent)]
+    Data(#[from] ycb_data::Error),
+    /// A metric or report could not be computed.
+    #[error(transparent)]
+    Metrics(#[from] adds_metrics::Error),
+    /// An aggregation spec is malformed.
+    #[error(transparent)]
+    Agg(#[from] quat_agg::AggError),
     /// A run folder or checkpoint is missing something the command needs.
     #[error("{path}: {reason}")]
     Run {

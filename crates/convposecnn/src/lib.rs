@@ -5,8 +5,17 @@
 
 pub mod atomic;
 pub mod error;
+pub mod estimate;
+pub mod eval;
+pub mod frames;
+pub mod network;
 pub mod options;
 pub mod progress;
 pub mod report;
+pub mod synth;
+pub mod train;
 
 pub use error::{Error, Result};
+pub use eval::evaluate;
+pub use synth::synth;
+pub use train::train;

@@ -227,8 +227,8 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Base learning rate of momentum SGD.
     pub lr: f64,
-    /// Training resolution (width, height), divisible by 16; the dataset's own when `None`.
-    pub resolution: Option<(u32, u32)>,
+    /// Integer factor by which frames (and their intrinsics) are downsampled for training; 1 keeps them.
+    pub downsample: u32,
     /// The image set trained on.
     pub train_split: String,
     /// The image set validated on.

@@ -1,8 +1,13 @@
 //! Evaluation reports: the `report.json` contract, `report.md`, accuracy–threshold curves and the BOP19 CSV.
 
+mod files;
 mod font;
 pub mod markdown;
 pub mod plot;
+
+pub use files::{
+    MethodErrors, ROTATION_CURVE_MAX_DEG, ReportFiles, bop_file_name, write_png, write_report_files,
+};
 
 use serde::{Deserialize, Serialize};
 

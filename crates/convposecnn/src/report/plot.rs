@@ -23,12 +23,13 @@ pub struct PlotSpec {
     pub x_max: f64,
 }
 
-const WIDTH: u32 = 720;
-const HEIGHT: u32 = 520;
+/// Size of the plot area in pixels; the legend sits to its right, outside it.
+const PLOT_W: i64 = 560;
+const PLOT_H: i64 = 420;
 const LEFT: i64 = 70;
-const RIGHT: i64 = 20;
 const TOP: i64 = 40;
 const BOTTOM: i64 = 56;
+const LEGEND_GAP: i64 = 16;
 const SCALE: u32 = 2;
 const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
 const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
@@ -54,9 +55,12 @@ pub(crate) fn series_color(i: usize) -> Rgb<u8> {
 
 /// Draws accuracy (0..100 %) against threshold (0..`x_max`) for every series, with a legend.
 pub fn plot_curves(spec: &PlotSpec, series: &[Series]) -> RgbImage {
-    let mut img = RgbImage::from_pixel(WIDTH, HEIGHT, WHITE);
+    let legend = legend_size(series);
+    let width = LEFT + PLOT_W + LEGEND_GAP + legend.0 + 10;
+    let height = (TOP + PLOT_H + BOTTOM).max(TOP + legend.1 + 10);
+    let mut img = RgbImage::from_pixel(width as u32, height as u32, WHITE);
     let (x0, y0) = (LEFT, TOP);
-    let (x1, y1) = (i64::from(WIDTH) - RIGHT, i64::from(HEIGHT) - BOTTOM);
+    let (x1, y1) = (LEFT + PLOT_W, TOP + PLOT_H);
     let to_px = |t: f64, a: f64| -> (i64, i64) {
         let fx = if spec.x_max > 0.0 {
             t / spec.x_max
@@ -86,7 +90,7 @@ pub fn plot_curves(spec: &PlotSpec, series: &[Series]) -> RgbImage {
     let tw = i64::from(text_width(&spec.title, SCALE));
     draw_text(
         &mut img,
-        (i64::from(WIDTH) - tw) / 2,
+        x0 + (PLOT_W - tw) / 2,
         10,
         &spec.title,
         SCALE,
@@ -115,55 +119,48 @@ pub fn plot_curves(spec: &PlotSpec, series: &[Series]) -> RgbImage {
             );
         }
     }
-    draw_legend(&mut img, series, (x0, y0, x1, y1));
+    draw_legend(&mut img, series, (x1 + LEGEND_GAP, y0));
     img
 }
 
-/// The legend goes where the curves are not: bottom right when they end high, top left otherwise.
-fn draw_legend(img: &mut RgbImage, series: &[Series], area: (i64, i64, i64, i64)) {
+const ROW_H: i64 = (GLYPH_H * SCALE) as i64 + 6;
+const SWATCH: i64 = 18;
+
+/// Width and height of the legend box.
+fn legend_size(series: &[Series]) -> (i64, i64) {
     if series.is_empty() {
-        return;
+        return (0, 0);
     }
-    let (x0, y0, x1, y1) = area;
-    let row_h = i64::from(GLYPH_H * SCALE) + 6;
-    let swatch = 18;
     let widest = series
         .iter()
         .map(|s| i64::from(text_width(&s.label, SCALE)))
         .max()
         .unwrap_or(0);
-    let box_w = widest + swatch + 18;
-    let box_h = row_h * series.len() as i64 + 8;
-    let mean_end = series
-        .iter()
-        .map(|s| s.points.last().map_or(0.0, |p| p.1))
-        .sum::<f64>()
-        / series.len() as f64;
-    let (bx, by) = if mean_end >= 0.5 {
-        (x1 - box_w - 8, y1 - box_h - 8)
-    } else {
-        (x0 + 8, y0 + 8)
-    };
-    for y in by..by + box_h {
-        for x in bx..bx + box_w {
-            put(img, x, y, WHITE);
-        }
+    (widest + SWATCH + 18, ROW_H * series.len() as i64 + 8)
+}
+
+/// The legend, one row per series, with its top-left corner at `origin`.
+fn draw_legend(img: &mut RgbImage, series: &[Series], origin: (i64, i64)) {
+    if series.is_empty() {
+        return;
     }
+    let (box_w, box_h) = legend_size(series);
+    let (bx, by) = origin;
     line(img, (bx, by), (bx + box_w, by), BLACK, 1);
     line(img, (bx, by + box_h), (bx + box_w, by + box_h), BLACK, 1);
     line(img, (bx, by), (bx, by + box_h), BLACK, 1);
     line(img, (bx + box_w, by), (bx + box_w, by + box_h), BLACK, 1);
     for (i, s) in series.iter().enumerate() {
-        let ty = by + 6 + i as i64 * row_h;
+        let ty = by + 6 + i as i64 * ROW_H;
         let mid = ty + i64::from(GLYPH_H * SCALE) / 2;
         line(
             img,
             (bx + 6, mid),
-            (bx + 6 + swatch, mid),
+            (bx + 6 + SWATCH, mid),
             series_color(i),
             3,
         );
-        font::draw_text(img, bx + swatch + 12, ty, &s.label, SCALE, BLACK);
+        font::draw_text(img, bx + SWATCH + 12, ty, &s.label, SCALE, BLACK);
     }
 }
 
@@ -232,7 +229,7 @@ mod tests {
         };
         let img = plot_curves(&spec, &[s]);
         let color = series_color(0);
-        let top_right = (i64::from(WIDTH) - RIGHT, TOP);
+        let top_right = (LEFT + PLOT_W, TOP);
         let near = img
             .enumerate_pixels()
             .filter(|(_, _, p)| **p == color)

@@ -1,0 +1,191 @@
+//! From dense per-pixel fields to object poses: Hough voting, sample selection and quaternion aggregation.
+//!
+//! Everything here is tensor-free: the network's outputs arrive as [`DenseFields`], moved to the CPU
+//! once, and so do the ground-truth fields of the oracle.
+
+use crate::options::Selection;
+use hough_vote::{CameraIntrinsics, Detection, HoughConfig, VoteField};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use quat_agg::{AggSpec, DenseSample};
+use rand::Rng;
+use std::time::{Duration, Instant};
+
+/// PoseCNN's image area (640×480), the reference of the Hough layer's pixel-count parameters.
+const REFERENCE_AREA_PX: f64 = 640.0 * 480.0;
+
+/// The Hough configuration of the paper, with its pixel counts scaled to a `width`×`height` image.
+///
+/// The label threshold (500 pixels) and the voting skip (every 10th pixel) are PoseCNN's values for
+/// 640×480; at a reduced resolution an object covers proportionally fewer pixels, so both shrink by
+/// the area ratio (the skip never below 1, the threshold never below 8 pixels).
+pub fn hough_config_for(width: usize, height: usize) -> HoughConfig {
+    let base = HoughConfig::posecnn();
+    let ratio = ((width * height) as f64 / REFERENCE_AREA_PX).min(1.0);
+    HoughConfig {
+        label_threshold: ((base.label_threshold as f64 * ratio).round() as usize).max(8),
+        skip_pixels: ((base.skip_pixels as f64 * ratio).round() as usize).max(1),
+        ..base
+    }
+}
+
+/// The per-pixel fields of one image on the CPU, in planar layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseFields {
+    /// Image width in pixels.
+    pub width: usize,
+    /// Image height in pixels.
+    pub height: usize,
+    /// Classes including background (22 for YCB-Video).
+    pub num_classes: usize,
+    /// `H·W` class ids in raster order (the argmax of the segmentation, or the ground truth).
+    pub labels: Vec<u8>,
+    /// `H·W` softmax probability of each pixel's label (1 for ground-truth labels).
+    pub confidence: Vec<f32>,
+    /// `[3·C, H, W]`: (nx, ny, ln z) per class.
+    pub vertex: Vec<f32>,
+    /// `[4·C, H, W]`: raw (w, x, y, z) per class.
+    pub quaternion: Vec<f32>,
+}
+
+impl DenseFields {
+    /// The raw quaternion of class `class_id` at linear pixel `pixel`.
+    pub fn quaternion_at(&self, class_id: u8, pixel: usize) -> [f32; 4] {
+        let area = self.width * self.height;
+        let base = 4 * usize::from(class_id) * area + pixel;
+        [
+            self.quaternion[base],
+            self.quaternion[base + area],
+            self.quaternion[base + 2 * area],
+            self.quaternion[base + 3 * area],
+        ]
+    }
+
+    /// The dense samples of class `class_id` at the given pixels.
+    fn samples(&self, class_id: u8, pixels: impl Iterator<Item = usize>) -> Vec<DenseSample> {
+        pixels
+            .map(|p| DenseSample::new(self.quaternion_at(class_id, p), self.confidence[p]))
+            .collect()
+    }
+
+    /// The pixels whose label is `class_id`, in raster order.
+    pub fn class_pixels(&self, class_id: u8) -> Vec<usize> {
+        self.labels
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| **l == class_id)
+            .map(|(p, _)| p)
+            .collect()
+    }
+}
+
+/// One estimated object pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseEstimate {
+    /// The object's class id (1..=21).
+    pub class_id: u8,
+    /// `cam_from_obj`: x_cam = R·x_obj + t, metres.
+    pub cam_from_obj: Isometry3<f32>,
+    /// Confidence in 0..=1: the mean segmentation confidence of the object's selected pixels.
+    pub score: f32,
+}
+
+/// The result of one image: the Hough detections and, per aggregation, one pose per detection it could aggregate.
+#[derive(Debug, Clone)]
+pub struct FramePoses {
+    /// Detections of the Hough layer, in class order.
+    pub detections: Vec<Detection>,
+    /// `poses[k]` are the poses under `aggs[k]`.
+    pub poses: Vec<Vec<PoseEstimate>>,
+    /// Time spent in Hough voting.
+    pub hough_time: Duration,
+    /// Time spent in each aggregation, over all objects.
+    pub agg_times: Vec<Duration>,
+}
+
+/// What [`estimate_poses`] needs besides the fields.
+#[derive(Debug, Clone)]
+pub struct EstimateConfig {
+    /// The Hough layer's settings (see [`hough_config_for`]).
+    pub hough: HoughConfig,
+    /// How an object's dense quaternions are selected.
+    pub selection: Selection,
+    /// The aggregations, each producing its own set of poses.
+    pub aggs: Vec<AggSpec>,
+}
+
+/// Runs Hough voting on `fields`, then, for every detection, aggregates its dense quaternions with each spec.
+///
+/// `extents_m[c]` is class c's 3D box size (row 0 is background). A detection whose samples are all
+/// unusable gets no pose under that aggregation. Invalid fields (wrong lengths, class ids beyond
+/// `num_classes`) give no detections.
+pub fn estimate_poses(
+    fields: &DenseFields,
+    extents_m: &[[f32; 3]],
+    camera: &CameraIntrinsics,
+    cfg: &EstimateConfig,
+    rng: &mut impl Rng,
+) -> FramePoses {
+    let start = Instant::now();
+    let detections = match VoteField::new(
+        fields.width,
+        fields.height,
+        fields.num_classes,
+        &fields.labels,
+        &fields.vertex,
+    ) {
+        Ok(field) => hough_vote::vote(&field, extents_m, camera, &cfg.hough),
+        Err(e) => {
+            log::warn!("Hough voting skipped: {e}");
+            Vec::new()
+        }
+    };
+    let hough_time = start.elapsed();
+    let selected: Vec<(u8, Vec<DenseSample>, Vector3<f32>)> = detections
+        .iter()
+        .map(|d| {
+            let samples = match cfg.selection {
+                Selection::Segmentation => {
+                    fields.samples(d.class_id, fields.class_pixels(d.class_id).into_iter())
+                }
+                Selection::HoughInliers => {
+                    fields.samples(d.class_id, d.inliers.iter().map(|&p| p as usize))
+                }
+            };
+            let t = Vector3::new(d.translation_m[0], d.translation_m[1], d.translation_m[2]);
+            (d.class_id, samples, t)
+        })
+        .collect();
+    let mut poses = Vec::with_capacity(cfg.aggs.len());
+    let mut agg_times = Vec::with_capacity(cfg.aggs.len());
+    for spec in &cfg.aggs {
+        let start = Instant::now();
+        let mut set = Vec::new();
+        for (class_id, samples, t) in &selected {
+            if let Some(rotation) = quat_agg::aggregate(spec, samples, rng) {
+                let score = if samples.is_empty() {
+                    0.0
+                } else {
+                    samples.iter().map(|s| s.seg_confidence).sum::<f32>() / samples.len() as f32
+                };
+                set.push(PoseEstimate {
+                    class_id: *class_id,
+                    cam_from_obj: Isometry3::from_parts(Translation3::from(*t), rotation),
+                    score,
+                });
+            }
+        }
+        agg_times.push(start.elapsed());
+        poses.push(set);
+    }
+    FramePoses {
+        detections,
+        poses,
+        hough_time,
+        agg_times,
+    }
+}
+
+/// The angle in degrees between `q` (raw, any norm) and `reference`; `None` for an unusable quaternion.
+pub fn angle_to_deg(q: [f32; 4], reference: &UnitQuaternion<f32>) -> Option<f32> {
+    quat_agg::unit_quat_from_wxyz(q).map(|u| quat_agg::angle_between(&u, reference).to_degrees())
+}

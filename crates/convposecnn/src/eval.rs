@@ -1,0 +1,313 @@
+//! `convposecnn eval`: one forward pass per frame feeds every requested aggregation; the metrics and
+//! the report files follow the YCB-Video toolbox.
+
+use crate::error::{Error, Result};
+use crate::estimate::{EstimateConfig, FramePoses, estimate_poses, hough_config_for};
+use crate::frames::{camera_of, gt_pose, load_frame, oracle_fields};
+use crate::network::{Network, device, model_config, resolve_checkpoint};
+use crate::options::EvalOptions;
+use crate::progress::Progress;
+use crate::report::{MethodErrors, Report, ReportFiles, bop_file_name, write_report_files};
+use crate::train::read_run_config;
+use adds_metrics::{
+    BopRow, InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
+};
+use quat_agg::AggSpec;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use std::path::Path;
+use std::time::Instant;
+use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES};
+
+/// Parses `all` (the paper's set) or a comma-separated list of aggregation specs.
+pub fn parse_aggs(list: &str) -> Result<Vec<AggSpec>> {
+    if list.trim() == "all" {
+        return Ok(AggSpec::paper_set());
+    }
+    let specs: Vec<AggSpec> = split_specs(list)
+        .iter()
+        .map(|s| s.parse())
+        .collect::<std::result::Result<_, _>>()?;
+    if specs.is_empty() {
+        return Err(Error::invalid(
+            "aggregation list",
+            list,
+            "names no aggregation",
+        ));
+    }
+    Ok(specs)
+}
+
+/// Splits at commas outside parentheses, so that `pruned(0.75),markley` gives two names.
+fn split_specs(list: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut depth = 0i32;
+    let mut current = String::new();
+    for c in list.chars() {
+        match c {
+            '(' => depth += 1,
+            ')' => depth -= 1,
+            ',' if depth == 0 => {
+                out.push(std::mem::take(&mut current));
+                continue;
+            }
+            _ => {}
+        }
+        current.push(c);
+    }
+    out.push(current);
+    out.into_iter()
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .collect()
+}
+
+/// A loaded network with the downsampling factor it was trained at.
+pub struct LoadedRun {
+    /// The network with its weights.
+    pub network: Network,
+    /// Frames are downsampled by this factor before the network sees them.
+    pub downsample: u32,
+    /// The checkpoint file loaded.
+    pub checkpoint: std::path::PathBuf,
+    /// Its step.
+    pub step: u64,
+}
+
+/// Loads a run folder's (or a checkpoint file's) network; `run.json` must sit beside the checkpoint.
+pub fn load_run(path: &Path, kind: crate::options::DeviceKind) -> Result<LoadedRun> {
+    let checkpoint = resolve_checkpoint(path)?;
+    let folder = checkpoint.parent().unwrap_or(Path::new("."));
+    let config = read_run_config(folder)?;
+    let network = Network::new(&model_config(config.preset), &device(kind)?, config.seed)?;
+    let step = network.load_checkpoint(&checkpoint, None)?;
+    Ok(LoadedRun {
+        network,
+        downsample: config.downsample,
+        checkpoint,
+        step,
+    })
+}
+
+/// What an evaluation produced.
+#[derive(Debug, Clone)]
+pub struct EvalOutcome {
+    /// The `report.json` content.
+    pub report: Report,
+    /// The files written.
+    pub files: ReportFiles,
+    /// Mean seconds per frame of the forward pass (or the oracle's field construction).
+    pub forward_s: f64,
+}
+
+impl std::fmt::Display for EvalOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = &self.report;
+        writeln!(
+            f,
+            "{} frames, {} instances, segmentation IoU {:.3}",
+            r.frames, r.instances, r.segmentation_iou
+        )?;
+        writeln!(
+            f,
+            "{:<16} {:>8} {:>8} {:>10} {:>10} {:>10}",
+            "method", "ADD", "ADD-S", "rot ADD", "rot ADD-S", "t err [cm]"
+        )?;
+        for m in &r.methods {
+            let t = m
+                .mean_translation_error_m
+                .map_or_else(|| "-".to_string(), |t| format!("{:.2}", t * 100.0));
+            writeln!(
+                f,
+                "{:<16} {:>8.1} {:>8.1} {:>10.1} {:>10.1} {:>10}",
+                m.name, m.auc_add, m.auc_adds, m.rot_auc_add, m.rot_auc_adds, t
+            )?;
+        }
+        write!(
+            f,
+            "wrote {}, {}, {} curve pictures, {} and {}",
+            self.files.json.display(),
+            self.files.markdown.display(),
+            self.files.curves_png.len(),
+            self.files.curves_csv.display(),
+            self.files.bop_csv.display()
+        )
+    }
+}
+
+/// BOP scene and image ids of a frame: the video and frame numbers (synthetic frames: scene 0).
+fn bop_ids(id: &FrameId) -> (u32, u32) {
+    match *id {
+        FrameId::Video { video, frame } => (video, frame),
+        FrameId::Synthetic { index } => (0, index),
+    }
+}
+
+/// Evaluates as `opts` says and writes the report files into `opts.out`.
+pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalOutcome> {
+    let aggs = parse_aggs(&opts.aggs)?;
+    if !(opts.oracle_noise_deg.is_finite() && opts.oracle_noise_deg >= 0.0) {
+        return Err(Error::invalid(
+            "oracle noise",
+            opts.oracle_noise_deg,
+            "must be a non-negative number of degrees",
+        ));
+    }
+    let dataset = Dataset::open(&opts.data)?;
+    let mut ids = dataset.image_set(&opts.split)?;
+    if let Some(n) = opts.max_frames {
+        ids.truncate(n);
+    }
+    if ids.is_empty() {
+        return Err(Error::invalid("split", &opts.split, "lists no frames"));
+    }
+    let run = match (&opts.checkpoint, opts.oracle) {
+        (_, true) => None,
+        (Some(path), false) => Some(load_run(path, opts.device)?),
+        (None, false) => {
+            return Err(Error::invalid(
+                "checkpoint",
+                "",
+                "a checkpoint is needed unless --oracle is given",
+            ));
+        }
+    };
+    let downsample = run.as_ref().map_or(1, |r| r.downsample);
+    let models = dataset.models()?;
+    let points: Vec<ModelPoints> = models
+        .iter()
+        .map(|m| ModelPoints::new(&m.points))
+        .collect::<std::result::Result<_, _>>()?;
+    let mut extents = vec![[0f32; 3]];
+    extents.extend(models.iter().map(|m| m.extents_m));
+
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); aggs.len()];
+    let mut segmentation = SegmentationCounts::new();
+    let mut bop_rows = Vec::new();
+    let mut forward_total = 0.0;
+    progress.start("eval", ids.len() as u64);
+    for (n, id) in ids.iter().enumerate() {
+        let frame = load_frame(&dataset, id, downsample)?;
+        let started = Instant::now();
+        let mut fields = match &run {
+            None => oracle_fields(&frame.targets()?, opts.oracle_noise_deg, &mut rng)?,
+            Some(r) => r.network.dense_fields(&[&frame.color])?.remove(0),
+        };
+        let forward_s = started.elapsed().as_secs_f64();
+        forward_total += forward_s;
+        segmentation.add_frame(&fields.labels, &frame.label)?;
+        if opts.gt_seg {
+            fields.labels = frame.label.clone();
+            fields.confidence = vec![1.0; fields.labels.len()];
+        }
+        let cfg = EstimateConfig {
+            hough: hough_config_for(fields.width, fields.height),
+            selection: opts.selection,
+            aggs: aggs.clone(),
+        };
+        let poses: FramePoses =
+            estimate_poses(&fields, &extents, &camera_of(&frame), &cfg, &mut rng);
+        let (scene, image) = bop_ids(id);
+        let time_s = forward_s
+            + poses.hough_time.as_secs_f64()
+            + poses.agg_times.first().map_or(0.0, |t| t.as_secs_f64());
+        if let Some(first) = poses.poses.first() {
+            for p in first {
+                bop_rows.push(BopRow::from_pose(
+                    scene,
+                    image,
+                    u32::from(p.class_id),
+                    f64::from(p.score),
+                    &p.cam_from_obj,
+                    time_s,
+                ));
+            }
+        }
+        for (k, class) in frame.meta.cls_indexes.iter().enumerate() {
+            let Some(gt) = gt_pose(&frame, k) else {
+                continue;
+            };
+            let Some(model) = points.get(class.index().wrapping_sub(1)) else {
+                continue;
+            };
+            let jobs: Vec<InstanceJob<'_>> = poses
+                .poses
+                .iter()
+                .map(|set| InstanceJob {
+                    model,
+                    class_id: class.0,
+                    est: set
+                        .iter()
+                        .find(|p| p.class_id == class.0)
+                        .map(|p| p.cam_from_obj),
+                    gt,
+                })
+                .collect();
+            for (m, errors) in adds_metrics::instance_errors_batch(&jobs)
+                .into_iter()
+                .enumerate()
+            {
+                per_method[m].push(errors);
+            }
+        }
+        progress.update(n as u64 + 1, "");
+    }
+    progress.finish();
+
+    let names: Vec<String> = aggs.iter().map(ToString::to_string).collect();
+    let methods: Vec<MethodInstances<'_>> = names
+        .iter()
+        .zip(&per_method)
+        .map(|(name, instances)| MethodInstances { name, instances })
+        .collect();
+    let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
+    let eval =
+        adds_metrics::build_report(ids.len(), &segmentation, &CLASS_NAMES, &symmetric, &methods)?;
+    let report = Report::from_eval(&eval);
+    let dataset_name = opts.data.file_name().map_or_else(
+        || "dataset".to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let mode = if opts.oracle {
+        " (oracle)"
+    } else if opts.gt_seg {
+        " (GT segm.)"
+    } else {
+        ""
+    };
+    let title = format!("ConvPoseCNN on {dataset_name}, split {}{mode}", opts.split);
+    let method_errors: Vec<MethodErrors<'_>> = names
+        .iter()
+        .zip(&per_method)
+        .map(|(name, instances)| MethodErrors { name, instances })
+        .collect();
+    let files = write_report_files(
+        &opts.out,
+        &title,
+        &report,
+        &method_errors,
+        &bop_rows,
+        &bop_file_name(&dataset_name, &opts.split),
+    )?;
+    Ok(EvalOutcome {
+        report,
+        files,
+        forward_s: forward_total / ids.len() as f64,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aggregation_lists_split_outside_parentheses() {
+        let specs = parse_aggs("markley, pruned(0.75),wransac(0.2)").unwrap();
+        let names: Vec<String> = specs.iter().map(ToString::to_string).collect();
+        assert_eq!(names, ["markley", "pruned(0.75)", "wransac(0.2)"]);
+        assert_eq!(parse_aggs("all").unwrap(), AggSpec::paper_set());
+        assert!(parse_aggs("markley,bogus").is_err());
+        assert!(parse_aggs(" , ").is_err());
+    }
+}

@@ -1,0 +1,359 @@
+//! The network as the pipeline uses it: building or loading it, and running it on RGB images into [`DenseFields`].
+
+use crate::atomic::write_atomic;
+use crate::error::{Error, Result};
+use crate::estimate::DenseFields;
+use crate::options::{DeviceKind, Preset};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use convposecnn_model::{ConvPoseCnn, ModelConfig, ModelOutput, SgdMomentum};
+use image::RgbImage;
+use std::path::{Path, PathBuf};
+
+/// A run folder's latest state: weights, optimiser momentum and step.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+/// A run folder's weights with the lowest validation loss.
+pub const BEST_FILE: &str = "best.safetensors";
+
+/// Classes of YCB-Video including background; network channel k is class id k.
+pub const NUM_CLASSES: usize = 22;
+
+/// The model configuration of a preset.
+pub fn model_config(preset: Preset) -> ModelConfig {
+    match preset {
+        Preset::Small => ModelConfig::small(),
+        Preset::Full => ModelConfig::ycb_video(),
+    }
+}
+
+/// The candle device of a [`DeviceKind`].
+pub fn device(kind: DeviceKind) -> Result<Device> {
+    match kind {
+        DeviceKind::Cpu => Ok(Device::Cpu),
+        DeviceKind::Cuda => Device::new_cuda(0).map_err(|e| Error::Model {
+            context: "opening CUDA device 0 (build with `--features cuda`)".into(),
+            source: e.into(),
+        }),
+    }
+}
+
+/// Wraps a model error with what was being done.
+pub(crate) fn model_err(context: impl Into<String>) -> impl FnOnce(candle_core::Error) -> Error {
+    let context = context.into();
+    move |e| Error::Model {
+        context,
+        source: e.into(),
+    }
+}
+
+/// The network with its variables, on one device.
+///
+/// Images of any size are zero-padded at the right and bottom to a multiple of 16, as PoseCNN does,
+/// and the outputs are cropped back to the image.
+pub struct Network {
+    /// The layers.
+    pub model: ConvPoseCnn,
+    /// Every variable, by name.
+    pub varmap: VarMap,
+    /// Where the network runs.
+    pub device: Device,
+}
+
+impl std::fmt::Debug for Network {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Network")
+            .field("config", self.model.config())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Network {
+    /// A freshly initialised network (He-normal weights from `seed`).
+    pub fn new(config: &ModelConfig, device: &Device, seed: u64) -> Result<Self> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let model = ConvPoseCnn::new(config, vb).map_err(model_err("building the network"))?;
+        convposecnn_model::initialise_seeded(&varmap, seed).map_err(|source| Error::Model {
+            context: "initialising the weights".into(),
+            source,
+        })?;
+        Ok(Self {
+            model,
+            varmap,
+            device: device.clone(),
+        })
+    }
+
+    /// The number of scalar parameters.
+    pub fn parameter_count(&self) -> usize {
+        let data = self.varmap.data().lock().unwrap_or_else(|p| p.into_inner());
+        data.values().map(|v| v.elem_count()).sum()
+    }
+
+    /// Loads weights (and, when given, optimiser state) from a checkpoint file; returns its step.
+    pub fn load_checkpoint(&self, path: &Path, optimizer: Option<&mut SgdMomentum>) -> Result<u64> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let checkpoint =
+            convposecnn_model::checkpoint_from_bytes(&bytes, self.model.config(), &self.device)
+                .map_err(|source| Error::Model {
+                    context: format!("reading checkpoint {}", path.display()),
+                    source,
+                })?;
+        checkpoint
+            .restore(&self.varmap, optimizer)
+            .map_err(|source| Error::Model {
+                context: format!("restoring checkpoint {}", path.display()),
+                source,
+            })?;
+        Ok(checkpoint.step)
+    }
+
+    /// Writes weights, optimiser state and step to `path` atomically; returns the file size in bytes.
+    pub fn save_checkpoint(
+        &self,
+        path: &Path,
+        optimizer: Option<&SgdMomentum>,
+        step: u64,
+    ) -> Result<u64> {
+        let bytes = convposecnn_model::checkpoint_to_bytes(
+            &self.varmap,
+            optimizer,
+            step,
+            self.model.config(),
+        )
+        .map_err(|source| Error::Model {
+            context: format!("serialising checkpoint {}", path.display()),
+            source,
+        })?;
+        write_atomic(path, &bytes)?;
+        Ok(bytes.len() as u64)
+    }
+
+    /// Loads torchvision VGG16 weights (`.pth` pickle or `.safetensors`) into the backbone.
+    pub fn load_vgg16(&self, path: &Path) -> Result<usize> {
+        let context = format!("reading VGG16 weights {}", path.display());
+        if !path.is_file() {
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            ));
+        }
+        let tensors: Vec<(String, Tensor)> = if path.extension().is_some_and(|e| e == "safetensors")
+        {
+            candle_core::safetensors::load(path, &self.device)
+                .map_err(model_err(context.clone()))?
+                .into_iter()
+                .collect()
+        } else {
+            candle_core::pickle::read_all(path).map_err(model_err(context.clone()))?
+        };
+        let tensors = tensors
+            .into_iter()
+            .map(|(n, t)| Ok((n, t.to_dtype(DType::F32)?.to_device(&self.device)?)))
+            .collect::<candle_core::Result<Vec<_>>>()
+            .map_err(model_err(context.clone()))?;
+        let loaded = convposecnn_model::load_backbone(&self.varmap, tensors)
+            .map_err(|source| Error::Model { context, source })?;
+        Ok(loaded.len())
+    }
+
+    /// `[B, 3, H', W']` normalised input from `B` RGB8 images of one size, zero-padded to multiples of 16.
+    pub fn input_tensor(&self, images: &[&RgbImage]) -> Result<Tensor> {
+        let Some(first) = images.first() else {
+            return Err(Error::invalid(
+                "batch",
+                0,
+                "a batch needs at least one image",
+            ));
+        };
+        let (w, h) = (first.width() as usize, first.height() as usize);
+        let (pw, ph) = (padded(w), padded(h));
+        let mut data = vec![0f32; images.len() * 3 * ph * pw];
+        for (i, img) in images.iter().enumerate() {
+            if (img.width() as usize, img.height() as usize) != (w, h) {
+                return Err(Error::invalid(
+                    "batch",
+                    format!("{}x{}", img.width(), img.height()),
+                    format!("every image of a batch must be {w}x{h}"),
+                ));
+            }
+            let raw = img.as_raw();
+            for c in 0..3 {
+                let plane = &mut data[(i * 3 + c) * ph * pw..(i * 3 + c + 1) * ph * pw];
+                for v in 0..h {
+                    for u in 0..w {
+                        plane[v * pw + u] = f32::from(raw[(v * w + u) * 3 + c]);
+                    }
+                }
+            }
+        }
+        let rgb = Tensor::from_vec(data, (images.len(), 3, ph, pw), &self.device)
+            .map_err(model_err("building the input"))?;
+        let normalised = convposecnn_model::normalise_rgb_u8(&rgb)
+            .map_err(model_err("normalising the input"))?;
+        // Padding stays zero after normalisation, as PoseCNN pads the mean-subtracted image.
+        let mask = padding_mask(w, h, &self.device)?;
+        normalised
+            .broadcast_mul(&mask)
+            .map_err(model_err("padding the input"))
+    }
+
+    /// The network's raw outputs for RGB8 images (padded size); `train` enables dropout.
+    pub fn forward(&self, images: &[&RgbImage], train: bool) -> Result<ModelOutput> {
+        let input = self.input_tensor(images)?;
+        self.model
+            .forward_t(&input, train)
+            .map_err(model_err("running the network"))
+    }
+
+    /// Runs the network in inference mode and moves its outputs to the CPU once, one [`DenseFields`]
+    /// per image, cropped to the image size.
+    pub fn dense_fields(&self, images: &[&RgbImage]) -> Result<Vec<DenseFields>> {
+        let out = self.forward(images, false)?;
+        let (w, h) = images
+            .first()
+            .map_or((0, 0), |i| (i.width() as usize, i.height() as usize));
+        fields_from_output(&out, w, h)
+    }
+}
+
+/// The next multiple of 16 (the network's total stride).
+pub fn padded(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
+/// `[1, 1, H', W']`: 1 inside the `w`×`h` image, 0 in the padding.
+fn padding_mask(w: usize, h: usize, device: &Device) -> Result<Tensor> {
+    let (pw, ph) = (padded(w), padded(h));
+    let mask: Vec<f32> = (0..ph * pw)
+        .map(|i| if i / pw < h && i % pw < w { 1.0 } else { 0.0 })
+        .collect();
+    Tensor::from_vec(mask, (1, 1, ph, pw), device).map_err(model_err("building the padding mask"))
+}
+
+/// `[B, C, H, W]` sizes.
+type Dims4 = (usize, usize, usize, usize);
+
+/// Moves the outputs to the CPU (one copy per head) and splits them per image, cropped to `width`×`height`,
+/// with softmax and argmax labels.
+pub fn fields_from_output(
+    out: &ModelOutput,
+    width: usize,
+    height: usize,
+) -> Result<Vec<DenseFields>> {
+    let to_cpu = |t: &Tensor, what: &str| -> Result<(Vec<f32>, Dims4)> {
+        let dims = t.dims4().map_err(model_err(format!("reading {what}")))?;
+        let v = t
+            .to_device(&Device::Cpu)
+            .and_then(|t| t.to_dtype(DType::F32))
+            .and_then(|t| t.flatten_all())
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(model_err(format!("moving {what} to the CPU")))?;
+        Ok((v, dims))
+    };
+    let (seg, (b, c, ph, pw)) = to_cpu(&out.seg_logits, "the segmentation")?;
+    let (vertex, _) = to_cpu(&out.vertex, "the vertex field")?;
+    let (quat, _) = to_cpu(&out.quaternion, "the quaternion field")?;
+    if width > pw || height > ph {
+        return Err(Error::invalid(
+            "crop",
+            format!("{width}x{height}"),
+            format!("larger than the output {pw}x{ph}"),
+        ));
+    }
+    // Planar [B·K, H', W'] → [K, height, width] of image i.
+    let crop = |data: &[f32], i: usize, k: usize| -> Vec<f32> {
+        let mut out = Vec::with_capacity(k * width * height);
+        for ch in 0..k {
+            let plane = &data[(i * k + ch) * ph * pw..(i * k + ch + 1) * ph * pw];
+            for v in 0..height {
+                out.extend_from_slice(&plane[v * pw..v * pw + width]);
+            }
+        }
+        out
+    };
+    Ok((0..b)
+        .map(|i| {
+            let logits = crop(&seg, i, c);
+            let (labels, confidence) = softmax_argmax(&logits, c, width * height);
+            DenseFields {
+                width,
+                height,
+                num_classes: c,
+                labels,
+                confidence,
+                vertex: crop(&vertex, i, 3 * c),
+                quaternion: crop(&quat, i, 4 * c),
+            }
+        })
+        .collect())
+}
+
+/// Per pixel of planar `[C, area]` logits: the argmax class and its softmax probability.
+pub fn softmax_argmax(logits: &[f32], classes: usize, area: usize) -> (Vec<u8>, Vec<f32>) {
+    let mut labels = vec![0u8; area];
+    let mut confidence = vec![0f32; area];
+    for p in 0..area {
+        let mut best = 0;
+        let mut max = f32::NEG_INFINITY;
+        for k in 0..classes {
+            let v = logits[k * area + p];
+            if v > max {
+                max = v;
+                best = k;
+            }
+        }
+        let sum: f32 = (0..classes)
+            .map(|k| (logits[k * area + p] - max).exp())
+            .sum();
+        // classes ≤ 256 (checked by the Hough layer's VoteField), so the id fits a u8.
+        labels[p] = best as u8;
+        confidence[p] = 1.0 / sum;
+    }
+    (labels, confidence)
+}
+
+/// The checkpoint file a user's `--checkpoint` names: a file, or a run folder's `best.safetensors`
+/// (the lowest validation loss) when present, else its `checkpoint.safetensors`.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.is_file() {
+        return Ok(path.to_path_buf());
+    }
+    if !path.is_dir() {
+        return Err(Error::Run {
+            path: path.to_path_buf(),
+            reason: "no such run folder or checkpoint file".into(),
+        });
+    }
+    for name in [BEST_FILE, CHECKPOINT_FILE] {
+        let file = path.join(name);
+        if file.is_file() {
+            return Ok(file);
+        }
+    }
+    Err(Error::Run {
+        path: path.to_path_buf(),
+        reason: format!(
+            "holds neither {} nor {}; is it a `convposecnn train` run folder?",
+            BEST_FILE, CHECKPOINT_FILE
+        ),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn softmax_argmax_picks_the_largest_logit_and_its_probability() {
+        // Two classes, three pixels, planar.
+        let logits = [0.0, 2.0, 1.0, 0.0, 0.0, 1.0];
+        let (labels, conf) = softmax_argmax(&logits, 2, 3);
+        assert_eq!(labels, vec![0, 0, 0]);
+        let expected = 1.0 / (1.0 + (-2.0f32).exp());
+        assert!((conf[1] - expected).abs() < 1e-6);
+        assert!((conf[0] - 0.5).abs() < 1e-6);
+        let (labels, _) = softmax_argmax(&[0.0, 0.0, 0.0, 1.0, 1.0, 1.0], 2, 3);
+        assert_eq!(labels, vec![1, 1, 1]);
+    }
+}

@@ -1,0 +1,52 @@
+//! Shared fixtures: a tiny synthetic dataset generated once per test binary.
+
+use convposecnn::options::{CountRange, SynthOptions};
+use convposecnn::progress::Silent;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn synthesize(
+    cell: &'static OnceLock<(tempfile::TempDir, PathBuf)>,
+    frames: usize,
+    width: u32,
+    height: u32,
+) -> &'static Path {
+    let (_, root) = cell.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("a temporary folder");
+        let root = dir.path().join("tiny");
+        let opts = SynthOptions {
+            out: root.clone(),
+            frames,
+            seed: 7,
+            width,
+            height,
+            objects_per_frame: CountRange { min: 2, max: 3 },
+            backgrounds: None,
+        };
+        convposecnn::synth(&opts, &mut Silent).expect("synthesis of a tiny dataset");
+        (dir, root)
+    });
+    root
+}
+
+/// A 160×128 dataset of 24 frames (train, val and keyframes), for training; kept for the whole run.
+pub(crate) fn tiny_dataset() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    synthesize(&DIR, 24, 160, 128)
+}
+
+/// A 640×480 dataset of 8 frames: YCB-Video's resolution, at which the Hough layer's integer centres are exact enough.
+pub(crate) fn full_resolution_dataset() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    synthesize(&DIR, 8, 640, 480)
+}
+
+/// The real YCB-Video sample: `YCB_SAMPLE_DIR`, else `../shared/data/ycb-video-sample` from the workspace root.
+pub(crate) fn ycb_sample_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("YCB_SAMPLE_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ycb-video-sample")
+        });
+    dir.join("image_sets/keyframe.txt").is_file().then_some(dir)
+}
