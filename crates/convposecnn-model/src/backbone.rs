@@ -61,7 +61,11 @@ pub fn backbone_prefix(index: usize) -> String {
 /// The (c_in, c_out) of a table entry for a config's width divisor; the RGB input stays 3.
 pub fn scaled_channels(conv: &VggConv, cfg: &ModelConfig) -> (usize, usize) {
     let d = cfg.backbone_width_divisor.max(1);
-    let c_in = if conv.index == 0 { conv.c_in } else { conv.c_in / d };
+    let c_in = if conv.index == 0 {
+        conv.c_in
+    } else {
+        conv.c_in / d
+    };
     (c_in, conv.c_out / d)
 }
 
@@ -108,7 +112,10 @@ impl Vgg16Features {
             }
         }
         match conv4_3 {
-            Some(conv4_3) => Ok(BackboneFeatures { conv4_3, conv5_3: xs }),
+            Some(conv4_3) => Ok(BackboneFeatures {
+                conv4_3,
+                conv5_3: xs,
+            }),
             None => candle_core::bail!("backbone table has no conv4_3 (features.{CONV4_3})"),
         }
     }

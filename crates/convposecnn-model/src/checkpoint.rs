@@ -35,15 +35,20 @@ impl Checkpoint {
     ///
     /// Every variable of `varmap` must be in the checkpoint with the same shape.
     pub fn restore(&self, varmap: &VarMap, optimizer: Option<&mut SgdMomentum>) -> Result<()> {
-        let data = varmap.data().lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        let data = varmap
+            .data()
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
         let mut missing = Vec::new();
         let mut mismatched = Vec::new();
         for (name, var) in data.iter() {
             match self.weights.get(name) {
                 None => missing.push(name.clone()),
-                Some(t) if t.dims() != var.dims() => {
-                    mismatched.push(format!("{name}: expected {:?}, got {:?}", var.dims(), t.dims()))
-                }
+                Some(t) if t.dims() != var.dims() => mismatched.push(format!(
+                    "{name}: expected {:?}, got {:?}",
+                    var.dims(),
+                    t.dims()
+                )),
                 Some(_) => {}
             }
         }
@@ -51,7 +56,11 @@ impl Checkpoint {
             missing.sort();
             mismatched.sort();
             return Err(Error::InvalidCheckpoint {
-                reason: format!("missing [{}]; mis-shaped [{}]", missing.join(", "), mismatched.join(", ")),
+                reason: format!(
+                    "missing [{}]; mis-shaped [{}]",
+                    missing.join(", "),
+                    mismatched.join(", ")
+                ),
             });
         }
         for (name, var) in data.iter() {
@@ -60,7 +69,11 @@ impl Checkpoint {
             }
         }
         if let Some(optimizer) = optimizer {
-            let device = data.values().next().map(|v| v.device().clone()).unwrap_or(Device::Cpu);
+            let device = data
+                .values()
+                .next()
+                .map(|v| v.device().clone())
+                .unwrap_or(Device::Cpu);
             let momentum = self
                 .momentum
                 .iter()
@@ -82,43 +95,66 @@ pub fn checkpoint_to_bytes(
 ) -> Result<Vec<u8>> {
     let mut tensors: Vec<(String, Tensor)> = snapshot(varmap).into_iter().collect();
     if let Some(optimizer) = optimizer {
-        tensors.extend(optimizer.velocity().iter().map(|(n, t)| (format!("{MOMENTUM_PREFIX}{n}"), t.clone())));
+        tensors.extend(
+            optimizer
+                .velocity()
+                .iter()
+                .map(|(n, t)| (format!("{MOMENTUM_PREFIX}{n}"), t.clone())),
+        );
     }
-    let config_json = serde_json::to_string(config)
-        .map_err(|e| Error::InvalidCheckpoint { reason: format!("encoding the config: {e}") })?;
+    let config_json = serde_json::to_string(config).map_err(|e| Error::InvalidCheckpoint {
+        reason: format!("encoding the config: {e}"),
+    })?;
     let metadata = HashMap::from([
         ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
         ("preset".to_string(), config.preset.name().to_string()),
         ("config".to_string(), config_json),
         ("step".to_string(), step.to_string()),
     ]);
-    safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata))
-        .map_err(|e| Error::InvalidCheckpoint { reason: format!("serialising: {e}") })
+    safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata)).map_err(
+        |e| Error::InvalidCheckpoint {
+            reason: format!("serialising: {e}"),
+        },
+    )
 }
 
 fn metadata_field<'a>(metadata: &'a HashMap<String, String>, key: &str) -> Result<&'a str> {
     metadata
         .get(key)
         .map(String::as_str)
-        .ok_or_else(|| Error::InvalidCheckpoint { reason: format!("metadata has no `{key}`") })
+        .ok_or_else(|| Error::InvalidCheckpoint {
+            reason: format!("metadata has no `{key}`"),
+        })
 }
 
 /// Decodes checkpoint bytes onto `device`, refusing one written for a configuration other than
 /// `expected`.
-pub fn checkpoint_from_bytes(bytes: &[u8], expected: &ModelConfig, device: &Device) -> Result<Checkpoint> {
-    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
-        .map_err(|e| Error::InvalidCheckpoint { reason: format!("reading the header: {e}") })?;
+pub fn checkpoint_from_bytes(
+    bytes: &[u8],
+    expected: &ModelConfig,
+    device: &Device,
+) -> Result<Checkpoint> {
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| Error::InvalidCheckpoint {
+            reason: format!("reading the header: {e}"),
+        })?;
     let metadata = header
         .metadata()
         .as_ref()
-        .ok_or_else(|| Error::InvalidCheckpoint { reason: "no metadata".to_string() })?;
+        .ok_or_else(|| Error::InvalidCheckpoint {
+            reason: "no metadata".to_string(),
+        })?;
     let format = metadata_field(metadata, "format")?;
     if format != CHECKPOINT_FORMAT {
-        return Err(Error::InvalidCheckpoint { reason: format!("format `{format}`, expected `{CHECKPOINT_FORMAT}`") });
+        return Err(Error::InvalidCheckpoint {
+            reason: format!("format `{format}`, expected `{CHECKPOINT_FORMAT}`"),
+        });
     }
     let config_json = metadata_field(metadata, "config")?;
-    let config: ModelConfig = serde_json::from_str(config_json)
-        .map_err(|e| Error::InvalidCheckpoint { reason: format!("decoding the config {config_json}: {e}") })?;
+    let config: ModelConfig =
+        serde_json::from_str(config_json).map_err(|e| Error::InvalidCheckpoint {
+            reason: format!("decoding the config {config_json}: {e}"),
+        })?;
     if &config != expected {
         return Err(Error::PresetMismatch {
             expected: expected.preset.name().to_string(),
@@ -128,9 +164,9 @@ pub fn checkpoint_from_bytes(bytes: &[u8], expected: &ModelConfig, device: &Devi
         });
     }
     let step_text = metadata_field(metadata, "step")?;
-    let step = step_text
-        .parse()
-        .map_err(|e| Error::InvalidCheckpoint { reason: format!("step `{step_text}`: {e}") })?;
+    let step = step_text.parse().map_err(|e| Error::InvalidCheckpoint {
+        reason: format!("step `{step_text}`: {e}"),
+    })?;
     let mut weights = BTreeMap::new();
     let mut momentum = BTreeMap::new();
     for (name, tensor) in candle_core::safetensors::load_buffer(bytes, device)? {
@@ -139,5 +175,10 @@ pub fn checkpoint_from_bytes(bytes: &[u8], expected: &ModelConfig, device: &Devi
             None => weights.insert(name, tensor),
         };
     }
-    Ok(Checkpoint { config, step, weights, momentum })
+    Ok(Checkpoint {
+        config,
+        step,
+        weights,
+        momentum,
+    })
 }

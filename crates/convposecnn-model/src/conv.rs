@@ -125,7 +125,12 @@ impl CustomOp1 for Im2Col {
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let (_, channels, height, width) = arg.dims4()?;
-        let col2im = Col2Im { kernel: self.kernel, channels, height, width };
+        let col2im = Col2Im {
+            kernel: self.kernel,
+            channels,
+            height,
+            width,
+        };
         Ok(Some(grad_res.contiguous()?.apply_op1(col2im)?))
     }
 }
@@ -140,7 +145,11 @@ impl CustomOp1 for Col2Im {
         let (c, h, w) = (self.channels, self.height, self.width);
         let k2 = self.kernel * self.kernel;
         if rows != c * k2 || n != h * w {
-            bail!("col2im: columns {:?} do not match C={c}, k={}, H={h}, W={w}", layout.shape(), self.kernel)
+            bail!(
+                "col2im: columns {:?} do not match C={c}, k={}, H={h}, W={w}",
+                layout.shape(),
+                self.kernel
+            )
         }
         let cols = contiguous_f32(storage, layout, self.name())?;
         let mut image = vec![0f32; b * c * h * w];
@@ -152,7 +161,9 @@ impl CustomOp1 for Col2Im {
     }
 
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.contiguous()?.apply_op1(Im2Col { kernel: self.kernel })?))
+        Ok(Some(grad_res.contiguous()?.apply_op1(Im2Col {
+            kernel: self.kernel,
+        })?))
     }
 }
 
@@ -169,7 +180,7 @@ impl SameConv2d {
     /// Builds the layer's `weight` and `bias` under `vb`, He-initialised (fan-in, ReLU gain)
     /// with zero bias when the variables are new.
     pub fn new(c_in: usize, c_out: usize, kernel: usize, vb: VarBuilder) -> Result<Self> {
-        if kernel % 2 == 0 {
+        if kernel.is_multiple_of(2) {
             bail!("SameConv2d: kernel size {kernel} must be odd")
         }
         let init = Init::Kaiming {
@@ -179,7 +190,11 @@ impl SameConv2d {
         };
         let weight = vb.get_with_hints((c_out, c_in, kernel, kernel), "weight", init)?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, kernel })
+        Ok(Self {
+            weight,
+            bias,
+            kernel,
+        })
     }
 
     /// The `[C_out, C_in, k, k]` weight.
@@ -198,7 +213,11 @@ pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tenso
     let (b, c_in, h, w) = x.dims4()?;
     let (c_out, w_in, kh, kw) = weight.dims4()?;
     if w_in != c_in || kh != kw {
-        bail!("conv2d_im2col: weight {:?} does not fit input {:?}", weight.shape(), x.shape())
+        bail!(
+            "conv2d_im2col: weight {:?} does not fit input {:?}",
+            weight.shape(),
+            x.shape()
+        )
     }
     let x = x.contiguous()?;
     let cols = if kh == 1 {
@@ -208,7 +227,8 @@ pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tenso
     };
     let w2 = weight.reshape((c_out, c_in * kh * kw))?;
     let y = w2.broadcast_matmul(&cols)?;
-    y.broadcast_add(&bias.reshape((1, c_out, 1))?)?.reshape((b, c_out, h, w))
+    y.broadcast_add(&bias.reshape((1, c_out, 1))?)?
+        .reshape((b, c_out, h, w))
 }
 
 impl Module for SameConv2d {
@@ -216,8 +236,17 @@ impl Module for SameConv2d {
         if x.device().is_cpu() && x.dtype() == DType::F32 {
             conv2d_im2col(x, &self.weight, &self.bias)
         } else {
-            let cfg = candle_nn::Conv2dConfig { padding: self.kernel / 2, ..Default::default() };
-            let y = x.conv2d(&self.weight, cfg.padding, cfg.stride, cfg.dilation, cfg.groups)?;
+            let cfg = candle_nn::Conv2dConfig {
+                padding: self.kernel / 2,
+                ..Default::default()
+            };
+            let y = x.conv2d(
+                &self.weight,
+                cfg.padding,
+                cfg.stride,
+                cfg.dilation,
+                cfg.groups,
+            )?;
             y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
         }
     }

@@ -12,7 +12,9 @@ pub enum Error {
         mismatched: Vec<String>,
     },
     /// A checkpoint was written for a different network configuration.
-    #[error("checkpoint is for preset `{found}` ({found_config}), but the model is preset `{expected}` ({expected_config})")]
+    #[error(
+        "checkpoint is for preset `{found}` ({found_config}), but the model is preset `{expected}` ({expected_config})"
+    )]
     PresetMismatch {
         /// The model's preset name.
         expected: String,

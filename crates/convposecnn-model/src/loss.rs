@@ -72,7 +72,13 @@ impl LossConfig {
             RotationLoss::L2 | RotationLoss::Qloss => 1.0,
             RotationLoss::ShapeMatch => 100.0,
         };
-        Self { rotation, alpha_seg: 1.0, alpha_trans: 1.0, alpha_rot, depth_scale: 1.0 }
+        Self {
+            rotation,
+            alpha_seg: 1.0,
+            alpha_trans: 1.0,
+            alpha_rot,
+            depth_scale: 1.0,
+        }
     }
 }
 
@@ -114,8 +120,12 @@ pub struct LossTerms {
 /// `pred` `[B, k·C, H, W]`, `label` `[B, H, W]` u32 → `[B, k, H, W]`.
 pub fn gather_class_channels(pred: &Tensor, label: &Tensor, k: usize) -> Result<Tensor> {
     let (b, kc, h, w) = pred.dims4()?;
-    if kc % k != 0 || label.dims3()? != (b, h, w) {
-        bail!("gather_class_channels: pred {:?} and label {:?} disagree", pred.shape(), label.shape())
+    if !kc.is_multiple_of(k) || label.dims3()? != (b, h, w) {
+        bail!(
+            "gather_class_channels: pred {:?} and label {:?} disagree",
+            pred.shape(),
+            label.shape()
+        )
     }
     let pred = pred.reshape((b, kc / k, k, h, w))?;
     let index = label
@@ -140,6 +150,7 @@ pub fn segmentation_loss(seg_logits: &Tensor, label: &Tensor) -> Result<Tensor> 
 pub fn vertex_loss(vertex: &Tensor, targets: &TargetTensors, depth_scale: f64) -> Result<Tensor> {
     let pred = gather_class_channels(vertex, &targets.label, 3)?;
     let channel_scale = Tensor::new(&[1f32, 1.0, depth_scale as f32], vertex.device())?
+        .to_dtype(vertex.dtype())?
         .reshape((1, 3, 1, 1))?;
     let diff = (pred - &targets.vertex)?
         .broadcast_mul(&targets.vertex_weight)?
@@ -158,9 +169,9 @@ fn normalise_dim1(q: &Tensor) -> Result<Tensor> {
     q.broadcast_div(&norm)
 }
 
-/// `[B, 1, H, W]` f32, 1 on object pixels (label > 0).
-fn object_mask(label: &Tensor) -> Result<Tensor> {
-    label.ne(0u32)?.to_dtype(DType::F32)?.unsqueeze(1)
+/// `[B, 1, H, W]` of `dtype`, 1 on object pixels (label > 0).
+fn object_mask(label: &Tensor, dtype: DType) -> Result<Tensor> {
+    label.ne(0u32)?.to_dtype(dtype)?.unsqueeze(1)
 }
 
 fn masked_mean(per_pixel: &Tensor, mask: &Tensor) -> Result<Tensor> {
@@ -172,7 +183,10 @@ fn masked_mean(per_pixel: &Tensor, mask: &Tensor) -> Result<Tensor> {
 pub fn l2_rotation_loss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
     let q = normalise_dim1(&gather_class_channels(quaternion, &targets.label, 4)?)?;
     let per_pixel = (q - &targets.quaternion)?.sqr()?.sum_keepdim(1)?;
-    masked_mean(&per_pixel, &object_mask(&targets.label)?)
+    masked_mean(
+        &per_pixel,
+        &object_mask(&targets.label, quaternion.dtype())?,
+    )
 }
 
 /// Qloss on object pixels: mean of `log(ε + 1 − |q̂·g|)`.
@@ -180,7 +194,10 @@ pub fn qloss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
     let q = normalise_dim1(&gather_class_channels(quaternion, &targets.label, 4)?)?;
     let dot = (q * &targets.quaternion)?.sum_keepdim(1)?.abs()?;
     let per_pixel = (dot.neg()? + (1.0 + QLOSS_EPSILON))?.log()?;
-    masked_mean(&per_pixel, &object_mask(&targets.label)?)
+    masked_mean(
+        &per_pixel,
+        &object_mask(&targets.label, quaternion.dtype())?,
+    )
 }
 
 /// The rotation matrix of a unit quaternion tensor `[4]` (w, x, y, z), homogeneous form → `[3, 3]`.
@@ -207,7 +224,12 @@ pub fn rotation_from_wxyz(q: &Tensor) -> Result<Tensor> {
 
 /// PLoss or SLoss between rotations `r_pred` and `r_gt` (`[3, 3]`) over `points` `[N, 3]`:
 /// `Σ_p max(0, d_p² − margin) / (2N)`.
-pub fn shape_match_distance(r_pred: &Tensor, r_gt: &Tensor, points: &Tensor, symmetric: bool) -> Result<Tensor> {
+pub fn shape_match_distance(
+    r_pred: &Tensor,
+    r_gt: &Tensor,
+    points: &Tensor,
+    symmetric: bool,
+) -> Result<Tensor> {
     let (n, _) = points.dims2()?;
     let pred = points.matmul(&r_pred.t()?)?;
     let gt = points.matmul(&r_gt.t()?)?;
@@ -224,30 +246,52 @@ pub fn shape_match_distance(r_pred: &Tensor, r_gt: &Tensor, points: &Tensor, sym
 
 /// ShapeMatch on the naive per-object average, averaged over the objects that have at least one
 /// GT pixel; 0 when there is none.
-pub fn shape_match_loss(quaternion: &Tensor, label: &Tensor, objects: &[ShapeMatchObject]) -> Result<Tensor> {
+pub fn shape_match_loss(
+    quaternion: &Tensor,
+    label: &Tensor,
+    objects: &[ShapeMatchObject],
+) -> Result<Tensor> {
     let (b, channels, _, _) = quaternion.dims4()?;
     let device = quaternion.device();
     let mut per_object = Vec::with_capacity(objects.len());
     for object in objects {
         if object.batch_index >= b {
-            bail!("shape_match_loss: batch index {} out of range for batch {b}", object.batch_index)
+            bail!(
+                "shape_match_loss: batch index {} out of range for batch {b}",
+                object.batch_index
+            )
         }
         let image_label = label.get(object.batch_index)?.unsqueeze(0)?;
-        let mask = image_label.eq(object.class_id)?.to_dtype(DType::F32)?;
-        if mask.sum_all()?.to_scalar::<f32>()? == 0.0 {
+        let mask = image_label
+            .eq(object.class_id)?
+            .to_dtype(quaternion.dtype())?;
+        if mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()? == 0.0 {
             continue;
         }
         let first_channel = 4 * object.class_id as usize;
         if first_channel + 4 > channels {
-            bail!("shape_match_loss: class {} has no channels in {:?}", object.class_id, quaternion.shape())
+            bail!(
+                "shape_match_loss: class {} has no channels in {:?}",
+                object.class_id,
+                quaternion.shape()
+            )
         }
-        let class_q = quaternion.get(object.batch_index)?.narrow(0, first_channel, 4)?;
+        let class_q = quaternion
+            .get(object.batch_index)?
+            .narrow(0, first_channel, 4)?;
         let q = normalise_dim1(&class_q.unsqueeze(0)?)?.squeeze(0)?;
         let sum = q.broadcast_mul(&mask)?.sum((1, 2))?;
         let mean = sum.broadcast_div(&(sum.sqr()?.sum_all()? + NORM_EPSILON)?.sqrt()?)?;
-        let gt_norm = object.gt_wxyz.iter().map(|v| v * v).sum::<f32>().sqrt().max(f32::MIN_POSITIVE);
-        let gt = Tensor::new(&object.gt_wxyz.map(|v| v / gt_norm), device)?;
-        let points = object.points.to_dtype(DType::F32)?;
+        let gt_norm = object
+            .gt_wxyz
+            .iter()
+            .map(|v| v * v)
+            .sum::<f32>()
+            .sqrt()
+            .max(f32::MIN_POSITIVE);
+        let gt = Tensor::new(&object.gt_wxyz.map(|v| v / gt_norm), device)?
+            .to_dtype(quaternion.dtype())?;
+        let points = object.points.to_dtype(quaternion.dtype())?;
         per_object.push(shape_match_distance(
             &rotation_from_wxyz(&mean)?,
             &rotation_from_wxyz(&gt)?,
@@ -256,7 +300,7 @@ pub fn shape_match_loss(quaternion: &Tensor, label: &Tensor, objects: &[ShapeMat
         )?);
     }
     if per_object.is_empty() {
-        return Tensor::new(0f32, device);
+        return Tensor::new(0f32, device)?.to_dtype(quaternion.dtype());
     }
     Tensor::stack(&per_object, 0)?.mean_all()
 }
@@ -277,5 +321,10 @@ pub fn compute_losses(
     };
     let total = (((&segmentation * cfg.alpha_seg)? + (&vertex * cfg.alpha_trans)?)?
         + (&rotation * cfg.alpha_rot)?)?;
-    Ok(LossTerms { total, segmentation, vertex, rotation })
+    Ok(LossTerms {
+        total,
+        segmentation,
+        vertex,
+        rotation,
+    })
 }

@@ -61,7 +61,12 @@ impl ConvPoseCnn {
     /// `train` enables dropout.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<ModelOutput> {
         let (_, c, h, w) = images.dims4()?;
-        if c != 3 || h % INPUT_MULTIPLE != 0 || w % INPUT_MULTIPLE != 0 || h == 0 || w == 0 {
+        if c != 3
+            || !h.is_multiple_of(INPUT_MULTIPLE)
+            || !w.is_multiple_of(INPUT_MULTIPLE)
+            || h == 0
+            || w == 0
+        {
             bail!(
                 "ConvPoseCnn: images must be [B, 3, H, W] with H and W non-zero multiples of \
                  {INPUT_MULTIPLE}, got {:?}",
@@ -70,7 +75,9 @@ impl ConvPoseCnn {
         }
         let features: BackboneFeatures = self.backbone.forward(images)?;
         Ok(ModelOutput {
-            seg_logits: self.segmentation.forward_t(&features, &self.dropout, train)?,
+            seg_logits: self
+                .segmentation
+                .forward_t(&features, &self.dropout, train)?,
             vertex: self.vertex.forward_t(&features, &self.dropout, train)?,
             quaternion: self.quaternion.forward_t(&features, &self.dropout, train)?,
         })
@@ -84,7 +91,10 @@ impl ConvPoseCnn {
 pub fn normalise_rgb_u8(rgb: &Tensor) -> Result<Tensor> {
     let (_, c, _, _) = rgb.dims4()?;
     if c != 3 {
-        bail!("normalise_rgb_u8: expected 3 channels, got {:?}", rgb.shape())
+        bail!(
+            "normalise_rgb_u8: expected 3 channels, got {:?}",
+            rgb.shape()
+        )
     }
     let device = rgb.device();
     let bgr_order = Tensor::new(&[2u32, 1, 0], device)?;

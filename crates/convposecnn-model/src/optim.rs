@@ -26,7 +26,13 @@ pub struct SgdConfig {
 impl SgdConfig {
     /// PoseCNN's TF schedule: lr 0.001, momentum 0.9, decay 1e-4, ×0.1 every 80 000 steps.
     pub fn posecnn() -> Self {
-        Self { learning_rate: 1e-3, momentum: 0.9, weight_decay: 1e-4, lr_step: 80_000, lr_gamma: 0.1 }
+        Self {
+            learning_rate: 1e-3,
+            momentum: 0.9,
+            weight_decay: 1e-4,
+            lr_step: 80_000,
+            lr_gamma: 0.1,
+        }
     }
 
     /// The learning rate in effect at `step` (0-based).
@@ -42,16 +48,26 @@ impl SgdConfig {
 /// but not `features.21.weight`.
 pub fn trainable_vars(varmap: &VarMap, frozen_prefixes: &[&str]) -> Vec<(String, Var)> {
     let frozen = |name: &str| {
-        frozen_prefixes
-            .iter()
-            .any(|p| name == *p || name.strip_prefix(p).is_some_and(|rest| rest.starts_with('.')))
+        frozen_prefixes.iter().any(|p| {
+            name == *p
+                || name
+                    .strip_prefix(p)
+                    .is_some_and(|rest| rest.starts_with('.'))
+        })
     };
     let data = varmap.data().lock();
     let mut vars: Vec<(String, Var)> = match data {
-        Ok(map) => map.iter().filter(|(n, _)| !frozen(n)).map(|(n, v)| (n.clone(), v.clone())).collect(),
+        Ok(map) => map
+            .iter()
+            .filter(|(n, _)| !frozen(n))
+            .map(|(n, v)| (n.clone(), v.clone()))
+            .collect(),
         Err(poisoned) => {
             let map = poisoned.into_inner();
-            map.iter().filter(|(n, _)| !frozen(n)).map(|(n, v)| (n.clone(), v.clone())).collect()
+            map.iter()
+                .filter(|(n, _)| !frozen(n))
+                .map(|(n, v)| (n.clone(), v.clone()))
+                .collect()
         }
     };
     vars.sort_by(|a, b| a.0.cmp(&b.0));
@@ -70,7 +86,12 @@ pub struct SgdMomentum {
 impl SgdMomentum {
     /// An optimiser over `vars` (e.g. from [`trainable_vars`]) at step 0.
     pub fn new(vars: Vec<(String, Var)>, config: SgdConfig) -> Self {
-        Self { vars, velocity: BTreeMap::new(), config, step: 0 }
+        Self {
+            vars,
+            velocity: BTreeMap::new(),
+            config,
+            step: 0,
+        }
     }
 
     /// The hyper-parameters.
@@ -103,7 +124,9 @@ impl SgdMomentum {
     pub fn step(&mut self, grads: &GradStore) -> Result<()> {
         let lr = self.current_learning_rate();
         for (name, var) in &self.vars {
-            let Some(grad) = grads.get(var.as_tensor()) else { continue };
+            let Some(grad) = grads.get(var.as_tensor()) else {
+                continue;
+            };
             let grad = (grad + (var.as_tensor() * self.config.weight_decay)?)?;
             let v = match self.velocity.get(name) {
                 Some(v) => ((v * self.config.momentum)? + grad)?,

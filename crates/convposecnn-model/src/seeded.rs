@@ -15,7 +15,8 @@ pub(crate) fn uniform(stream: u64, i: u64) -> f32 {
 
 /// A standard normal sample from element `i` of `stream` (Box–Muller on two 53-bit uniforms).
 pub(crate) fn normal(stream: u64, i: u64) -> f32 {
-    let bits = |j: u64| (splitmix64(stream.wrapping_add(2 * i + j)) >> 11) as f64 / (1u64 << 53) as f64;
+    let bits =
+        |j: u64| (splitmix64(stream.wrapping_add(2 * i + j)) >> 11) as f64 / (1u64 << 53) as f64;
     let u1 = 1.0 - bits(0);
     let u2 = bits(1);
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
@@ -23,7 +24,9 @@ pub(crate) fn normal(stream: u64, i: u64) -> f32 {
 
 /// A stream id from a seed and a name (FNV-1a of the name, mixed with the seed).
 pub(crate) fn stream_for(seed: u64, name: &str) -> u64 {
-    let hash = name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3));
+    let hash = name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    });
     splitmix64(seed ^ hash)
 }
 
@@ -37,6 +40,9 @@ mod tests {
         let xs: Vec<f64> = (0..n).map(|i| f64::from(normal(7, i))).collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "mean {mean} var {var}"
+        );
     }
 }

@@ -12,8 +12,15 @@ use candle_nn::VarMap;
 use std::collections::BTreeMap;
 
 /// PoseCNN-PyTorch freezes conv1_1 … conv3_3 (`features.{0,2,5,7,10,12,14}`) when fine-tuning.
-pub const POSECNN_FROZEN_PREFIXES: [&str; 7] =
-    ["features.0", "features.2", "features.5", "features.7", "features.10", "features.12", "features.14"];
+pub const POSECNN_FROZEN_PREFIXES: [&str; 7] = [
+    "features.0",
+    "features.2",
+    "features.5",
+    "features.7",
+    "features.10",
+    "features.12",
+    "features.14",
+];
 
 /// The backbone's variable names, `features.N.weight` and `features.N.bias`, in table order.
 pub fn backbone_variable_names() -> Vec<String> {
@@ -25,22 +32,39 @@ pub fn backbone_variable_names() -> Vec<String> {
 
 /// Every variable as `name [d0, d1, ..]`, sorted by name.
 pub fn variable_listing(varmap: &VarMap) -> Vec<String> {
-    snapshot(varmap).iter().map(|(name, t)| format!("{name} {:?}", t.dims())).collect()
+    snapshot(varmap)
+        .iter()
+        .map(|(name, t)| format!("{name} {:?}", t.dims()))
+        .collect()
 }
 
 /// A name-sorted copy of every variable's tensor.
 pub(crate) fn snapshot(varmap: &VarMap) -> BTreeMap<String, Tensor> {
-    let data = varmap.data().lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    data.iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())).collect()
+    let data = varmap
+        .data()
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    data.iter()
+        .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+        .collect()
 }
 
-/// Re-initialises every variable reproducibly: biases to 0, weights He-normal
-/// (std `sqrt(2 / fan_in)`), each drawn from a stream keyed by `seed` and the variable's name.
+/// The three output convolutions, which start near zero.
+const SCORE_LAYERS: [&str; 3] = ["conv_score", "conv_vertex_score", "conv_quat_score"];
+/// PoseCNN's conv init std (truncated normal, 0.001), used for the output convolutions.
+const SCORE_INIT_STD: f32 = 0.001;
+
+/// Re-initialises every variable reproducibly: biases to 0, the output convolutions N(0, 0.001)
+/// as PoseCNN, and every other weight He-normal (std `sqrt(2 / fan_in)`), each drawn from a
+/// stream keyed by `seed` and the variable's name.
 ///
-/// The heads start from He rather than PoseCNN's N(0, 0.001) because the small preset trains
-/// from scratch, where a 0.001 scale would vanish through 13 layers.
+/// The backbone and embeddings start from He rather than PoseCNN's N(0, 0.001) because the
+/// small preset trains from scratch, where a 0.001 scale would vanish through 13 layers.
 pub fn initialise_seeded(varmap: &VarMap, seed: u64) -> Result<()> {
-    let data = varmap.data().lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let data = varmap
+        .data()
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     for (name, var) in data.iter() {
         let tensor = var.as_tensor();
         let value = if name.ends_with(".bias") {
@@ -48,9 +72,18 @@ pub fn initialise_seeded(varmap: &VarMap, seed: u64) -> Result<()> {
         } else {
             let dims = tensor.dims();
             let fan_in: usize = dims.iter().skip(1).product();
-            let std = (2.0 / fan_in.max(1) as f32).sqrt();
+            let std = if SCORE_LAYERS
+                .iter()
+                .any(|l| name.starts_with(&format!("{l}.")))
+            {
+                SCORE_INIT_STD
+            } else {
+                (2.0 / fan_in.max(1) as f32).sqrt()
+            };
             let stream = stream_for(seed, name);
-            let values: Vec<f32> = (0..tensor.elem_count() as u64).map(|i| std * normal(stream, i)).collect();
+            let values: Vec<f32> = (0..tensor.elem_count() as u64)
+                .map(|i| std * normal(stream, i))
+                .collect();
             Tensor::from_vec(values, dims, tensor.device())?.to_dtype(tensor.dtype())?
         };
         var.set(&value)?;
@@ -63,32 +96,51 @@ pub fn initialise_seeded(varmap: &VarMap, seed: u64) -> Result<()> {
 /// Every `features.N.{weight,bias}` of the model must be present with the model's shape;
 /// otherwise nothing is changed and the error lists all missing and mis-shaped names. Returns
 /// the names that were loaded.
-pub fn load_backbone(varmap: &VarMap, tensors: impl IntoIterator<Item = (String, Tensor)>) -> Result<Vec<String>> {
+pub fn load_backbone(
+    varmap: &VarMap,
+    tensors: impl IntoIterator<Item = (String, Tensor)>,
+) -> Result<Vec<String>> {
     let wanted = backbone_variable_names();
-    let mut given: BTreeMap<String, Tensor> =
-        tensors.into_iter().filter(|(name, _)| wanted.contains(name)).collect();
+    let mut given: BTreeMap<String, Tensor> = tensors
+        .into_iter()
+        .filter(|(name, _)| wanted.contains(name))
+        .collect();
     let vars = snapshot(varmap);
     let (mut missing, mut mismatched) = (Vec::new(), Vec::new());
     for name in &wanted {
         let Some(var) = vars.get(name) else {
-            return Err(Error::InvalidCheckpoint { reason: format!("the model has no variable {name}") });
+            return Err(Error::InvalidCheckpoint {
+                reason: format!("the model has no variable {name}"),
+            });
         };
         match given.get(name) {
             None => missing.push(name.clone()),
-            Some(t) if t.dims() != var.dims() => {
-                mismatched.push(format!("{name}: expected {:?}, got {:?}", var.dims(), t.dims()))
-            }
+            Some(t) if t.dims() != var.dims() => mismatched.push(format!(
+                "{name}: expected {:?}, got {:?}",
+                var.dims(),
+                t.dims()
+            )),
             Some(_) => {}
         }
     }
     if !missing.is_empty() || !mismatched.is_empty() {
-        return Err(Error::BackboneWeights { missing, mismatched });
+        return Err(Error::BackboneWeights {
+            missing,
+            mismatched,
+        });
     }
-    let data = varmap.data().lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    let data = varmap
+        .data()
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     for name in &wanted {
         // Both maps were checked to hold every wanted name above.
         if let (Some(var), Some(t)) = (data.get(name), given.remove(name)) {
-            var.set(&t.to_dtype(DType::F32)?.to_device(var.device())?.to_dtype(var.dtype())?)?;
+            var.set(
+                &t.to_dtype(DType::F32)?
+                    .to_device(var.device())?
+                    .to_dtype(var.dtype())?,
+            )?;
         }
     }
     Ok(wanted)

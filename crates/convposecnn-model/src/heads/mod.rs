@@ -84,8 +84,12 @@ impl DenseBranch {
         dropout: &SeededDropout,
         train: bool,
     ) -> Result<Tensor> {
-        let conv4 = self.embed_activation.apply(self.conv4_embed.forward(&features.conv4_3)?)?;
-        let conv5 = self.embed_activation.apply(self.conv5_embed.forward(&features.conv5_3)?)?;
+        let conv4 = self
+            .embed_activation
+            .apply(self.conv4_embed.forward(&features.conv4_3)?)?;
+        let conv5 = self
+            .embed_activation
+            .apply(self.conv5_embed.forward(&features.conv5_3)?)?;
         let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
         let sum = if train { dropout.apply(&sum)? } else { sum };
         let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
@@ -107,7 +111,11 @@ pub struct SeededDropout {
 impl SeededDropout {
     /// A dropout that keeps each element with probability `keep`.
     pub fn new(keep: f32, seed: u64) -> Self {
-        Self { keep, seed, calls: AtomicU64::new(0) }
+        Self {
+            keep,
+            seed,
+            calls: AtomicU64::new(0),
+        }
     }
 
     /// How many masks have been drawn.
@@ -129,7 +137,13 @@ impl SeededDropout {
         let stream = splitmix64(self.seed ^ splitmix64(call));
         let scale = 1.0 / self.keep;
         let mask: Vec<f32> = (0..xs.elem_count() as u64)
-            .map(|i| if uniform(stream, i) < self.keep { scale } else { 0.0 })
+            .map(|i| {
+                if uniform(stream, i) < self.keep {
+                    scale
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?.to_dtype(xs.dtype())?;
         xs * mask

@@ -30,11 +30,18 @@ impl QuaternionHead {
             embed_activation: Activation::Relu,
             score_activation: Activation::Linear,
         };
-        Ok(Self { branch: DenseBranch::new(spec, vb)? })
+        Ok(Self {
+            branch: DenseBranch::new(spec, vb)?,
+        })
     }
 
     /// `[B, 4·num_classes, H, W]`; channel `4c + k` is (w, x, y, z)[k] of class c, un-normalised.
-    pub fn forward_t(&self, f: &BackboneFeatures, dropout: &SeededDropout, train: bool) -> Result<Tensor> {
+    pub fn forward_t(
+        &self,
+        f: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+    ) -> Result<Tensor> {
         self.branch.forward_t(f, dropout, train)
     }
 }

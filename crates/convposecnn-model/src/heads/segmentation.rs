@@ -26,11 +26,18 @@ impl SegmentationHead {
             embed_activation: Activation::Relu,
             score_activation: Activation::Relu,
         };
-        Ok(Self { branch: DenseBranch::new(spec, vb)? })
+        Ok(Self {
+            branch: DenseBranch::new(spec, vb)?,
+        })
     }
 
     /// `[B, num_classes, H, W]` class scores (after the ReLU).
-    pub fn forward_t(&self, f: &BackboneFeatures, dropout: &SeededDropout, train: bool) -> Result<Tensor> {
+    pub fn forward_t(
+        &self,
+        f: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+    ) -> Result<Tensor> {
         self.branch.forward_t(f, dropout, train)
     }
 }

@@ -26,11 +26,18 @@ impl VertexHead {
             embed_activation: Activation::Linear,
             score_activation: Activation::Linear,
         };
-        Ok(Self { branch: DenseBranch::new(spec, vb)? })
+        Ok(Self {
+            branch: DenseBranch::new(spec, vb)?,
+        })
     }
 
     /// `[B, 3·num_classes, H, W]`; channel `3c + k` is (nx, ny, ln z)[k] of class c.
-    pub fn forward_t(&self, f: &BackboneFeatures, dropout: &SeededDropout, train: bool) -> Result<Tensor> {
+    pub fn forward_t(
+        &self,
+        f: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+    ) -> Result<Tensor> {
         self.branch.forward_t(f, dropout, train)
     }
 }

@@ -1,0 +1,98 @@
+//! Checkpoint round trips: weights, momentum and step come back bit-identical.
+
+use crate::common::{pseudo_random, seeded_model, synth_batch, two_frame_objects};
+use candle_core::{DType, Device, Result, Tensor};
+use convposecnn_model::{
+    Error, LossConfig, ModelConfig, RotationLoss, SgdConfig, SgdMomentum, checkpoint_from_bytes,
+    checkpoint_to_bytes, compute_losses, normalise_rgb_u8, trainable_vars,
+};
+use std::collections::BTreeMap;
+
+fn bits(t: &Tensor) -> Result<Vec<u32>> {
+    Ok(t.flatten_all()?
+        .to_vec1::<f32>()?
+        .into_iter()
+        .map(f32::to_bits)
+        .collect())
+}
+
+fn all_bits(map: &BTreeMap<String, Tensor>) -> Result<BTreeMap<String, Vec<u32>>> {
+    map.iter().map(|(n, t)| Ok((n.clone(), bits(t)?))).collect()
+}
+
+#[test]
+fn round_trip_restores_weights_momentum_and_step_bit_identically() -> Result<()> {
+    let cfg = ModelConfig::small();
+    let (varmap, model) = seeded_model(&cfg, 3)?;
+    let batch = synth_batch(&two_frame_objects(), 32)?;
+    let images = normalise_rgb_u8(&batch.rgb)?;
+    let mut sgd = SgdMomentum::new(
+        trainable_vars(&varmap, &["features.0"]),
+        SgdConfig::posecnn(),
+    );
+    for _ in 0..2 {
+        let out = model.forward_t(&images, true)?;
+        let loss = compute_losses(
+            &out,
+            &batch.targets,
+            &[],
+            &LossConfig::paper(RotationLoss::Qloss),
+        )?;
+        sgd.backward_step(&loss.total)?;
+    }
+    assert!(
+        !sgd.velocity().contains_key("features.0.weight"),
+        "frozen variables get no momentum"
+    );
+    assert!(sgd.velocity().contains_key("features.2.weight"));
+    let bytes = checkpoint_to_bytes(&varmap, Some(&sgd), sgd.step_count(), &cfg)
+        .map_err(candle_core::Error::wrap)?;
+    let ckpt =
+        checkpoint_from_bytes(&bytes, &cfg, &Device::Cpu).map_err(candle_core::Error::wrap)?;
+    assert_eq!(ckpt.step, 2);
+
+    let (fresh_map, _) = seeded_model(&cfg, 99)?;
+    let mut fresh_sgd = SgdMomentum::new(
+        trainable_vars(&fresh_map, &["features.0"]),
+        SgdConfig::posecnn(),
+    );
+    ckpt.restore(&fresh_map, Some(&mut fresh_sgd))
+        .map_err(candle_core::Error::wrap)?;
+    let snapshot = |m: &candle_nn::VarMap| -> BTreeMap<String, Tensor> {
+        let data = m.data().lock().expect("no poisoning in tests");
+        data.iter()
+            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+            .collect()
+    };
+    assert_eq!(
+        all_bits(&snapshot(&varmap))?,
+        all_bits(&snapshot(&fresh_map))?
+    );
+    assert_eq!(all_bits(sgd.velocity())?, all_bits(fresh_sgd.velocity())?);
+    assert_eq!(fresh_sgd.step_count(), 2);
+    Ok(())
+}
+
+#[test]
+fn checkpoint_of_another_preset_is_refused() -> Result<()> {
+    let cfg = ModelConfig::small();
+    let (varmap, _) = seeded_model(&cfg, 3)?;
+    let bytes = checkpoint_to_bytes(&varmap, None, 0, &cfg).map_err(candle_core::Error::wrap)?;
+    match checkpoint_from_bytes(&bytes, &ModelConfig::ycb_video(), &Device::Cpu) {
+        Err(e @ Error::PresetMismatch { .. }) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("`small`") && msg.contains("`ycb_video`"),
+                "{msg}"
+            );
+        }
+        other => panic!("expected a preset mismatch, got {other:?}"),
+    }
+    let garbage = pseudo_random(&[16], 1, DType::F32)?.to_vec1::<f32>()?;
+    let garbage: Vec<u8> = garbage.iter().flat_map(|v| v.to_le_bytes()).collect();
+    assert!(matches!(
+        checkpoint_from_bytes(&garbage, &cfg, &Device::Cpu),
+        Err(Error::InvalidCheckpoint { .. })
+    ));
+    Ok(())
+}

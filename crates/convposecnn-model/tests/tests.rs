@@ -1,0 +1,16 @@
+//! API tests of convposecnn-model, compiled as one binary.
+
+// Synthetic frames, model builders and finite differences shared by the modules below.
+mod common;
+// Output shapes and input checks of the network.
+mod shapes;
+// The im2col convolution against candle's conv2d and finite differences.
+mod conv_op;
+// Loss gradients against finite differences, and sign invariances.
+mod losses;
+// The small preset overfits two synthetic frames.
+mod overfit;
+// Checkpoint round trips and preset checks.
+mod checkpoint;
+// Loading torchvision-named tensors, and the variable-name snapshot.
+mod weights;
