@@ -35,6 +35,7 @@ pub struct RansacConfig {
 
 impl RansacConfig {
     /// The paper's iteration count ("Prediction Clustering": 50 RANSAC iterations).
+    // 50 is not zero, and a failing `unwrap` in a const would stop the build, not a run.
     pub const PAPER_ITERATIONS: NonZeroUsize = NonZeroUsize::new(50).unwrap();
 
     /// The paper's setting: 50 iterations, returning the winning hypothesis itself, without refinement.
