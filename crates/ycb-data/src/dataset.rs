@@ -34,7 +34,10 @@ impl FrameId {
     /// The path of the frame's files without the `-color.png`-style suffix.
     pub fn stem(&self, root: &Path) -> PathBuf {
         match self {
-            FrameId::Video { video, frame } => root.join("data").join(format!("{video:04}")).join(format!("{frame:06}")),
+            FrameId::Video { video, frame } => root
+                .join("data")
+                .join(format!("{video:04}"))
+                .join(format!("{frame:06}")),
             FrameId::Synthetic { index } => root.join("data_syn").join(format!("{index:06}")),
         }
     }
@@ -67,7 +70,9 @@ impl FromStr for FrameId {
 
     /// Accepts `VVVV/FFFFFF`, `data/VVVV/FFFFFF` and `data_syn/NNNNNN`.
     fn from_str(text: &str) -> Result<Self> {
-        let bad = || Error::FrameId { text: text.to_string() };
+        let bad = || Error::FrameId {
+            text: text.to_string(),
+        };
         let number = |s: &str| -> Result<u32> {
             if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
                 return Err(bad());
@@ -76,7 +81,9 @@ impl FromStr for FrameId {
         };
         let parts: Vec<&str> = text.trim().split('/').collect();
         match parts.as_slice() {
-            ["data_syn", index] => Ok(FrameId::Synthetic { index: number(index)? }),
+            ["data_syn", index] => Ok(FrameId::Synthetic {
+                index: number(index)?,
+            }),
             ["data", video, frame] | [video, frame] => Ok(FrameId::Video {
                 video: number(video)?,
                 frame: number(frame)?,
@@ -189,7 +196,10 @@ impl Dataset {
         if let Some(path) = dataset.classes_file() {
             check_classes(&path)?;
         } else {
-            log::debug!("{}: no classes.txt, using the built-in YCB-Video class table", dataset.root.display());
+            log::debug!(
+                "{}: no classes.txt, using the built-in YCB-Video class table",
+                dataset.root.display()
+            );
         }
         Ok(dataset)
     }
@@ -200,9 +210,12 @@ impl Dataset {
     }
 
     fn classes_file(&self) -> Option<PathBuf> {
-        [self.root.join("classes.txt"), self.root.join("image_sets/classes.txt")]
-            .into_iter()
-            .find(|p| p.is_file())
+        [
+            self.root.join("classes.txt"),
+            self.root.join("image_sets/classes.txt"),
+        ]
+        .into_iter()
+        .find(|p| p.is_file())
     }
 
     /// The frames of an image set (`train`, `val`, `trainval`, `keyframe`, …), read from
@@ -215,7 +228,10 @@ impl Dataset {
         let Some(path) = candidates.iter().find(|p| p.is_file()) else {
             return Err(Error::io(
                 &candidates[0],
-                std::io::Error::new(std::io::ErrorKind::NotFound, "image set not found here nor under data/"),
+                std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "image set not found here nor under data/",
+                ),
             ));
         };
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
@@ -320,14 +336,24 @@ impl Dataset {
         let label_path = id.file(&self.root, "-label.png");
         let (w, h, label) = read_label_png(&label_path)?;
         same_size(&label_path, w, h)?;
-        check_label(&label_path, &label, width, &meta, options.check_label_classes)?;
+        check_label(
+            &label_path,
+            &label,
+            width,
+            &meta,
+            options.check_label_classes,
+        )?;
 
         if let Some(vm) = &meta.vertmap {
             same_size(&meta_path, vm.width as u32, vm.height as u32)?;
         }
 
         let box_path = id.file(&self.root, "-box.txt");
-        let boxes = if box_path.is_file() { read_boxes(&box_path)? } else { Vec::new() };
+        let boxes = if box_path.is_file() {
+            read_boxes(&box_path)?
+        } else {
+            Vec::new()
+        };
 
         Ok(Frame {
             id: *id,
@@ -344,13 +370,22 @@ impl Dataset {
 }
 
 /// Checks label ids are in 0..=21 and, when asked, that every object class shown is in `cls_indexes`.
-fn check_label(path: &Path, label: &[u8], width: u32, meta: &FrameMeta, check_classes: bool) -> Result<()> {
+fn check_label(
+    path: &Path,
+    label: &[u8],
+    width: u32,
+    meta: &FrameMeta,
+    check_classes: bool,
+) -> Result<()> {
     let mut counts = [0usize; 256];
     for value in label {
         counts[usize::from(*value)] += 1;
     }
     if let Some(bad) = (NUM_CLASSES..256).find(|v| counts[*v] > 0) {
-        let first = label.iter().position(|v| usize::from(*v) == bad).unwrap_or(0);
+        let first = label
+            .iter()
+            .position(|v| usize::from(*v) == bad)
+            .unwrap_or(0);
         let width = width.max(1) as usize;
         return Err(Error::LabelOutOfRange {
             path: path.to_path_buf(),
@@ -376,13 +411,20 @@ fn check_label(path: &Path, label: &[u8], width: u32, meta: &FrameMeta, check_cl
 
 fn check_classes(path: &Path) -> Result<()> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let names: Vec<&str> = text.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+    let names: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
     for (i, name) in names.iter().enumerate() {
         if CLASS_NAMES.get(i + 1) != Some(name) {
             return Err(Error::Parse {
                 path: path.to_path_buf(),
                 line: i + 1,
-                reason: format!("class `{name}` where YCB-Video has `{}`", CLASS_NAMES.get(i + 1).unwrap_or(&"nothing")),
+                reason: format!(
+                    "class `{name}` where YCB-Video has `{}`",
+                    CLASS_NAMES.get(i + 1).unwrap_or(&"nothing")
+                ),
             });
         }
     }
@@ -411,7 +453,10 @@ pub fn read_points(path: &Path) -> Result<Vec<Point3<f32>>> {
         };
         let values: Vec<f32> = line
             .split_whitespace()
-            .map(|t| t.parse::<f32>().map_err(|e| parse_error(format!("`{t}`: {e}"))))
+            .map(|t| {
+                t.parse::<f32>()
+                    .map_err(|e| parse_error(format!("`{t}`: {e}")))
+            })
             .collect::<Result<_>>()?;
         let [x, y, z] = values.as_slice() else {
             return Err(parse_error(format!("{} numbers, expected 3", values.len())));
@@ -445,7 +490,10 @@ pub fn read_boxes(path: &Path) -> Result<Vec<BoxAnnotation>> {
             .filter(|c| c.0 > 0)
             .ok_or_else(|| parse_error(format!("unknown class `{name}`")))?;
         if coords.len() != 4 {
-            return Err(parse_error(format!("{} coordinates, expected 4", coords.len())));
+            return Err(parse_error(format!(
+                "{} coordinates, expected 4",
+                coords.len()
+            )));
         }
         let mut box_px = [0f32; 4];
         for (slot, t) in box_px.iter_mut().zip(coords) {

@@ -32,7 +32,13 @@ fn temporary_path(path: &Path) -> PathBuf {
 }
 
 /// Encodes pixels as PNG and writes them atomically.
-fn write_png(path: &Path, pixels: &[u8], width: u32, height: u32, color: image::ExtendedColorType) -> Result<()> {
+fn write_png(
+    path: &Path,
+    pixels: &[u8],
+    width: u32,
+    height: u32,
+    color: image::ExtendedColorType,
+) -> Result<()> {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     let mut bytes = Vec::new();
@@ -52,7 +58,9 @@ fn check_len(path: &Path, len: usize, width: u32, height: u32, channels: usize) 
     } else {
         Err(Error::ImageEncode {
             path: path.to_path_buf(),
-            reason: format!("{len} values given for {width}x{height} with {channels} channels ({expected} needed)"),
+            reason: format!(
+                "{len} values given for {width}x{height} with {channels} channels ({expected} needed)"
+            ),
         })
     }
 }
@@ -81,7 +89,11 @@ pub fn write_depth_png(path: &Path, depth: &[u16], width: u32, height: u32) -> R
 pub fn depth_png_from_m(depth_m: &[f32], factor_depth: f64) -> Vec<u16> {
     depth_m
         .iter()
-        .map(|d| (f64::from(*d) * factor_depth).round().clamp(0.0, f64::from(u16::MAX)) as u16)
+        .map(|d| {
+            (f64::from(*d) * factor_depth)
+                .round()
+                .clamp(0.0, f64::from(u16::MAX)) as u16
+        })
         .collect()
 }
 
@@ -128,7 +140,10 @@ pub fn read_color_png(path: &Path) -> Result<(image::RgbImage, Option<Vec<u8>>)>
             let (w, h) = img.dimensions();
             let raw = img.into_raw();
             let alpha = raw.iter().skip(3).step_by(4).copied().collect();
-            let rgb: Vec<u8> = raw.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+            let rgb: Vec<u8> = raw
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect();
             let rgb = image::RgbImage::from_raw(w, h, rgb).ok_or_else(|| Error::ImageDecode {
                 path: path.to_path_buf(),
                 reason: "RGBA buffer has the wrong length".to_string(),

@@ -5,10 +5,12 @@
 //! it returns plain structs and never tensors.
 //! The layout itself is described in `docs/ycb-video-format.md`.
 
+pub mod augment;
 pub mod classes;
 pub mod dataset;
 pub mod error;
 pub mod files;
+pub mod loader;
 pub mod mat;
 pub mod meta;
 pub mod resize;
@@ -17,6 +19,7 @@ pub mod targets;
 pub use classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, NUM_OBJECTS, SYMMETRIC_CLASSES};
 pub use dataset::{BoxAnnotation, Dataset, Frame, FrameId, FrameOptions, ObjectModel};
 pub use error::{Error, Result};
+pub use loader::{BadFramePolicy, Batch, BatchSampler, Loader, LoaderConfig, Sample};
 pub use meta::{FrameMeta, Vertmap};
 pub use resize::downsample_frame;
 pub use targets::{ObjectTarget, TrainingTargets, build_targets};

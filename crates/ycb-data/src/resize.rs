@@ -21,7 +21,10 @@ fn scale_coordinate(x: f64, factor: f64) -> f64 {
 pub fn downsample_frame(frame: &Frame, factor: u32) -> Result<Frame> {
     if factor == 0 || factor > frame.width || factor > frame.height {
         return Err(Error::Config {
-            reason: format!("downsampling factor {factor} for a {}x{} frame", frame.width, frame.height),
+            reason: format!(
+                "downsampling factor {factor} for a {}x{} frame",
+                frame.width, frame.height
+            ),
         });
     }
     if factor == 1 {

@@ -64,7 +64,10 @@ impl TrainingTargets {
     /// original per-class layout defines it.
     pub fn dense_vertex(&self, class: usize, j: usize, p: usize) -> (f32, f32) {
         if usize::from(self.label[p]) == class && j < 3 {
-            (self.vertex[j * self.num_pixels() + p], self.vertex_weight[p])
+            (
+                self.vertex[j * self.num_pixels() + p],
+                self.vertex_weight[p],
+            )
         } else {
             (0.0, 0.0)
         }
@@ -75,11 +78,19 @@ impl TrainingTargets {
 ///
 /// Pixels whose class is not in `cls_indexes`, and objects whose depth is not positive, get
 /// weight 0 (their label is kept). A repeated class uses its first entry.
-pub fn build_targets(meta: &FrameMeta, label: &[u8], width: usize, height: usize) -> Result<TrainingTargets> {
+pub fn build_targets(
+    meta: &FrameMeta,
+    label: &[u8],
+    width: usize,
+    height: usize,
+) -> Result<TrainingTargets> {
     let n_px = width * height;
     if label.len() != n_px {
         return Err(Error::Config {
-            reason: format!("label has {} pixels, expected {width}x{height}", label.len()),
+            reason: format!(
+                "label has {} pixels, expected {width}x{height}",
+                label.len()
+            ),
         });
     }
     // Per class id: (centre u, centre v, ln z, quaternion) of the object that owns its pixels.
@@ -96,7 +107,9 @@ pub fn build_targets(meta: &FrameMeta, label: &[u8], width: usize, height: usize
         if slot.is_none() && z > 0.0 {
             *slot = Some((c[0], c[1], z.ln() as f32, wxyz));
         } else if z <= 0.0 {
-            log::warn!("object {k} (class {class_id}) has depth {z} m; its pixels get no vertex weight");
+            log::warn!(
+                "object {k} (class {class_id}) has depth {z} m; its pixels get no vertex weight"
+            );
         }
         objects.push(ObjectTarget {
             class_id: *class_id,
@@ -154,6 +167,11 @@ pub fn build_targets(meta: &FrameMeta, label: &[u8], width: usize, height: usize
 impl crate::dataset::Frame {
     /// The training targets of this frame.
     pub fn targets(&self) -> Result<TrainingTargets> {
-        build_targets(&self.meta, &self.label, self.width as usize, self.height as usize)
+        build_targets(
+            &self.meta,
+            &self.label,
+            self.width as usize,
+            self.height as usize,
+        )
     }
 }

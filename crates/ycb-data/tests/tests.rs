@@ -1,5 +1,9 @@
 //! API tests of `ycb-data`: the real sample frame, MAT round trips and errors on bad files.
 
 mod common;
+mod errors;
+mod frames;
 mod mat;
 mod sample;
+mod targets;
+mod training;

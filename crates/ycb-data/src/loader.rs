@@ -1,0 +1,314 @@
+//! Training sampling and the prefetching, deterministic batch `Loader`.
+//!
+//! Batch `i` is drawn from its own generator, seeded from the loader seed and `i`, so the batch
+//! sequence depends only on the seed and the files, never on thread timing. Worker `w` of `W`
+//! builds batches `w, w + W, …` into its own bounded queue, and the consumer reads the queues in
+//! turn; PNG decoding, compositing, augmentation and target building all happen on the workers.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+
+use image::RgbImage;
+use nalgebra::Matrix3;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::augment::{AugmentConfig, BackgroundSource, augment, composite};
+use crate::dataset::{Dataset, FrameId, FrameOptions};
+use crate::error::{Error, Result};
+use crate::resize::downsample_frame;
+use crate::targets::TrainingTargets;
+
+/// What to do with a frame that fails to load or check.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BadFramePolicy {
+    /// The batch is an error naming the file.
+    Fail,
+    /// `log::warn!` the error and draw another frame (at most `max_draws_per_sample` draws).
+    SkipWithWarning,
+}
+
+/// Loader settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoaderConfig {
+    /// Frames per batch (PoseCNN: 2).
+    pub batch_size: usize,
+    /// Probability that a sample is a `data_syn/` frame (the 0.8); only real frames are
+    /// drawn when `data_syn/` is empty, only synthetic ones when the real set is.
+    pub synthetic_probability: f64,
+    /// Image set of the real frames (`train`).
+    pub real_image_set: String,
+    /// Backgrounds pasted behind synthetic frames.
+    pub background: BackgroundSource,
+    /// Colour augmentation, `None` for none.
+    pub augment: Option<AugmentConfig>,
+    /// Integer downsampling factor applied after loading (1 = full resolution).
+    pub downsample: u32,
+    /// Worker threads.
+    pub workers: usize,
+    /// Batches each worker may have ready ahead of the consumer.
+    pub prefetch_per_worker: usize,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Handling of unreadable or inconsistent frames.
+    pub on_bad_frame: BadFramePolicy,
+    /// Frame draws per sample before giving up under [`BadFramePolicy::SkipWithWarning`].
+    pub max_draws_per_sample: usize,
+}
+
+impl LoaderConfig {
+    /// PoseCNN's training setting: batches of 2, synthetic with probability 0.8, procedural
+    /// backgrounds, PoseCNN augmentation, full resolution, 2 workers.
+    pub fn posecnn(seed: u64) -> Self {
+        Self {
+            batch_size: 2,
+            synthetic_probability: 0.8,
+            real_image_set: "train".to_string(),
+            background: BackgroundSource::Procedural,
+            augment: Some(AugmentConfig::posecnn()),
+            downsample: 1,
+            workers: 2,
+            prefetch_per_worker: 2,
+            seed,
+            on_bad_frame: BadFramePolicy::Fail,
+            max_draws_per_sample: 100,
+        }
+    }
+}
+
+/// One training sample.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    /// Which frame.
+    pub id: FrameId,
+    /// The network input: RGB8 after compositing and augmentation.
+    pub image: RgbImage,
+    /// Its targets, at the image's resolution.
+    pub targets: TrainingTargets,
+    /// K at the image's resolution.
+    pub intrinsic_matrix: Matrix3<f64>,
+}
+
+/// One batch; `index` counts from 0 in loader order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Batch {
+    /// Position in the sequence.
+    pub index: u64,
+    /// `batch_size` samples.
+    pub samples: Vec<Sample>,
+}
+
+/// Draws samples and batches synchronously; the [`Loader`] runs one on each worker.
+#[derive(Clone, Debug)]
+pub struct BatchSampler {
+    dataset: Dataset,
+    real: Vec<FrameId>,
+    synthetic: Vec<FrameId>,
+    config: LoaderConfig,
+}
+
+impl BatchSampler {
+    /// Lists the real image set and `data_syn/`; fails when both are empty or a knob is out of range.
+    pub fn new(dataset: Dataset, config: LoaderConfig) -> Result<Self> {
+        if config.batch_size == 0 || config.workers == 0 || config.downsample == 0 {
+            return Err(Error::Config {
+                reason: "batch_size, workers and downsample must be at least 1".to_string(),
+            });
+        }
+        if !(0.0..=1.0).contains(&config.synthetic_probability) {
+            return Err(Error::Config {
+                reason: format!(
+                    "synthetic_probability {} is outside 0..=1",
+                    config.synthetic_probability
+                ),
+            });
+        }
+        let real = match dataset.image_set(&config.real_image_set) {
+            Ok(ids) => ids,
+            Err(Error::Io { path, source }) if source.kind() == std::io::ErrorKind::NotFound => {
+                log::warn!(
+                    "{}: no real image set, training on synthetic frames only",
+                    path.display()
+                );
+                Vec::new()
+            }
+            Err(e) => return Err(e),
+        };
+        let synthetic = dataset.synthetic_frames()?;
+        if real.is_empty() && synthetic.is_empty() {
+            return Err(Error::Config {
+                reason: format!(
+                    "{}: neither image set `{}` nor data_syn/ has frames",
+                    dataset.root().display(),
+                    config.real_image_set
+                ),
+            });
+        }
+        Ok(Self {
+            dataset,
+            real,
+            synthetic,
+            config,
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &LoaderConfig {
+        &self.config
+    }
+
+    /// Batch `index` of the sequence for this sampler's seed.
+    pub fn batch(&self, index: u64) -> Result<Batch> {
+        let mut rng =
+            StdRng::seed_from_u64(self.config.seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let samples = (0..self.config.batch_size)
+            .map(|_| self.sample(&mut rng))
+            .collect::<Result<_>>()?;
+        Ok(Batch { index, samples })
+    }
+
+    /// Draws one sample, retrying bad frames as the policy says.
+    pub fn sample(&self, rng: &mut impl Rng) -> Result<Sample> {
+        let mut last_error = None;
+        for _ in 0..self.config.max_draws_per_sample.max(1) {
+            let synthetic = if self.real.is_empty() {
+                true
+            } else if self.synthetic.is_empty() {
+                false
+            } else {
+                rng.random_bool(self.config.synthetic_probability)
+            };
+            let pool = if synthetic {
+                &self.synthetic
+            } else {
+                &self.real
+            };
+            let id = pool[rng.random_range(0..pool.len())];
+            match self.build_sample(&id, synthetic, rng) {
+                Ok(sample) => return Ok(sample),
+                Err(e) if self.config.on_bad_frame == BadFramePolicy::SkipWithWarning => {
+                    log::warn!("skipping frame {id}: {e}");
+                    last_error = Some(e);
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Err(last_error.unwrap_or_else(|| Error::Config {
+            reason: "max_draws_per_sample is 0".to_string(),
+        }))
+    }
+
+    /// Loads, composites (synthetic frames), downsamples, augments and builds the targets of one frame.
+    pub fn build_sample(
+        &self,
+        id: &FrameId,
+        synthetic: bool,
+        rng: &mut impl Rng,
+    ) -> Result<Sample> {
+        let frame = self.dataset.frame_with(id, &FrameOptions::for_training())?;
+        let frame = downsample_frame(&frame, self.config.downsample)?;
+        let mut image = frame.color.clone();
+        if synthetic {
+            let background = self
+                .config
+                .background
+                .draw(frame.width, frame.height, rng)?;
+            composite(&mut image, &frame.background_mask(), &background)?;
+        }
+        if let Some(config) = &self.config.augment {
+            augment(&mut image, rng, config);
+        }
+        Ok(Sample {
+            id: *id,
+            image,
+            targets: frame.targets()?,
+            intrinsic_matrix: frame.meta.intrinsic_matrix,
+        })
+    }
+}
+
+/// Prefetches batches on background threads into bounded queues; yields them in index order.
+pub struct Loader {
+    queues: Vec<Receiver<Result<Batch>>>,
+    next: u64,
+    stop: Arc<AtomicBool>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+impl Loader {
+    /// Starts `config.workers` threads, each running a copy of the sampler.
+    pub fn start(sampler: BatchSampler) -> Result<Loader> {
+        let workers = sampler.config.workers;
+        let depth = sampler.config.prefetch_per_worker.max(1);
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut queues = Vec::with_capacity(workers);
+        let mut handles = Vec::with_capacity(workers);
+        for w in 0..workers {
+            let (tx, rx) = sync_channel(depth);
+            let sampler = sampler.clone();
+            let stop = Arc::clone(&stop);
+            let handle = std::thread::Builder::new()
+                .name(format!("ycb-loader-{w}"))
+                .spawn(move || worker(sampler, w as u64, workers as u64, tx, stop))
+                .map_err(|e| Error::LoaderStopped {
+                    reason: format!("cannot spawn worker {w}: {e}"),
+                })?;
+            queues.push(rx);
+            handles.push(handle);
+        }
+        Ok(Loader {
+            queues,
+            next: 0,
+            stop,
+            workers: handles,
+        })
+    }
+
+    /// The next batch in index order (an `Err` for a batch that failed; later batches still come).
+    pub fn next_batch(&mut self) -> Result<Batch> {
+        let queue = &self.queues[(self.next % self.queues.len() as u64) as usize];
+        self.next += 1;
+        queue.recv().map_err(|_| Error::LoaderStopped {
+            reason: "a worker thread ended".to_string(),
+        })?
+    }
+}
+
+impl Iterator for Loader {
+    type Item = Result<Batch>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.next_batch())
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Dropping the receivers makes any blocked `send` fail, so every worker ends.
+        self.queues.clear();
+        for handle in self.workers.drain(..) {
+            if handle.join().is_err() {
+                log::warn!("a loader worker panicked");
+            }
+        }
+    }
+}
+
+fn worker(
+    sampler: BatchSampler,
+    first: u64,
+    stride: u64,
+    tx: SyncSender<Result<Batch>>,
+    stop: Arc<AtomicBool>,
+) {
+    let mut index = first;
+    while !stop.load(Ordering::Relaxed) {
+        if tx.send(sampler.batch(index)).is_err() {
+            return;
+        }
+        index += stride;
+    }
+}

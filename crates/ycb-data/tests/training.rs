@@ -1,0 +1,181 @@
+//! Sampling, compositing, augmentation and the deterministic prefetching loader.
+
+use image::RgbImage;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use ycb_data::augment::{
+    AugmentConfig, BackgroundSource, augment, hls_from_rgb, motion_blur, rgb_from_hls,
+};
+use ycb_data::{BatchSampler, Dataset, FrameOptions, Loader, LoaderConfig};
+
+use crate::common::write_tiny_dataset;
+
+fn tiny_sampler(
+    real: usize,
+    synthetic: usize,
+    config: LoaderConfig,
+) -> (tempfile::TempDir, BatchSampler) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    write_tiny_dataset(dir.path(), real, synthetic);
+    let sampler =
+        BatchSampler::new(Dataset::open(dir.path()).expect("open"), config).expect("sampler");
+    (dir, sampler)
+}
+
+fn fingerprint(batch: &ycb_data::Batch) -> Vec<(String, Vec<u8>)> {
+    batch
+        .samples
+        .iter()
+        .map(|s| (s.id.to_string(), s.image.as_raw().clone()))
+        .collect()
+}
+
+#[test]
+fn loader_sequence_depends_on_the_seed_only() {
+    let mut config = LoaderConfig::posecnn(11);
+    config.workers = 1;
+    let (_dir, sampler) = tiny_sampler(3, 3, config.clone());
+    let one: Vec<_> = Loader::start(sampler.clone())
+        .expect("start")
+        .take(6)
+        .map(|b| fingerprint(&b.expect("batch")))
+        .collect();
+    let mut three_workers = sampler.config().clone();
+    three_workers.workers = 3;
+    three_workers.prefetch_per_worker = 1;
+    let sampler3 = BatchSampler::new(Dataset::open(_dir.path()).expect("open"), three_workers)
+        .expect("sampler");
+    let three: Vec<_> = Loader::start(sampler3)
+        .expect("start")
+        .take(6)
+        .map(|b| fingerprint(&b.expect("batch")))
+        .collect();
+    assert_eq!(one, three);
+    let direct: Vec<_> = (0..6)
+        .map(|i| fingerprint(&sampler.batch(i).expect("batch")))
+        .collect();
+    assert_eq!(one, direct);
+
+    let mut other = sampler.config().clone();
+    other.seed = 12;
+    let sampler_other =
+        BatchSampler::new(Dataset::open(_dir.path()).expect("open"), other).expect("sampler");
+    let different: Vec<_> = (0..6)
+        .map(|i| fingerprint(&sampler_other.batch(i).expect("batch")))
+        .collect();
+    assert_ne!(one, different);
+}
+
+#[test]
+fn synthetic_probability_selects_the_pool() {
+    for (p, want_synthetic) in [(0.0, false), (1.0, true)] {
+        let mut config = LoaderConfig::posecnn(5);
+        config.synthetic_probability = p;
+        let (_dir, sampler) = tiny_sampler(2, 2, config);
+        for i in 0..5 {
+            for s in sampler.batch(i).expect("batch").samples {
+                assert_eq!(s.id.is_synthetic(), want_synthetic);
+            }
+        }
+    }
+}
+
+#[test]
+fn synthetic_frames_get_a_new_background_and_keep_their_objects() {
+    let mut config = LoaderConfig::posecnn(9);
+    config.synthetic_probability = 1.0;
+    config.augment = None;
+    config.background = BackgroundSource::Procedural;
+    let (dir, sampler) = tiny_sampler(1, 1, config);
+    let dataset = Dataset::open(dir.path()).expect("open");
+    let sample = sampler.batch(0).expect("batch").samples.remove(0);
+    let frame = dataset
+        .frame_with(&sample.id, &FrameOptions::for_training())
+        .expect("frame");
+    let mut changed = 0;
+    for (i, is_bg) in frame.background_mask().iter().enumerate() {
+        let (a, b) = (
+            &frame.color.as_raw()[3 * i..3 * i + 3],
+            &sample.image.as_raw()[3 * i..3 * i + 3],
+        );
+        if *is_bg {
+            changed += usize::from(a != b);
+        } else {
+            assert_eq!(a, b, "object pixel {i} must be kept");
+        }
+    }
+    // The tiny frame's background is blue 200; a random procedural background differs almost everywhere.
+    assert!(
+        changed > frame.background_mask().iter().filter(|b| **b).count() / 2,
+        "{changed}"
+    );
+}
+
+#[test]
+fn background_folder_images_are_resized_and_used() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let img = RgbImage::from_pixel(5, 3, image::Rgb([10, 250, 30]));
+    img.save(dir.path().join("wall.png")).expect("save");
+    std::fs::write(dir.path().join("notes.txt"), "not an image").expect("txt");
+    let source = BackgroundSource::from_folder(dir.path()).expect("folder");
+    let bg = source
+        .draw(16, 12, &mut StdRng::seed_from_u64(1))
+        .expect("draw");
+    assert_eq!(bg.dimensions(), (16, 12));
+    assert!(bg.pixels().all(|p| p.0 == [10, 250, 30]));
+    assert!(BackgroundSource::from_folder(&dir.path().join("missing")).is_err());
+}
+
+#[test]
+fn hls_conversion_round_trips() {
+    for r in (0..=255u8).step_by(15) {
+        for g in (0..=255u8).step_by(17) {
+            for b in (0..=255u8).step_by(51) {
+                let back = rgb_from_hls(hls_from_rgb([r, g, b]));
+                for c in 0..3 {
+                    assert!(
+                        (i16::from(back[c]) - i16::from([r, g, b][c])).abs() <= 1,
+                        "{:?} -> {back:?}",
+                        [r, g, b]
+                    );
+                }
+            }
+        }
+    }
+    // Pure red is hue 0, green 60 and blue 120 in OpenCV's 8-bit units.
+    assert_eq!(hls_from_rgb([255, 0, 0])[0], 0.0);
+    assert_eq!(hls_from_rgb([0, 255, 0])[0], 60.0);
+    assert_eq!(hls_from_rgb([0, 0, 255])[0], 120.0);
+}
+
+#[test]
+fn augmentation_is_bounded_and_seeded() {
+    let img = RgbImage::from_fn(32, 24, |u, v| {
+        image::Rgb([(u * 8) as u8, (v * 10) as u8, 128])
+    });
+    let config = AugmentConfig::posecnn();
+    let run = |seed| {
+        let mut out = img.clone();
+        augment(&mut out, &mut StdRng::seed_from_u64(seed), &config);
+        out
+    };
+    assert_eq!(run(4), run(4));
+    assert_ne!(run(4), run(5));
+    let no_op = AugmentConfig {
+        hue_shift_max: 0.0,
+        lightness_shift_max: 0.0,
+        saturation_shift_max: 0.0,
+        noise_probability: 1.0,
+        max_noise_variance: 0.0,
+        blur_sizes: vec![],
+    };
+    let mut same = img.clone();
+    augment(&mut same, &mut StdRng::seed_from_u64(1), &no_op);
+    for (a, b) in same.as_raw().iter().zip(img.as_raw()) {
+        assert!((i16::from(*a) - i16::from(*b)).abs() <= 1);
+    }
+    let flat = RgbImage::from_pixel(9, 7, image::Rgb([77, 88, 99]));
+    let mut blurred = flat.clone();
+    motion_blur(&mut blurred, 5, false);
+    assert_eq!(blurred, flat);
+}
