@@ -537,18 +537,24 @@ impl FrameContext<'_> {
             h,
             image::ExtendedColorType::L8,
         )?;
-        let meta = self.meta(&frame);
+        let boxes = match job {
+            Job::Video { .. } => Some(self.boxes(&frame.poses)),
+            Job::Synthetic { .. } => None,
+        };
+        let redraws = frame.redraws;
+        let meta = self.meta(frame);
         let bytes = ycb_data::mat::encode_meta(&meta, &ycb_data::mat::WriteOptions::compressed())?;
         write_atomic(&path("-meta.mat"), &bytes)?;
-        if let Job::Video { .. } = job {
-            write_atomic(&path("-box.txt"), self.boxes(&frame.poses).as_bytes())?;
+        if let Some(text) = boxes {
+            write_atomic(&path("-box.txt"), text.as_bytes())?;
         }
-        Ok(frame.redraws)
+        Ok(redraws)
     }
 
-    fn meta(&self, frame: &ComposedFrame) -> FrameMeta {
+    /// The frame's annotations; the vertmap moves into them, so that it is never copied.
+    fn meta(&self, frame: ComposedFrame) -> FrameMeta {
         let k = self.intrinsics.matrix();
-        let r = &frame.rendered;
+        let r = frame.rendered;
         FrameMeta {
             cls_indexes: frame.poses.iter().map(|p| p.class).collect(),
             poses: frame
@@ -570,7 +576,7 @@ impl FrameContext<'_> {
             vertmap: Some(Vertmap {
                 width: r.width,
                 height: r.height,
-                data: r.vertmap.clone(),
+                data: r.vertmap,
             }),
         }
     }

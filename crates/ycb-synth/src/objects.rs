@@ -481,7 +481,8 @@ pub fn albedo(class: ClassId, p: Point3<f32>) -> [f32; 3] {
         }
         10 => {
             let stalk_end = p.y > 0.8 * h[1] || p.y < -0.93 * h[1];
-            let speck = hash3(cell(p.x, 0.008), cell(p.y, 0.008), cell(p.z, 0.008), seed) % 23 == 0;
+            let speck = hash3(cell(p.x, 0.008), cell(p.y, 0.008), cell(p.z, 0.008), seed)
+                .is_multiple_of(23);
             if stalk_end || speck {
                 [0.35, 0.25, 0.1]
             } else if p.x < -0.2 * h[0] && p.z > 0.0 {
@@ -595,8 +596,8 @@ pub fn albedo(class: ClassId, p: Point3<f32>) -> [f32; 3] {
                 cell(p.y.abs(), 0.004),
                 cell(p.z.abs(), 0.004),
                 seed,
-            ) % 7
-                == 0;
+            )
+            .is_multiple_of(7);
             if pore {
                 [0.6, 0.12, 0.1]
             } else {
@@ -702,7 +703,7 @@ fn glyphs(u: f32, v: f32, cell_m: f32, seed: u32) -> bool {
         ((cu - cu.floor()) * 4.0) as i32,
         ((cv - cv.floor()) * 6.0) as i32,
     );
-    if gx >= 3 || gy >= 5 || hash3(iu, iv, -1, seed) % 5 == 0 {
+    if gx >= 3 || gy >= 5 || hash3(iu, iv, -1, seed).is_multiple_of(5) {
         return false;
     }
     hash3(iu * 4 + gx, iv * 6 + gy, 7, seed) % 2 == 1

@@ -129,9 +129,9 @@ fn resting_rotation(class: ClassId, rng: &mut impl Rng) -> UnitQuaternion<f64> {
     let total: f64 = face_area.iter().sum::<f64>() * 2.0;
     let mut pick = rng.random::<f64>() * total;
     let mut down = (2, 1.0);
-    'choose: for axis in 0..3 {
+    'choose: for (axis, area) in face_area.iter().enumerate() {
         for sign in [1.0, -1.0] {
-            pick -= face_area[axis];
+            pick -= area;
             if pick <= 0.0 {
                 down = (axis, sign);
                 break 'choose;
