@@ -395,12 +395,12 @@ fn check_label(
         });
     }
     if check_classes {
-        for class in 1..NUM_CLASSES {
-            if counts[class] > 0 && meta.object_index(ClassId(class as u8)).is_none() {
+        for (class, &pixels) in counts.iter().enumerate().take(NUM_CLASSES).skip(1) {
+            if pixels > 0 && meta.object_index(ClassId(class as u8)).is_none() {
                 return Err(Error::LabelMetaMismatch {
                     path: path.to_path_buf(),
                     class_id: class as u8,
-                    pixels: counts[class],
+                    pixels,
                     cls_indexes: meta.cls_indexes.iter().map(|c| c.0).collect(),
                 });
             }

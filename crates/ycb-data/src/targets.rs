@@ -74,6 +74,9 @@ impl TrainingTargets {
     }
 }
 
+/// Centre u, centre v, ln z and w, x, y, z shared by all pixels of one object.
+type PixelTarget = (f64, f64, f32, [f32; 4]);
+
 /// Builds the targets from a label image and the frame's meta.
 ///
 /// Pixels whose class is not in `cls_indexes`, and objects whose depth is not positive, get
@@ -94,7 +97,7 @@ pub fn build_targets(
         });
     }
     // Per class id: (centre u, centre v, ln z, quaternion) of the object that owns its pixels.
-    let mut per_class: [Option<(f64, f64, f32, [f32; 4])>; 256] = [None; 256];
+    let mut per_class: [Option<PixelTarget>; 256] = [None; 256];
     let mut objects = Vec::with_capacity(meta.num_objects());
     for (k, class_id) in meta.cls_indexes.iter().enumerate() {
         let (Some(iso), Some(c)) = (meta.cam_from_obj(k), meta.center.get(k)) else {

@@ -74,15 +74,9 @@ fn real_models_and_image_sets() {
     for model in &models {
         assert_eq!(model.points.len(), 2621, "{}", model.name);
         let table = EXTENTS_M[model.class_id.index()];
-        for axis in 0..3 {
-            let diff = (f64::from(model.extents_m[axis]) - table[axis]).abs();
-            assert!(
-                diff < 2e-3,
-                "{} axis {axis}: {} vs {}",
-                model.name,
-                model.extents_m[axis],
-                table[axis]
-            );
+        for (axis, (found, want)) in model.extents_m.iter().zip(table).enumerate() {
+            let diff = (f64::from(*found) - want).abs();
+            assert!(diff < 2e-3, "{} axis {axis}: {found} vs {want}", model.name);
         }
     }
 }

@@ -83,10 +83,10 @@ fn dense_view_puts_targets_only_in_the_gt_class_channel() {
     let meta = tiny_meta(4);
     let label = tiny_label(&meta);
     let t = build_targets(&meta, &label, TINY_W as usize, TINY_H as usize).expect("targets");
-    for p in 0..t.num_pixels() {
+    for (p, gt) in label.iter().enumerate() {
         for class in 0..22 {
             let (value, weight) = t.dense_vertex(class, 0, p);
-            if class != usize::from(label[p]) || label[p] == 0 {
+            if class != usize::from(*gt) || *gt == 0 {
                 assert_eq!((value, weight), (0.0, 0.0));
             } else {
                 assert_eq!(weight, VERTEX_WEIGHT_INSIDE);

@@ -144,7 +144,7 @@ pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Resu
         .iter()
         .map(|v| {
             (v.fract() == 0.0 && *v >= 1.0 && *v <= 21.0)
-                .then(|| ClassId(*v as u8))
+                .then_some(ClassId(*v as u8))
                 .ok_or_else(|| {
                     fields.value("cls_indexes", format!("value {v} is not a class id 1..=21"))
                 })

@@ -267,10 +267,10 @@ fn parse_compressed(
             format!("compressed variable claims {total} bytes (limit {MAX_ELEMENT_BYTES})"),
         ));
     }
-    if let Some(name) = peek_name(&inner, &buf) {
-        if !wanted(&name) {
-            return Ok(None);
-        }
+    if let Some(name) = peek_name(&inner, &buf)
+        && !wanted(&name)
+    {
+        return Ok(None);
     }
     if buf.len() < total {
         buf.reserve(total - buf.len());
