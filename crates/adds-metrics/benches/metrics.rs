@@ -14,6 +14,9 @@ use std::hint::black_box;
 const MODEL_POINTS: usize = 2620;
 /// The PoseCNN keyframe test set: 2,949 frames with about five objects each.
 const TEST_INSTANCES: usize = 15_000;
+/// Error computation is timed on a tenth of the test set, so that criterion's ten samples stay short;
+/// its cost is linear in the number of instances.
+const TIMED_SHARE: usize = 10;
 const METHODS: [&str; 3] = ["markley-norm", "wransac(0.2)", "pruned(0.75)"];
 const CLASSES: usize = 21;
 
@@ -148,8 +151,12 @@ fn bench_test_set(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("test_set");
     group.sample_size(10);
-    group.bench_function("errors_and_report/15000x3", |b| {
-        b.iter(|| evaluate(black_box(&jobs)))
+    let tenth: Vec<Vec<InstanceJob<'_>>> = jobs
+        .iter()
+        .map(|j| j[..TEST_INSTANCES / TIMED_SHARE].to_vec())
+        .collect();
+    group.bench_function("errors_and_report/1500x3", |b| {
+        b.iter(|| evaluate(black_box(&tenth)))
     });
     group.bench_function("report_only/15000x3", |b| {
         b.iter(|| {
