@@ -34,8 +34,8 @@ impl Node {
     /// Squared distance from `q` to the box (0 inside): a lower bound for every point in it.
     fn box_dist_sq(&self, q: [f32; 3]) -> f32 {
         let mut d = 0.0;
-        for k in 0..3 {
-            let gap = (self.lo[k] - q[k]).max(q[k] - self.hi[k]).max(0.0);
+        for ((lo, hi), q) in self.lo.iter().zip(&self.hi).zip(&q) {
+            let gap = (lo - q).max(q - hi).max(0.0);
             d += gap * gap;
         }
         d
