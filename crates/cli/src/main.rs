@@ -5,7 +5,399 @@
     reason = "the CLI is the user-facing printer"
 )]
 
-fn main() {
-    eprintln!("convposecnn: no subcommands are available yet");
-    std::process::exit(2);
+mod bars;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use convposecnn::options::{
+    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, RotLoss, Selection,
+    SynthOptions, TrainOptions,
+};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// ConvPoseCNN: dense convolutional 6D object pose estimation (Capellen, Schwarz and Behnke, VISAPP 2020).
+///
+/// Generate a synthetic YCB-Video-style dataset, train the network, evaluate it with the YCB-Video
+/// toolbox's metrics, run it on single images and time it. Lengths are metres, angles degrees,
+/// images are PNG; every output file is written atomically.
+#[derive(Debug, Parser)]
+#[command(name = "convposecnn", version, propagate_version = true, max_term_width = 100)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    Synth(SynthArgs),
+    Train(TrainArgs),
+    Eval(EvalArgs),
+    Infer(InferArgs),
+    Bench(BenchArgs),
+}
+
+/// Render a synthetic dataset in the YCB-Video layout (data/, models/, image_sets/, classes.txt).
+///
+/// 21 procedural objects stand in for the YCB-Video classes, with their ids, names and roughly their
+/// sizes. Frames are split into train, val and keyframe (the held-out test set) image sets. The same
+/// seed gives byte-identical files.
+#[derive(Debug, clap::Args)]
+struct SynthArgs {
+    /// Folder to create the dataset in (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Number of frames to render.
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    frames: usize,
+    /// Random seed of object choice, poses and textures.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// Image width in pixels (the camera is YCB-Video's first, scaled to this size).
+    #[arg(long, value_name = "W", default_value_t = 640)]
+    width: u32,
+    /// Image height in pixels.
+    #[arg(long, value_name = "H", default_value_t = 480)]
+    height: u32,
+    /// Objects per frame, an inclusive range `A..B`.
+    #[arg(long, value_name = "A..B", default_value = "3..6")]
+    objects_per_frame: CountRange,
+    /// Folder of JPG/PNG background pictures; procedural backgrounds when omitted.
+    #[arg(long, value_name = "DIR")]
+    backgrounds: Option<PathBuf>,
+}
+
+/// Train ConvPoseCNN on a YCB-Video-style dataset.
+///
+/// The run folder receives `config.json`, `train.jsonl` (one JSON object per logged iteration and
+/// per validation), `checkpoint.safetensors` (the latest state: weights, optimiser and step) and
+/// `best.safetensors` (the lowest validation loss). Checkpoints are written atomically, so an
+/// interrupted run can always be continued with `--resume`, which reproduces the uninterrupted run
+/// exactly. Training stops early when the validation loss has not improved for `--patience`
+/// validations. `--iters 0` writes the untrained network.
+#[derive(Debug, clap::Args)]
+struct TrainArgs {
+    /// Dataset root (the folder holding data/, models/ and image_sets/).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Run folder for checkpoints, the log and the configuration.
+    #[arg(long, value_name = "RUN")]
+    out: PathBuf,
+    /// Network size: `full` is the paper's network, `small` divides every width by 4 for CPU training.
+    #[arg(long, value_name = "small|full", default_value = "small")]
+    preset: Preset,
+    /// Total training iterations; a resumed run continues up to this count.
+    #[arg(long, value_name = "N", default_value_t = 2000)]
+    iters: u64,
+    /// Images per batch (the paper uses 2).
+    #[arg(long, value_name = "B", default_value_t = 2)]
+    batch: usize,
+    /// Orientation loss: `l2` (pixel-wise), `qloss` (pixel-wise log loss) or `shape` (ShapeMatch on the
+    /// per-object average; weighted 100 as in the paper).
+    #[arg(long, value_name = "l2|qloss|shape", default_value = "qloss")]
+    rot_loss: RotLoss,
+    /// torchvision ImageNet VGG16 weights (`.pth` or `.safetensors`) for the backbone; without it the
+    /// backbone starts from random weights.
+    #[arg(long, value_name = "PATH")]
+    vgg16: Option<PathBuf>,
+    /// Device: `cpu`, or `cuda` in a build with the `cuda` feature.
+    #[arg(long, value_name = "cpu|cuda", default_value = "cpu")]
+    device: DeviceKind,
+    /// Continue the run in --out from its checkpoint, with its saved configuration.
+    #[arg(long)]
+    resume: bool,
+    /// Seed of the weight initialisation, frame sampling, augmentation and dropout.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// Base learning rate of momentum SGD (momentum 0.9); divided by 10 at 3/4 of --iters.
+    #[arg(long, value_name = "LR", default_value_t = 0.01)]
+    lr: f64,
+    /// Integer factor by which frames and their intrinsics are downsampled for training (1 keeps the
+    /// dataset's resolution; 2 turns 640x480 into 320x240). Images are zero-padded to multiples of 16.
+    #[arg(long, value_name = "F", default_value_t = 1)]
+    downsample: u32,
+    /// Image set to train on (`image_sets/<NAME>.txt`).
+    #[arg(long, value_name = "NAME", default_value = "train")]
+    train_split: String,
+    /// Image set to validate on.
+    #[arg(long, value_name = "NAME", default_value = "val")]
+    val_split: String,
+    /// Validate every N iterations (0: only at the end).
+    #[arg(long, value_name = "N", default_value_t = 250)]
+    val_every: u64,
+    /// Frames of the validation set used per validation.
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    val_frames: usize,
+    /// Stop after this many validations without a lower validation loss (0: never stop early).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    patience: u32,
+    /// Write the checkpoint every N iterations (and always at the end).
+    #[arg(long, value_name = "N", default_value_t = 250)]
+    checkpoint_every: u64,
+    /// Probability of a synthetic `data_syn/` frame per sample, when the dataset has any.
+    #[arg(long, value_name = "P", default_value_t = 0.8)]
+    syn_ratio: f64,
+    /// Folder of JPG/PNG pictures composited behind synthetic frames.
+    #[arg(long, value_name = "DIR")]
+    backgrounds: Option<PathBuf>,
+}
+
+/// Evaluate a trained network with the YCB-Video toolbox's metrics.
+///
+/// One forward pass per frame feeds every requested aggregation. Writes to --out: `report.json`
+/// (the schema in docs/results.md), `report.md` (the paper's tables), the accuracy–threshold curves
+/// `curve_{add,adds,rotation,translation}.png` with their AUCs and `curves.csv`, and the BOP19 results
+/// file `convposecnn_<dataset>-<split>.csv`. AUCs are in percent (VOCap, 0.1 m cap; rotation curves
+/// up to 90°).
+#[derive(Debug, clap::Args)]
+struct EvalArgs {
+    /// Dataset root.
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Image set to evaluate (`image_sets/<NAME>.txt`): keyframe is the test set.
+    #[arg(long, value_name = "NAME", default_value = "keyframe")]
+    split: String,
+    /// Run folder (or checkpoint file) of `convposecnn train`; not needed with --oracle.
+    #[arg(long, value_name = "RUN", required_unless_present = "oracle")]
+    checkpoint: Option<PathBuf>,
+    /// Comma-separated aggregations (naive, markley, markley-norm, markley-segm, pruned(λ), single,
+    /// ransac(t), wransac(t); t in radians), or `all` for the paper's set.
+    #[arg(long, value_name = "LIST|all", default_value = "all")]
+    agg: String,
+    /// Use the ground-truth segmentation instead of the predicted one (the paper's "GT segm." rows).
+    #[arg(long)]
+    gt_seg: bool,
+    /// Replace the network by each frame's ground-truth fields (labels, directions, ln z, quaternions):
+    /// checks the geometry end to end.
+    #[arg(long)]
+    oracle: bool,
+    /// Standard deviation in degrees of the random rotation added to each oracle quaternion.
+    #[arg(long, value_name = "DEG", default_value_t = 0.0, requires = "oracle")]
+    oracle_noise_deg: f64,
+    /// Which dense quaternions belong to an object: `seg` (its segmented pixels) or `inliers`
+    /// (the pixels that voted for its Hough centre).
+    #[arg(long, value_name = "seg|inliers", default_value = "seg")]
+    select: Selection,
+    /// Report folder (created if missing).
+    #[arg(long, value_name = "REPORT")]
+    out: PathBuf,
+    /// Evaluate at most the first N frames of the split.
+    #[arg(long, value_name = "N")]
+    max_frames: Option<usize>,
+    /// Device: `cpu`, or `cuda` in a build with the `cuda` feature.
+    #[arg(long, value_name = "cpu|cuda", default_value = "cpu")]
+    device: DeviceKind,
+    /// Seed of the RANSAC aggregations and the oracle noise.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+}
+
+/// Estimate the poses in one image and draw them.
+///
+/// Writes to --out: `poses.json` (class, rotation as w,x,y,z and 3×3 row-major, translation in metres,
+/// score), `boxes.png` (the image with projected 3D boxes: prediction green, ground truth orange when
+/// the image has a `-meta.mat` sibling), `angular_error.png` (per-pixel angle in degrees between each
+/// dense quaternion and its object's aggregate, or the ground truth when known) and `quat_norm.png`
+/// (per-pixel norm of the dense quaternions).
+#[derive(Debug, clap::Args)]
+struct InferArgs {
+    /// Run folder (or checkpoint file) of `convposecnn train`.
+    #[arg(long, value_name = "RUN")]
+    checkpoint: PathBuf,
+    /// Colour image (PNG or JPG); it is resized to the network's resolution.
+    #[arg(long, value_name = "PNG")]
+    image: PathBuf,
+    /// Camera intrinsics of the image in pixels, `fx,fy,cx,cy`. Defaults to the image's `-meta.mat`
+    /// sibling, else YCB-Video's first camera scaled to the image size.
+    #[arg(long, value_name = "fx,fy,cx,cy")]
+    intrinsics: Option<Intrinsics>,
+    /// Aggregation of the dense quaternions (any quat-agg spec).
+    #[arg(long, value_name = "SPEC", default_value = "markley")]
+    agg: String,
+    /// Which dense quaternions belong to an object: `seg` or `inliers`.
+    #[arg(long, value_name = "seg|inliers", default_value = "seg")]
+    select: Selection,
+    /// Output folder (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Device: `cpu`, or `cuda` in a build with the `cuda` feature.
+    #[arg(long, value_name = "cpu|cuda", default_value = "cpu")]
+    device: DeviceKind,
+}
+
+/// Time the pipeline as in the paper's timing tables, on random inputs.
+///
+/// Reports training iterations per second, the inference time per frame split into the forward
+/// pass, Hough voting and each aggregation, and the model size (parameters and checkpoint MiB).
+/// Hough voting and the aggregations are timed on a 640x480 frame with 5 objects whose dense
+/// quaternions are noisy with 20 % outliers, the same frame as hough-vote's benchmark.
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Network size: `small` or `full`.
+    #[arg(long, value_name = "small|full", default_value = "small")]
+    preset: Preset,
+    /// Input width in pixels (zero-padded to a multiple of 16).
+    #[arg(long, value_name = "W", default_value_t = 640)]
+    width: u32,
+    /// Input height in pixels (zero-padded to a multiple of 16).
+    #[arg(long, value_name = "H", default_value_t = 480)]
+    height: u32,
+    /// Images per training batch.
+    #[arg(long, value_name = "B", default_value_t = 2)]
+    batch: usize,
+    /// Timed training iterations (after one untimed warm-up).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    train_iters: u32,
+    /// Timed inference frames (after one untimed warm-up).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    frames: u32,
+    /// Aggregations to time, comma-separated, or `all`.
+    #[arg(long, value_name = "LIST|all", default_value = "all")]
+    agg: String,
+    /// Device: `cpu`, or `cuda` in a build with the `cuda` feature.
+    #[arg(long, value_name = "cpu|cuda", default_value = "cpu")]
+    device: DeviceKind,
+    /// Seed of the random weights and inputs.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the context chain joined by ": ".
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Synth(a) => synth(a),
+        Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
+        Command::Infer(a) => infer(a),
+        Command::Bench(a) => bench(a),
+    }
+}
+
+fn synth(a: SynthArgs) -> Result<()> {
+    let opts = SynthOptions {
+        out: a.out,
+        frames: a.frames,
+        seed: a.seed,
+        width: a.width,
+        height: a.height,
+        objects_per_frame: a.objects_per_frame,
+        backgrounds: a.backgrounds,
+    };
+    let summary = convposecnn::synth(&opts, &mut bars::Bars::default())
+        .with_context(|| format!("synthesizing a dataset into {}", opts.out.display()))?;
+    println!("{summary}");
+    Ok(())
+}
+
+fn train(a: TrainArgs) -> Result<()> {
+    let opts = TrainOptions {
+        data: a.data,
+        out: a.out,
+        preset: a.preset,
+        iters: a.iters,
+        batch: a.batch,
+        rot_loss: a.rot_loss,
+        vgg16: a.vgg16,
+        device: a.device,
+        resume: a.resume,
+        seed: a.seed,
+        lr: a.lr,
+        downsample: a.downsample,
+        train_split: a.train_split,
+        val_split: a.val_split,
+        val_every: a.val_every,
+        val_frames: a.val_frames,
+        patience: a.patience,
+        checkpoint_every: a.checkpoint_every,
+        syn_ratio: a.syn_ratio,
+        backgrounds: a.backgrounds,
+    };
+    let summary = convposecnn::train(&opts, &mut bars::Bars::default())
+        .with_context(|| format!("training on {} into {}", opts.data.display(), opts.out.display()))?;
+    println!("{summary}");
+    Ok(())
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let opts = EvalOptions {
+        data: a.data,
+        split: a.split,
+        checkpoint: a.checkpoint,
+        aggs: a.agg,
+        gt_seg: a.gt_seg,
+        oracle: a.oracle,
+        oracle_noise_deg: a.oracle_noise_deg,
+        selection: a.select,
+        out: a.out,
+        max_frames: a.max_frames,
+        device: a.device,
+        seed: a.seed,
+    };
+    let outcome = convposecnn::evaluate(&opts, &mut bars::Bars::default())
+        .with_context(|| format!("evaluating on {} split `{}`", opts.data.display(), opts.split))?;
+    println!("{outcome}");
+    Ok(())
+}
+
+fn infer(a: InferArgs) -> Result<()> {
+    let opts = InferOptions {
+        checkpoint: a.checkpoint,
+        image: a.image,
+        intrinsics: a.intrinsics,
+        agg: a.agg,
+        selection: a.select,
+        out: a.out,
+        device: a.device,
+    };
+    let outcome = convposecnn::infer(&opts).with_context(|| format!("estimating poses in {}", opts.image.display()))?;
+    println!("{outcome}");
+    Ok(())
+}
+
+fn bench(a: BenchArgs) -> Result<()> {
+    let opts = BenchOptions {
+        preset: a.preset,
+        resolution: (a.width, a.height),
+        batch: a.batch,
+        train_iters: a.train_iters,
+        frames: a.frames,
+        aggs: a.agg,
+        device: a.device,
+        seed: a.seed,
+    };
+    let report = convposecnn::bench(&opts, &mut bars::Bars::default()).context("benchmarking")?;
+    println!("{report}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_definition_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn malformed_values_are_rejected_by_the_parser() {
+        let parse = |args: &[&str]| Cli::try_parse_from(std::iter::once("convposecnn").chain(args.iter().copied()));
+        assert!(parse(&["train", "--data", "d", "--out", "o", "--preset", "huge"]).is_err());
+        assert!(parse(&["infer", "--checkpoint", "c", "--image", "i", "--out", "o", "--intrinsics", "1,2"]).is_err());
+        assert!(parse(&["eval", "--data", "d", "--out", "o"]).is_err(), "a checkpoint or --oracle is required");
+        assert!(parse(&["eval", "--data", "d", "--out", "o", "--oracle"]).is_ok());
+        assert!(parse(&["synth", "--out", "o", "--objects-per-frame", "5..2"]).is_err());
+    }
 }

@@ -4,10 +4,12 @@
 //! Hough voting, quaternion aggregation and the metrics: estimation, training, evaluation and benchmarks.
 
 pub mod atomic;
+pub mod bench;
 pub mod error;
 pub mod estimate;
 pub mod eval;
 pub mod frames;
+pub mod infer;
 pub mod network;
 pub mod options;
 pub mod progress;
@@ -16,6 +18,8 @@ pub mod synth;
 pub mod train;
 
 pub use error::{Error, Result};
+pub use bench::bench;
 pub use eval::evaluate;
+pub use infer::infer;
 pub use synth::synth;
 pub use train::train;

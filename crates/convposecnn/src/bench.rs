@@ -1,0 +1,219 @@
+//! `convposecnn bench`: the paper's timing tables measured here — training it/s, inference time per frame
+//! (forward pass, Hough voting, each aggregation) and model size.
+
+use crate::error::{Error, Result};
+use crate::estimate::{DenseFields, EstimateConfig, estimate_poses};
+use crate::eval::parse_aggs;
+use crate::frames::target_tensors;
+use crate::network::{Network, device, model_config, model_err, padded};
+use crate::options::{BenchOptions, Selection};
+use crate::progress::Progress;
+use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
+use image::RgbImage;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::time::Instant;
+use ycb_data::TrainingTargets;
+
+/// Share of the dense quaternions replaced by random ones in the aggregation workload (the quat-agg benches use 20 %).
+const OUTLIER_FRACTION: f64 = 0.2;
+/// Angular noise of the inlier quaternions, radians.
+const INLIER_NOISE_RAD: f32 = 0.1;
+
+/// The measured figures.
+#[derive(Debug, Clone)]
+pub struct BenchReport {
+    /// The preset and resolution measured.
+    pub preset: String,
+    /// Network input width × height.
+    pub resolution: (u32, u32),
+    /// Images per training batch.
+    pub batch: usize,
+    /// Training iterations per second.
+    pub train_it_per_s: f64,
+    /// Seconds per forward pass of one image.
+    pub forward_s: f64,
+    /// Seconds of Hough voting on the 640×480, 5-object frame of `hough_vote::testing`.
+    pub hough_s: f64,
+    /// Objects and dense samples in that frame.
+    pub objects: usize,
+    /// Dense samples over all objects.
+    pub samples: usize,
+    /// Seconds per frame of each aggregation, over all objects.
+    pub aggregations: Vec<(String, f64)>,
+    /// Scalar parameters.
+    pub parameters: usize,
+    /// Size of a weights-only checkpoint in bytes (f32).
+    pub checkpoint_bytes: usize,
+}
+
+impl std::fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ms = |s: f64| s * 1000.0;
+        writeln!(f, "| quantity | value |")?;
+        writeln!(f, "| --- | ---: |")?;
+        writeln!(f, "| preset | {} at {}x{} |", self.preset, self.resolution.0, self.resolution.1)?;
+        writeln!(f, "| training, batch {} | {:.3} it/s |", self.batch, self.train_it_per_s)?;
+        writeln!(f, "| forward pass, 1 image | {:.1} ms |", ms(self.forward_s))?;
+        writeln!(f, "| Hough voting, 640x480, {} objects | {:.2} ms |", self.objects, ms(self.hough_s))?;
+        for (name, s) in &self.aggregations {
+            writeln!(f, "| aggregation {name}, {} samples | {:.3} ms |", self.samples, ms(*s))?;
+        }
+        writeln!(f, "| parameters | {} |", self.parameters)?;
+        write!(f, "| checkpoint (weights, f32) | {:.2} MiB |", self.checkpoint_bytes as f64 / (1024.0 * 1024.0))
+    }
+}
+
+/// Random targets for a `w`×`h` frame: two rectangles of two classes with unit directions and rotations.
+fn bench_targets(w: usize, h: usize) -> TrainingTargets {
+    let area = w * h;
+    let mut label = vec![0u8; area];
+    for v in h / 4..h / 2 {
+        for u in w / 4..w / 2 {
+            label[v * w + u] = 1;
+        }
+        for u in w / 2..3 * w / 4 {
+            label[v * w + u] = 2;
+        }
+    }
+    let fg: Vec<bool> = label.iter().map(|l| *l != 0).collect();
+    let on = |x: f32| -> Vec<f32> { fg.iter().map(|f| if *f { x } else { 0.0 }).collect() };
+    let mut vertex = on(0.6);
+    vertex.extend(on(0.8));
+    vertex.extend(on(0.0));
+    let mut quaternion = on(1.0);
+    quaternion.extend(vec![0.0; 3 * area]);
+    TrainingTargets {
+        width: w,
+        height: h,
+        vertex_weight: on(10.0),
+        label,
+        vertex,
+        quaternion,
+        objects: Vec::new(),
+    }
+}
+
+/// A random quaternion near `base` (inlier) or uniformly random (outlier), not normalised.
+fn noisy_quaternion(base: [f32; 4], rng: &mut StdRng) -> [f32; 4] {
+    let scale = rng.random_range(0.5f32..1.5);
+    if rng.random::<f64>() < OUTLIER_FRACTION {
+        return [0; 4].map(|_: i32| rng.random_range(-1.0f32..1.0) * scale);
+    }
+    base.map(|b| (b + rng.random_range(-INLIER_NOISE_RAD..INLIER_NOISE_RAD) / 2.0) * scale)
+}
+
+/// Runs the benchmark.
+pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchReport> {
+    let (w, h) = (opts.resolution.0 as usize, opts.resolution.1 as usize);
+    if w == 0 || h == 0 || opts.batch == 0 || opts.train_iters == 0 || opts.frames == 0 {
+        return Err(Error::invalid(
+            "benchmark size",
+            format!("{w}x{h}, batch {}, {} iterations, {} frames", opts.batch, opts.train_iters, opts.frames),
+            "every size must be at least 1",
+        ));
+    }
+    let aggs = parse_aggs(&opts.aggs)?;
+    let dev = device(opts.device)?;
+    let net = Network::new(&model_config(opts.preset), &dev, opts.seed)?;
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let image = RgbImage::from_fn(w as u32, h as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
+
+    let images: Vec<&RgbImage> = vec![&image; opts.batch];
+    let targets = bench_targets(w, h);
+    let target_refs: Vec<&TrainingTargets> = vec![&targets; opts.batch];
+    let tt = target_tensors(&target_refs, padded(w), padded(h), &dev)?;
+    let loss_cfg = LossConfig::paper(RotationLoss::Qloss);
+    let mut optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), SgdConfig::posecnn());
+    let total = u64::from(opts.train_iters + opts.frames + 2);
+    progress.start("bench", total);
+    let mut done = 0;
+    let mut train_step = || -> Result<()> {
+        let out = net.forward(&images, true)?;
+        let terms = convposecnn_model::compute_losses(&out, &tt, &[], &loss_cfg).map_err(model_err("computing the losses"))?;
+        optimizer.backward_step(&terms.total).map_err(model_err("updating the weights"))
+    };
+    train_step()?;
+    done += 1;
+    progress.update(done, "training warm-up");
+    let started = Instant::now();
+    for _ in 0..opts.train_iters {
+        train_step()?;
+        done += 1;
+        progress.update(done, "training");
+    }
+    let train_it_per_s = f64::from(opts.train_iters) / started.elapsed().as_secs_f64();
+
+    net.dense_fields(&[&image])?;
+    done += 1;
+    progress.update(done, "forward warm-up");
+    let started = Instant::now();
+    for _ in 0..opts.frames {
+        net.dense_fields(&[&image])?;
+        done += 1;
+        progress.update(done, "forward");
+    }
+    let forward_s = started.elapsed().as_secs_f64() / f64::from(opts.frames);
+    progress.finish();
+
+    let frame = hough_vote::testing::synthetic_frame(opts.seed);
+    let area = frame.width * frame.height;
+    let mut quaternion = vec![0f32; 4 * frame.num_classes * area];
+    let mut samples = 0;
+    for (p, &class) in frame.labels.iter().enumerate() {
+        if class == 0 {
+            continue;
+        }
+        samples += 1;
+        let c = f32::from(class);
+        let base = [1.0, 0.1 * c, -0.05 * c, 0.02 * c];
+        let q = noisy_quaternion(base, &mut rng);
+        for (j, v) in q.iter().enumerate() {
+            quaternion[(4 * usize::from(class) + j) * area + p] = *v;
+        }
+    }
+    let fields = DenseFields {
+        width: frame.width,
+        height: frame.height,
+        num_classes: frame.num_classes,
+        confidence: vec![1.0; area],
+        labels: frame.labels.clone(),
+        vertex: frame.vertex.clone(),
+        quaternion,
+    };
+    let cfg = EstimateConfig {
+        hough: hough_vote::HoughConfig::posecnn(),
+        selection: Selection::Segmentation,
+        aggs: aggs.clone(),
+    };
+    let mut hough_s = 0.0;
+    let mut agg_s = vec![0.0; aggs.len()];
+    let mut objects = 0;
+    for _ in 0..opts.frames {
+        let r = estimate_poses(&fields, &frame.extents_m, &frame.camera, &cfg, &mut rng);
+        hough_s += r.hough_time.as_secs_f64();
+        objects = r.detections.len();
+        for (s, t) in agg_s.iter_mut().zip(&r.agg_times) {
+            *s += t.as_secs_f64();
+        }
+    }
+    let n = f64::from(opts.frames);
+    let bytes = convposecnn_model::checkpoint_to_bytes(&net.varmap, None, 0, net.model.config())
+        .map_err(|source| Error::Model {
+            context: "serialising the weights".into(),
+            source,
+        })?;
+    Ok(BenchReport {
+        preset: opts.preset.to_string(),
+        resolution: opts.resolution,
+        batch: opts.batch,
+        train_it_per_s,
+        forward_s,
+        hough_s: hough_s / n,
+        objects,
+        samples,
+        aggregations: aggs.iter().zip(agg_s).map(|(a, s)| (a.to_string(), s / n)).collect(),
+        parameters: net.parameter_count(),
+        checkpoint_bytes: bytes.len(),
+    })
+}
