@@ -2,9 +2,11 @@
 
 use nalgebra::UnitQuaternion;
 
-use wide::{CmpGe, CmpGt, CmpLt, f32x4};
+use wide::{CmpGt, CmpLt, f32x4};
 
-use crate::moments::{LANES, accumulate_dense, load_group, norms_squared, padded_group};
+use crate::moments::{
+    DenseFactor, LANES, accumulate_dense, load_group, norms_squared, padded_group,
+};
 use crate::sample::{
     DenseSample, Weighting, canonical, is_usable_norm_squared, unit_quat_from_wxyz,
 };
@@ -79,12 +81,12 @@ pub fn markley_average(
     weighting: Weighting,
 ) -> Option<UnitQuaternion<f32>> {
     // With q the raw sample, w q̂ q̂ᵀ = (w / ‖q‖²) q qᵀ, so only the factor differs between weightings.
-    let moments = match weighting {
-        Weighting::Unit => accumulate_dense(samples, |n2, _| n2.recip()),
-        Weighting::Norm => accumulate_dense(samples, |n2, _| n2.sqrt().recip()),
-        Weighting::Segmentation => accumulate_dense(samples, |n2, confidence| confidence / n2),
+    let factor = match weighting {
+        Weighting::Unit => DenseFactor::Unit,
+        Weighting::Norm => DenseFactor::Norm,
+        Weighting::Segmentation => DenseFactor::Segmentation,
     };
-    moments.dominant_rotation()
+    accumulate_dense(samples, factor).dominant_rotation()
 }
 
 /// The index of the usable sample with the largest norm weight; the first one on ties.
@@ -114,12 +116,19 @@ pub fn most_confident(samples: &[DenseSample]) -> Option<UnitQuaternion<f32>> {
 /// Samples tied with the last kept weight are all kept, so the result does not depend on the input order.
 /// `None` when no sample is usable. The paper sorts by confidence; a selection gives the same set in O(n).
 pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<UnitQuaternion<f32>> {
-    let mut keys: Vec<f32> = samples
+    // Positive finite f32 are ordered as their bit patterns; unusable samples get key 0, below all others.
+    let keys: Vec<u32> = samples
         .iter()
-        .map(DenseSample::norm_squared)
-        .filter(|&n2| is_usable_norm_squared(n2))
+        .map(|sample| {
+            let n2 = sample.norm_squared();
+            if is_usable_norm_squared(n2) {
+                n2.to_bits()
+            } else {
+                0
+            }
+        })
         .collect();
-    let usable = keys.len();
+    let usable = keys.iter().filter(|&&key| key != 0).count();
     if usable == 0 {
         return None;
     }
@@ -127,12 +136,54 @@ pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<Un
     let dropped = (f64::from(drop_fraction.get()) * usable as f64).floor() as usize;
     let kept = usable.saturating_sub(dropped).max(1);
     // The kept samples are those whose squared norm is at least the kept-th largest one.
-    let (_, threshold, _) = keys.select_nth_unstable_by(kept - 1, |a, b| b.total_cmp(a));
-    let threshold = f32x4::splat(*threshold);
-    accumulate_dense(samples, |n2, _| {
-        n2.cmp_ge(threshold).blend(n2.sqrt().recip(), f32x4::ZERO)
-    })
-    .dominant_rotation()
+    let threshold = f32::from_bits(kth_largest_key(&keys, kept));
+    accumulate_dense(samples, DenseFactor::NormAtLeast(threshold)).dominant_rotation()
+}
+
+/// Leading key bits that pick a histogram bucket in [`kth_largest_key`]; keys below 2³¹ use 12 of them.
+const BUCKET_SHIFT: u32 = 19;
+/// Buckets of keys below 2³¹.
+const BUCKETS: usize = 1 << (31 - BUCKET_SHIFT);
+
+/// The `rank`-th largest of `keys` (1-based), for keys below 2³¹ and 1 ≤ `rank` ≤ `keys.len()`.
+///
+/// A histogram of the leading bits finds the bucket that holds it, and a selection among that bucket's
+/// keys finishes; both passes read 4-byte keys only. Four interleaved histograms keep runs of equal
+/// buckets from waiting on each other's increments.
+fn kth_largest_key(keys: &[u32], rank: usize) -> u32 {
+    let bucket_of = |key: u32| (key >> BUCKET_SHIFT) as usize % BUCKETS;
+    let mut histograms = vec![[0_u32; 4]; BUCKETS];
+    let (quads, tail) = keys.as_chunks::<4>();
+    for quad in quads {
+        for (lane, &key) in quad.iter().enumerate() {
+            histograms[bucket_of(key)][lane] += 1;
+        }
+    }
+    for &key in tail {
+        histograms[bucket_of(key)][0] += 1;
+    }
+    let mut above = 0_usize;
+    let mut chosen = 0_usize;
+    for (bucket, counts) in histograms.iter().enumerate().rev() {
+        let count: usize = counts.iter().map(|&c| c as usize).sum();
+        if above + count >= rank {
+            chosen = bucket;
+            break;
+        }
+        above += count;
+    }
+    let mut candidates: Vec<u32> = keys
+        .iter()
+        .copied()
+        .filter(|&key| bucket_of(key) == chosen)
+        .collect();
+    // The chosen bucket holds at least `rank - above` keys, so the index is in range; with an empty
+    // list (only when `rank` was out of range) the smallest possible key keeps every sample.
+    let index = (rank - above).saturating_sub(1);
+    if index >= candidates.len() {
+        return 0;
+    }
+    *candidates.select_nth_unstable_by(index, |a, b| b.cmp(a)).1
 }
 
 #[cfg(test)]
@@ -149,6 +200,23 @@ mod tests {
         let b = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4);
         let mean = markley_average(&[sample(a, 1.0), sample(b, 3.0)], Weighting::Unit).unwrap();
         assert!(mean.angle_to(&UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3)) < 1e-5);
+    }
+
+    #[test]
+    fn kth_largest_key_matches_a_sort() {
+        let keys: Vec<u32> = (0..3000_u32)
+            .map(|i| (i.wrapping_mul(2_654_435_761) % 5000) * 100_000 + (i % 7))
+            .chain([0, 0, 0x7f7f_ffff])
+            .collect();
+        let mut sorted = keys.clone();
+        sorted.sort_unstable_by(|a, b| b.cmp(a));
+        for rank in [1, 2, 17, 1000, 2999, 3002, 3003] {
+            assert_eq!(
+                kth_largest_key(&keys, rank),
+                sorted[rank - 1],
+                "rank {rank}"
+            );
+        }
     }
 
     #[test]

@@ -11,6 +11,8 @@
 #![deny(missing_docs)]
 
 mod average;
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 mod error;
 mod moments;
 mod ransac;

@@ -1,7 +1,7 @@
 //! The 4×4 moment matrix Σ fᵢ qᵢ qᵢᵀ, accumulated in f32 lanes, and its dominant eigenvector.
 
 use nalgebra::{Matrix4, Quaternion, SymmetricEigen, UnitQuaternion};
-use wide::{CmpGt, f32x4};
+use wide::{CmpGe, CmpGt, f32x4};
 
 use crate::sample::{DenseSample, canonical};
 
@@ -11,7 +11,7 @@ pub(crate) const LANES: usize = 4;
 
 /// Samples summed in f32 before the partial sums move to f64. Each lane then adds at most
 /// `FLUSH_EVERY / LANES` terms, which keeps the f32 rounding error below about 1e-5 relative.
-const FLUSH_EVERY: usize = 1024;
+pub(crate) const FLUSH_EVERY: usize = 1024;
 
 /// One lane group of quaternion components, w, x, y, z.
 pub(crate) type Lanes4 = [f32x4; 4];
@@ -20,7 +20,20 @@ pub(crate) type Lanes4 = [f32x4; 4];
 /// ww, wx, wy, wz, xx, xy, xz, yy, yz, zz.
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct Moments {
-    sum: [f64; 10],
+    pub(crate) sum: [f64; 10],
+}
+
+/// The factor fᵢ of a raw sample qᵢ in Σ fᵢ qᵢ qᵢᵀ; with q̂ = q / ‖q‖, a weight w becomes f = w / ‖q‖².
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum DenseFactor {
+    /// Unit weights: f = 1 / ‖q‖².
+    Unit,
+    /// Norm weights: f = 1 / ‖q‖.
+    Norm,
+    /// Segmentation weights: f = c / ‖q‖².
+    Segmentation,
+    /// Norm weights for samples with ‖q‖² at least this value, zero for the rest (pruning).
+    NormAtLeast(f32),
 }
 
 /// Per-lane f32 partial sums of the ten entries.
@@ -82,11 +95,38 @@ pub(crate) fn norms_squared(q: &Lanes4) -> f32x4 {
     w * w + x * x + y * y + z * z
 }
 
-/// Σ fᵢ qᵢ qᵢᵀ over raw samples, where `factor(n2, confidence)` gives the lanes' fᵢ from their squared
-/// norms and segmentation confidences. Unusable samples, and samples whose factor is not finite and
-/// positive, contribute nothing; the factor sees every lane, unusable ones included.
+/// Σ fᵢ qᵢ qᵢᵀ over raw samples with the factors of `factor`. Unusable samples, and samples whose
+/// factor is not finite and positive, contribute nothing. Runs the AVX2 and FMA kernel when the CPU has them.
+pub(crate) fn accumulate_dense(samples: &[DenseSample], factor: DenseFactor) -> Moments {
+    #[cfg(target_arch = "x86_64")]
+    if crate::avx2::available() {
+        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+        return unsafe { crate::avx2::dense_moments(samples, factor) };
+    }
+    accumulate_dense_portable(samples, factor)
+}
+
+/// The portable kernel of [`accumulate_dense`], 4 lanes wide.
+pub(crate) fn accumulate_dense_portable(samples: &[DenseSample], factor: DenseFactor) -> Moments {
+    match factor {
+        DenseFactor::Unit => accumulate_dense_with(samples, |n2, _| n2.recip()),
+        DenseFactor::Norm => accumulate_dense_with(samples, |n2, _| n2.sqrt().recip()),
+        DenseFactor::Segmentation => {
+            accumulate_dense_with(samples, |n2, confidence| confidence / n2)
+        }
+        DenseFactor::NormAtLeast(threshold) => {
+            let threshold = f32x4::splat(threshold);
+            accumulate_dense_with(samples, |n2, _| {
+                n2.cmp_ge(threshold).blend(n2.sqrt().recip(), f32x4::ZERO)
+            })
+        }
+    }
+}
+
+/// The portable kernel for one factor function `factor(n2, confidence)` of the lanes' squared norms and
+/// segmentation confidences; the factor sees every lane, unusable ones included.
 #[inline(always)]
-pub(crate) fn accumulate_dense(
+fn accumulate_dense_with(
     samples: &[DenseSample],
     factor: impl Fn(f32x4, f32x4) -> f32x4,
 ) -> Moments {

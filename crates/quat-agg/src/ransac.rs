@@ -67,7 +67,8 @@ pub struct RansacOutcome {
 /// The normalised usable samples split into components, with their sampling weights.
 ///
 /// An unusable sample (or one with an unusable weight) is stored as the zero quaternion with weight 0:
-/// it is never drawn, and |0·q̂| = 0 is never above the inlier bound, which is at least 0.
+/// it is never drawn, and |0·q̂| = 0 is never above the inlier bound, which is at least 0. The slices are
+/// padded with such zero samples to a multiple of [`PADDING`], so that kernels need no tail.
 struct UnitComponents {
     w: Vec<f32>,
     x: Vec<f32>,
@@ -76,9 +77,12 @@ struct UnitComponents {
     weight: Vec<f32>,
 }
 
+/// The component slices' length is a multiple of this, the widest kernel's lane count.
+const PADDING: usize = 8;
+
 impl UnitComponents {
     fn new(samples: &[DenseSample], variant: RansacVariant) -> Self {
-        let n = samples.len();
+        let n = samples.len().div_ceil(PADDING) * PADDING;
         let mut components = Self {
             w: vec![0.0; n],
             x: vec![0.0; n],
@@ -86,25 +90,108 @@ impl UnitComponents {
             z: vec![0.0; n],
             weight: vec![0.0; n],
         };
-        let Self { w, x, y, z, weight } = &mut components;
-        for (i, sample) in samples.iter().enumerate() {
+        #[cfg(target_arch = "x86_64")]
+        if crate::avx2::available() {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            unsafe { components.fill_avx2(samples, variant) };
+            return components;
+        }
+        components.fill(samples, variant);
+        components
+    }
+
+    /// [`Self::fill`] compiled for AVX2 and FMA, which lets the compiler vectorise it.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn fill_avx2(&mut self, samples: &[DenseSample], variant: RansacVariant) {
+        self.fill(samples, variant);
+    }
+
+    /// Writes the normalised samples and their weights; branch-free per sample, so that it vectorises.
+    #[inline(always)]
+    fn fill(&mut self, samples: &[DenseSample], variant: RansacVariant) {
+        match variant {
+            RansacVariant::Uniform | RansacVariant::Weighted(Weighting::Unit) => {
+                self.fill_with(samples, |_, _| 1.0);
+            }
+            RansacVariant::Weighted(Weighting::Norm) => self.fill_with(samples, |_, norm| norm),
+            RansacVariant::Weighted(Weighting::Segmentation) => {
+                self.fill_with(samples, |sample, _| sample.seg_confidence);
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn fill_with(&mut self, samples: &[DenseSample], weight_of: impl Fn(&DenseSample, f32) -> f32) {
+        let Self { w, x, y, z, weight } = self;
+        let slots = w
+            .iter_mut()
+            .zip(x.iter_mut())
+            .zip(y.iter_mut())
+            .zip(z.iter_mut())
+            .zip(weight.iter_mut());
+        for (((((w, x), y), z), weight), sample) in slots.zip(samples) {
             let n2 = sample.norm_squared();
             let norm = n2.sqrt();
-            let raw_weight = match variant {
-                RansacVariant::Uniform | RansacVariant::Weighted(Weighting::Unit) => 1.0,
-                RansacVariant::Weighted(Weighting::Norm) => norm,
-                RansacVariant::Weighted(Weighting::Segmentation) => sample.seg_confidence,
-            };
-            let usable = is_usable_norm_squared(n2) && is_usable_weight(raw_weight);
+            let raw_weight = weight_of(sample, norm);
+            let usable = is_usable_norm_squared(n2) & is_usable_weight(raw_weight);
             let inverse = 1.0 / norm;
-            let [qw, qx, qy, qz] = if usable { sample.wxyz } else { [0.0; 4] };
-            w[i] = qw * inverse;
-            x[i] = qx * inverse;
-            y[i] = qy * inverse;
-            z[i] = qz * inverse;
-            weight[i] = if usable { raw_weight } else { 0.0 };
+            let [qw, qx, qy, qz] = sample.wxyz.map(|c| if usable { c * inverse } else { 0.0 });
+            (*w, *x, *y, *z) = (qw, qx, qy, qz);
+            *weight = if usable { raw_weight } else { 0.0 };
         }
-        components
+    }
+
+    /// The inlier count and inlier weight sum of every hypothesis; weights are summed only if `weighted`.
+    fn scores(
+        &self,
+        hypotheses: &[usize],
+        abs_dot_bound: f32,
+        weighted: bool,
+    ) -> Vec<(usize, f64)> {
+        #[cfg(target_arch = "x86_64")]
+        if crate::avx2::available() {
+            use crate::avx2::{HYPOTHESES_PER_PASS, score_hypotheses};
+            let components = [&self.w[..], &self.x, &self.y, &self.z];
+            let mut scores = Vec::with_capacity(hypotheses.len());
+            for pass in hypotheses.chunks(HYPOTHESES_PER_PASS) {
+                // A short last pass repeats its first hypothesis; the extra scores are dropped.
+                let rotations =
+                    std::array::from_fn(|k| self.rotation(*pass.get(k).unwrap_or(&pass[0])));
+                // SAFETY: the CPU has AVX2 and FMA, checked above; the slices have one length, a
+                // multiple of the kernel's lane count (`PADDING`).
+                let pass_scores = unsafe {
+                    if weighted {
+                        score_hypotheses::<true>(
+                            components,
+                            &self.weight,
+                            &rotations,
+                            abs_dot_bound,
+                        )
+                    } else {
+                        score_hypotheses::<false>(
+                            components,
+                            &self.weight,
+                            &rotations,
+                            abs_dot_bound,
+                        )
+                    }
+                };
+                scores.extend_from_slice(&pass_scores[..pass.len()]);
+            }
+            return scores;
+        }
+        hypotheses
+            .iter()
+            .map(|&index| {
+                let h = self.rotation(index);
+                if weighted {
+                    self.score::<true>(h, abs_dot_bound)
+                } else {
+                    self.score::<false>(h, abs_dot_bound)
+                }
+            })
+            .collect()
     }
 
     fn rotation(&self, i: usize) -> [f32; 4] {
@@ -218,23 +305,20 @@ pub fn ransac(
     let hypotheses = draw_hypotheses(&components.weight, config.iterations.get(), rng)?;
     let bound = config.inlier_threshold.abs_dot_bound();
     let weighted = matches!(config.variant, RansacVariant::Weighted(_));
-    let mut scored: Vec<(usize, (usize, f64))> = Vec::with_capacity(hypotheses.len());
+    // A repeated draw has the score computed before; scoring is the only O(n) step of an iteration.
+    let mut distinct: Vec<usize> = Vec::with_capacity(hypotheses.len());
+    for &index in &hypotheses {
+        if !distinct.contains(&index) {
+            distinct.push(index);
+        }
+    }
+    let scores = components.scores(&distinct, bound, weighted);
     let mut best: Option<(usize, (usize, f64))> = None;
     for &index in &hypotheses {
-        // A repeated draw has the score computed before; scoring is the only O(n) step of an iteration.
-        let score = match scored.iter().find(|(i, _)| *i == index) {
-            Some(&(_, score)) => score,
-            None => {
-                let h = components.rotation(index);
-                let score = if weighted {
-                    components.score::<true>(h, bound)
-                } else {
-                    components.score::<false>(h, bound)
-                };
-                scored.push((index, score));
-                score
-            }
+        let Some(position) = distinct.iter().position(|&i| i == index) else {
+            continue;
         };
+        let score = scores[position];
         if best.is_none_or(|(_, (_, best_weight))| score.1 > best_weight) {
             best = Some((index, score));
         }
@@ -278,6 +362,43 @@ mod tests {
         assert!(chosen.iter().all(|&i| i == 1 || i == 3));
         // Expected 3000 of 4000, with a standard deviation of about 27.
         assert!((2850..3150).contains(&threes), "{threes}");
+    }
+
+    #[test]
+    fn pass_scores_agree_with_one_hypothesis_at_a_time() {
+        let samples: Vec<DenseSample> = (0..1037_u32)
+            .map(|i| {
+                let t = i as f32;
+                let wxyz = [
+                    1.0,
+                    0.1 * (t * 0.37).sin(),
+                    0.1 * (t * 0.11).cos(),
+                    (t * 0.53).sin(),
+                ];
+                DenseSample::new(wxyz.map(|c| c * (0.5 + (i % 3) as f32)), 1.0)
+            })
+            .collect();
+        let variant = RansacVariant::Weighted(Weighting::Norm);
+        let components = UnitComponents::new(&samples, variant);
+        let hypotheses = [0, 5, 17, 400, 999, 1036];
+        let bound = InlierThreshold::from_rad(0.3).unwrap().abs_dot_bound();
+        for weighted in [false, true] {
+            let scores = components.scores(&hypotheses, bound, weighted);
+            for (&index, &(count, weight)) in hypotheses.iter().zip(&scores) {
+                let h = components.rotation(index);
+                let (one_count, one_weight) = if weighted {
+                    components.score::<true>(h, bound)
+                } else {
+                    components.score::<false>(h, bound)
+                };
+                assert!(count > 1, "hypothesis {index} has only {count} inliers");
+                assert_eq!(count, one_count, "hypothesis {index}");
+                assert!(
+                    (weight - one_weight).abs() <= 1e-6 * one_weight,
+                    "hypothesis {index}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -1,0 +1,296 @@
+//! AVX2 and FMA kernels for x86-64, used when the running CPU has both features.
+//!
+//! The workspace builds for baseline x86-64 (SSE2), so these functions enable the features themselves
+//! and are called only after [`available`] has confirmed them at run time.
+
+use std::arch::x86_64::{
+    __m256, __m256i, _CMP_GE_OQ, _CMP_GT_OQ, _mm_loadu_ps, _mm256_add_ps, _mm256_and_ps,
+    _mm256_castpd_ps, _mm256_castps_pd, _mm256_castps_si256, _mm256_cmp_ps, _mm256_div_ps,
+    _mm256_fmadd_ps, _mm256_loadu_ps, _mm256_mul_ps, _mm256_set_m128, _mm256_set1_ps,
+    _mm256_setr_ps, _mm256_setzero_ps, _mm256_setzero_si256, _mm256_sqrt_ps, _mm256_storeu_ps,
+    _mm256_storeu_si256, _mm256_sub_epi32, _mm256_unpackhi_pd, _mm256_unpackhi_ps,
+    _mm256_unpacklo_pd, _mm256_unpacklo_ps,
+};
+
+use crate::moments::{DenseFactor, FLUSH_EVERY, Moments};
+use crate::sample::DenseSample;
+
+/// Samples per lane group, one AVX register of f32.
+pub(crate) const LANES: usize = 8;
+
+/// Whether the running CPU has AVX2 and FMA; `std` caches the answer, so a call is one atomic load.
+#[inline]
+pub(crate) fn available() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+}
+
+/// The lanes of a register as an array.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn to_array(v: __m256) -> [f32; LANES] {
+    let mut out = [0.0_f32; LANES];
+    // SAFETY: `out` is eight writable f32; the store is unaligned.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), v) };
+    out
+}
+
+/// Eight consecutive f32 as one register.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn load(values: &[f32; LANES]) -> __m256 {
+    // SAFETY: `values` is eight readable f32; the load is unaligned.
+    unsafe { _mm256_loadu_ps(values.as_ptr()) }
+}
+
+/// Loads eight samples as component vectors w, x, y, z: lane l holds sample l.
+///
+/// Samples l and l + 4 share a register row, so one in-lane 4×4 transpose per half does the rest.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn load_group(group: &[DenseSample; LANES]) -> [__m256; 4] {
+    // SAFETY: each `wxyz` is four readable f32; the loads are unaligned.
+    let half = |i: usize| unsafe { _mm_loadu_ps(group[i].wxyz.as_ptr()) };
+    let row = |i: usize| _mm256_set_m128(half(i + 4), half(i));
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    // t0 = w0 w1 x0 x1, t1 = y0 y1 z0 z1, t2 = w2 w3 x2 x3, t3 = y2 y3 z2 z3 (per 128-bit half).
+    let (t0, t1) = (_mm256_unpacklo_ps(r0, r1), _mm256_unpackhi_ps(r0, r1));
+    let (t2, t3) = (_mm256_unpacklo_ps(r2, r3), _mm256_unpackhi_ps(r2, r3));
+    let lo = |a: __m256, b: __m256| {
+        _mm256_castpd_ps(_mm256_unpacklo_pd(_mm256_castps_pd(a), _mm256_castps_pd(b)))
+    };
+    let hi = |a: __m256, b: __m256| {
+        _mm256_castpd_ps(_mm256_unpackhi_pd(_mm256_castps_pd(a), _mm256_castps_pd(b)))
+    };
+    [lo(t0, t2), hi(t0, t2), lo(t1, t3), hi(t1, t3)]
+}
+
+/// Σ fᵢ qᵢ qᵢᵀ over raw samples, with the same factors and the same skipping rules as the portable kernel.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn dense_moments(samples: &[DenseSample], factor: DenseFactor) -> Moments {
+    let one = _mm256_set1_ps(1.0);
+    match factor {
+        DenseFactor::Unit => accumulate(samples, |n2, _| _mm256_div_ps(one, n2)),
+        DenseFactor::Norm => accumulate(samples, |n2, _| _mm256_div_ps(one, _mm256_sqrt_ps(n2))),
+        DenseFactor::Segmentation => accumulate(samples, |n2, group| {
+            let c = |i: usize| group[i].seg_confidence;
+            let confidence = _mm256_setr_ps(c(0), c(1), c(2), c(3), c(4), c(5), c(6), c(7));
+            _mm256_div_ps(confidence, n2)
+        }),
+        DenseFactor::NormAtLeast(threshold) => {
+            let threshold = _mm256_set1_ps(threshold);
+            accumulate(samples, |n2, _| {
+                let kept = _mm256_cmp_ps::<_CMP_GE_OQ>(n2, threshold);
+                _mm256_and_ps(kept, _mm256_div_ps(one, _mm256_sqrt_ps(n2)))
+            })
+        }
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn accumulate(
+    samples: &[DenseSample],
+    factor: impl Fn(__m256, &[DenseSample; LANES]) -> __m256,
+) -> Moments {
+    let mut moments = Moments::default();
+    for block in samples.chunks(FLUSH_EVERY) {
+        let mut sums = [_mm256_setzero_ps(); 10];
+        let (groups, tail) = block.as_chunks::<LANES>();
+        for group in groups {
+            add_group(&mut sums, group, &factor);
+        }
+        if !tail.is_empty() {
+            // Zero samples are unusable and add nothing.
+            let mut padded = [DenseSample::default(); LANES];
+            padded[..tail.len()].copy_from_slice(tail);
+            add_group(&mut sums, &padded, &factor);
+        }
+        for (total, lanes) in moments.sum.iter_mut().zip(sums) {
+            *total += to_array(lanes).iter().map(|&v| f64::from(v)).sum::<f64>();
+        }
+    }
+    moments
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn add_group(
+    sums: &mut [__m256; 10],
+    group: &[DenseSample; LANES],
+    factor: &impl Fn(__m256, &[DenseSample; LANES]) -> __m256,
+) {
+    let [w, x, y, z] = load_group(group);
+    // Rounded exactly as `DenseSample::norm_squared` (no FMA, same order), so that a pruning threshold
+    // taken from that function compares equal here.
+    let square = |c: __m256| _mm256_mul_ps(c, c);
+    let n2 = _mm256_add_ps(
+        _mm256_add_ps(_mm256_add_ps(square(w), square(x)), square(y)),
+        square(z),
+    );
+    let f = factor(n2, group);
+    // Ordered comparisons are false for NaN, so NaN samples and NaN factors fail this mask.
+    let zero = _mm256_setzero_ps();
+    let infinity = _mm256_set1_ps(f32::INFINITY);
+    let usable = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(n2, zero),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(infinity, n2),
+    );
+    let weighted = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(f, zero),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(infinity, f),
+    );
+    let keep = _mm256_and_ps(usable, weighted);
+    let [w, x, y, z] = [w, x, y, z].map(|c| _mm256_and_ps(keep, c));
+    let f = _mm256_and_ps(keep, f);
+    let (fw, fx, fy, fz) = (
+        _mm256_mul_ps(f, w),
+        _mm256_mul_ps(f, x),
+        _mm256_mul_ps(f, y),
+        _mm256_mul_ps(f, z),
+    );
+    let products = [
+        (fw, w),
+        (fw, x),
+        (fw, y),
+        (fw, z),
+        (fx, x),
+        (fx, y),
+        (fx, z),
+        (fy, y),
+        (fy, z),
+        (fz, z),
+    ];
+    for (sum, (a, b)) in sums.iter_mut().zip(products) {
+        *sum = _mm256_fmadd_ps(a, b, *sum);
+    }
+}
+
+/// Hypotheses scored together in one pass over the samples; their broadcast components and per-lane
+/// scores stay in registers or L1.
+pub(crate) const HYPOTHESES_PER_PASS: usize = 4;
+
+/// Samples per block of f32 weight sums: each lane adds at most `SCORE_BLOCK / LANES` weights in f32
+/// before the sum moves to f64.
+const SCORE_BLOCK: usize = 1024;
+
+/// The inlier count and inlier weight sum of each hypothesis, over unit samples in component slices
+/// whose common length is a multiple of [`LANES`]. Weights are summed only if `WEIGHTED`.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn score_hypotheses<const WEIGHTED: bool>(
+    components: [&[f32]; 4],
+    weight: &[f32],
+    hypotheses: &[[f32; 4]; HYPOTHESES_PER_PASS],
+    abs_dot_bound: f32,
+) -> [(usize, f64); HYPOTHESES_PER_PASS] {
+    let [w, x, y, z] = components;
+    let broadcast = hypotheses.map(|h| h.map(|c| _mm256_set1_ps(c)));
+    let bound = _mm256_set1_ps(abs_dot_bound);
+    let abs_mask = _mm256_set1_ps(f32::from_bits(0x7fff_ffff));
+    let mut counts = [_mm256_setzero_si256(); HYPOTHESES_PER_PASS];
+    let mut totals = [0.0_f64; HYPOTHESES_PER_PASS];
+    let blocks = w
+        .chunks(SCORE_BLOCK)
+        .zip(x.chunks(SCORE_BLOCK))
+        .zip(y.chunks(SCORE_BLOCK))
+        .zip(z.chunks(SCORE_BLOCK))
+        .zip(weight.chunks(SCORE_BLOCK));
+    for ((((w, x), y), z), weight) in blocks {
+        let mut sums = [_mm256_setzero_ps(); HYPOTHESES_PER_PASS];
+        let groups = w
+            .as_chunks::<LANES>()
+            .0
+            .iter()
+            .zip(x.as_chunks::<LANES>().0)
+            .zip(y.as_chunks::<LANES>().0)
+            .zip(z.as_chunks::<LANES>().0)
+            .zip(weight.as_chunks::<LANES>().0);
+        for ((((w, x), y), z), weight) in groups {
+            let (w, x, y, z) = (load(w), load(x), load(y), load(z));
+            for ((count, sum), [hw, hx, hy, hz]) in counts.iter_mut().zip(&mut sums).zip(&broadcast)
+            {
+                let dot = _mm256_fmadd_ps(
+                    *hw,
+                    w,
+                    _mm256_fmadd_ps(*hx, x, _mm256_fmadd_ps(*hy, y, _mm256_mul_ps(*hz, z))),
+                );
+                let inlier = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_and_ps(dot, abs_mask), bound);
+                // A true lane is all ones, −1 as an integer.
+                *count = _mm256_sub_epi32(*count, _mm256_castps_si256(inlier));
+                if WEIGHTED {
+                    *sum = _mm256_add_ps(*sum, _mm256_and_ps(inlier, load(weight)));
+                }
+            }
+        }
+        for (total, sum) in totals.iter_mut().zip(sums) {
+            *total += to_array(sum).iter().map(|&v| f64::from(v)).sum::<f64>();
+        }
+    }
+    let mut scores = [(0_usize, 0.0_f64); HYPOTHESES_PER_PASS];
+    for ((score, count), total) in scores.iter_mut().zip(counts).zip(totals) {
+        let count: usize = int_lanes(count).iter().map(|&c| c as usize).sum();
+        *score = (count, if WEIGHTED { total } else { count as f64 });
+    }
+    scores
+}
+
+/// The lanes of an integer register as an array.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn int_lanes(v: __m256i) -> [u32; LANES] {
+    let mut out = [0_u32; LANES];
+    // SAFETY: `out` is 32 writable bytes; the store is unaligned.
+    unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), v) };
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::moments::accumulate_dense_portable;
+
+    /// A deterministic mix of samples, some unusable, whose count is not a multiple of the lanes.
+    fn samples() -> Vec<DenseSample> {
+        (0..1031_u32)
+            .map(|i| {
+                let t = i as f32;
+                let wxyz = [
+                    (t * 0.37).sin(),
+                    (t * 0.11).cos(),
+                    (t * 0.53).sin(),
+                    0.2 + t * 1e-3,
+                ];
+                let sample =
+                    DenseSample::new(wxyz.map(|c| c * (1.0 + (i % 5) as f32)), (t * 0.7).cos());
+                match i % 97 {
+                    3 => DenseSample::new([f32::NAN, 0.0, 0.0, 1.0], 1.0),
+                    5 => DenseSample::new([f32::INFINITY, 0.0, 0.0, 1.0], 1.0),
+                    7 => DenseSample::default(),
+                    _ => sample,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn dense_moments_agree_with_the_portable_kernel() {
+        if !available() {
+            return;
+        }
+        let samples = samples();
+        for factor in [
+            DenseFactor::Unit,
+            DenseFactor::Norm,
+            DenseFactor::Segmentation,
+            DenseFactor::NormAtLeast(4.0),
+        ] {
+            // SAFETY: `available` confirmed AVX2 and FMA above.
+            let fast = unsafe { dense_moments(&samples, factor) };
+            let portable = accumulate_dense_portable(&samples, factor);
+            // Both sum in f32 per lane and in f64 per block; the orders differ, so allow f32 rounding.
+            let scale: f64 = portable.sum.iter().map(|v| v.abs()).sum();
+            for (a, b) in fast.sum.iter().zip(&portable.sum) {
+                assert!((a - b).abs() <= 1e-5 * scale, "{factor:?}: {a} against {b}");
+            }
+        }
+    }
+}
