@@ -2,27 +2,254 @@
 //!
 //! Synthesizes a small dataset, evaluates the untrained small model, trains it on the CPU,
 //! evaluates it again on the held-out keyframes and prints both AUC tables side by side.
+//! Every number printed is read from the two `report.json` files the CLI wrote.
 
+use crate::project_root;
 use crate::run::cli;
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
 
-/// Subcommands the demo needs from the CLI.
-const NEEDED: [&str; 3] = ["synth", "train", "eval"];
+/// The demo's sizes: the full run, and `--quick` for a smoke test of the whole chain.
+struct Plan {
+    frames: &'static str,
+    iters: &'static str,
+    time_limit_min: &'static str,
+}
 
-pub(crate) fn run(_args: &[String]) -> Result<()> {
-    let mut missing = Vec::new();
-    for sub in NEEDED {
-        let out = cli(sub, &["--help".to_string()]).output()?;
-        if !out.status.success() {
-            missing.push(sub);
+const FULL: Plan = Plan {
+    frames: "400",
+    iters: "1000",
+    time_limit_min: "16",
+};
+const QUICK: Plan = Plan {
+    frames: "40",
+    iters: "20",
+    time_limit_min: "3",
+};
+
+/// Resolution of the generated frames: small enough for CPU training, divisible by 16.
+const WIDTH: &str = "160";
+const HEIGHT: &str = "128";
+/// The aggregations compared in the demo's table (the paper's best of each family).
+const AGGS: &str = "markley-norm,pruned(0.75),wransac(0.2)";
+/// The paper's learning rate; 0.01 diverges within a few steps from random initialisation.
+const LEARNING_RATE: &str = "0.001";
+
+fn step(what: &str, args: &[&str], sub: &str) -> Result<()> {
+    eprintln!("\n== {what}");
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    crate::run_checked(cli(sub, &args))
+}
+
+fn read_report(path: &Path) -> Result<Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+fn number(v: &Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or(f64::NAN)
+}
+
+pub(crate) fn run(args: &[String]) -> Result<()> {
+    let plan = if args.iter().any(|a| a == "--quick") {
+        QUICK
+    } else {
+        FULL
+    };
+    let root = project_root().join("runs/demo");
+    let data = root.join("data");
+    let untrained = root.join("untrained");
+    let trained = root.join("trained");
+    for dir in [&data, &untrained, &trained] {
+        if dir.exists() {
+            std::fs::remove_dir_all(dir)
+                .with_context(|| format!("removing the previous {}", dir.display()))?;
         }
     }
-    if !missing.is_empty() {
-        eprintln!(
-            "xtask demo: the CLI does not provide `{}` yet, so the demo cannot run; nothing was trained or evaluated",
-            missing.join("`, `")
+    let p = |p: &PathBuf| p.display().to_string();
+    let started = std::time::Instant::now();
+
+    step(
+        "synthesize the dataset",
+        &[
+            "--out",
+            &p(&data),
+            "--frames",
+            plan.frames,
+            "--width",
+            WIDTH,
+            "--height",
+            HEIGHT,
+            "--seed",
+            "0",
+        ],
+        "synth",
+    )?;
+    step(
+        "the untrained small network",
+        &[
+            "--data",
+            &p(&data),
+            "--out",
+            &p(&untrained),
+            "--preset",
+            "small",
+            "--iters",
+            "0",
+        ],
+        "train",
+    )?;
+    let untrained_eval = untrained.join("eval");
+    step(
+        "evaluate the untrained network on the held-out keyframes",
+        &[
+            "--data",
+            &p(&data),
+            "--split",
+            "keyframe",
+            "--checkpoint",
+            &p(&untrained),
+            "--agg",
+            AGGS,
+            "--out",
+            &p(&untrained_eval),
+        ],
+        "eval",
+    )?;
+    let train_started = std::time::Instant::now();
+    step(
+        "train the small preset on the CPU",
+        &[
+            "--data",
+            &p(&data),
+            "--out",
+            &p(&trained),
+            "--preset",
+            "small",
+            "--iters",
+            plan.iters,
+            "--lr",
+            LEARNING_RATE,
+            "--val-every",
+            "100",
+            "--val-frames",
+            "8",
+            "--checkpoint-every",
+            "100",
+            "--time-limit-min",
+            plan.time_limit_min,
+        ],
+        "train",
+    )?;
+    let train_minutes = train_started.elapsed().as_secs_f64() / 60.0;
+    let trained_eval = trained.join("eval");
+    step(
+        "evaluate the trained network on the held-out keyframes",
+        &[
+            "--data",
+            &p(&data),
+            "--split",
+            "keyframe",
+            "--checkpoint",
+            &p(&trained),
+            "--agg",
+            AGGS,
+            "--out",
+            &p(&trained_eval),
+        ],
+        "eval",
+    )?;
+    let keyframes = std::fs::read_to_string(data.join("image_sets/keyframe.txt"))
+        .context("reading the keyframe list")?;
+    let Some(first) = keyframes.lines().find(|l| !l.trim().is_empty()) else {
+        bail!("the synthesized dataset has no keyframes");
+    };
+    let image = data
+        .join("data")
+        .join(format!("{}-color.png", first.trim()));
+    let infer_out = trained.join("infer");
+    step(
+        "pictures of one held-out keyframe",
+        &[
+            "--checkpoint",
+            &p(&trained),
+            "--image",
+            &p(&image),
+            "--agg",
+            "markley-norm",
+            "--out",
+            &p(&infer_out),
+        ],
+        "infer",
+    )?;
+
+    let before = read_report(&untrained_eval.join("report.json"))?;
+    let after = read_report(&trained_eval.join("report.json"))?;
+    println!(
+        "\nConvPoseCNN small preset, {} held-out keyframes ({} instances), AUC in % (untrained -> trained)",
+        before["frames"], before["instances"]
+    );
+    println!(
+        "segmentation IoU: {:.3} -> {:.3}",
+        number(&before, "segmentation_iou"),
+        number(&after, "segmentation_iou")
+    );
+    println!(
+        "| method | ADD | ADD-S | rotation-only ADD | rotation-only ADD-S | translation error [cm] |"
+    );
+    println!("| --- | ---: | ---: | ---: | ---: | ---: |");
+    let empty = Vec::new();
+    let methods_after = after["methods"].as_array().unwrap_or(&empty);
+    let mut improved = true;
+    for (b, a) in before["methods"]
+        .as_array()
+        .unwrap_or(&empty)
+        .iter()
+        .zip(methods_after)
+    {
+        let pair = |key: &str| format!("{:.1} -> {:.1}", number(b, key), number(a, key));
+        let cm = |v: &Value| {
+            v["mean_translation_error_m"]
+                .as_f64()
+                .map_or("-".to_string(), |t| format!("{:.1}", t * 100.0))
+        };
+        println!(
+            "| {} | {} | {} | {} | {} | {} -> {} |",
+            a["name"].as_str().unwrap_or("?"),
+            pair("auc_add"),
+            pair("auc_adds"),
+            pair("rot_auc_add"),
+            pair("rot_auc_adds"),
+            cm(b),
+            cm(a)
         );
-        return Ok(());
+        improved &= number(a, "auc_adds") > number(b, "auc_adds");
     }
-    anyhow::bail!("xtask demo: pipeline steps are not wired yet")
+    println!(
+        "\ntraining took {train_minutes:.1} min; the whole demo {:.1} min",
+        started.elapsed().as_secs_f64() / 60.0
+    );
+    println!(
+        "reports: {} and {}",
+        p(&untrained_eval.join("report.md")),
+        p(&trained_eval.join("report.md"))
+    );
+    println!(
+        "curves:  {}/curve_{{add,adds,rotation,translation}}.png",
+        p(&trained_eval)
+    );
+    println!(
+        "pictures of {}: {}/{{boxes,angular_error,quat_norm}}.png",
+        first.trim(),
+        p(&infer_out)
+    );
+    if !improved {
+        bail!(
+            "the trained network is not better than the untrained one on ADD-S; see {}",
+            p(&trained.join("train.jsonl"))
+        );
+    }
+    Ok(())
 }

@@ -10,8 +10,8 @@ mod bars;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use convposecnn::options::{
-    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, RotLoss, Selection,
-    SynthOptions, TrainOptions,
+    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, RotLoss,
+    Selection, SynthOptions, TrainOptions,
 };
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -22,7 +22,12 @@ use std::process::ExitCode;
 /// toolbox's metrics, run it on single images and time it. Lengths are metres, angles degrees,
 /// images are PNG; every output file is written atomically.
 #[derive(Debug, Parser)]
-#[command(name = "convposecnn", version, propagate_version = true, max_term_width = 100)]
+#[command(
+    name = "convposecnn",
+    version,
+    propagate_version = true,
+    max_term_width = 100
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -110,7 +115,7 @@ struct TrainArgs {
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
     /// Base learning rate of momentum SGD (momentum 0.9); divided by 10 at 3/4 of --iters.
-    #[arg(long, value_name = "LR", default_value_t = 0.01)]
+    #[arg(long, value_name = "LR", default_value_t = 0.001)]
     lr: f64,
     /// Integer factor by which frames and their intrinsics are downsampled for training (1 keeps the
     /// dataset's resolution; 2 turns 640x480 into 320x240). Images are zero-padded to multiples of 16.
@@ -140,6 +145,10 @@ struct TrainArgs {
     /// Folder of JPG/PNG pictures composited behind synthetic frames.
     #[arg(long, value_name = "DIR")]
     backgrounds: Option<PathBuf>,
+    /// Stop after this many minutes of training (after a validation and a checkpoint, so that
+    /// --resume continues exactly); no limit when omitted.
+    #[arg(long, value_name = "MIN")]
+    time_limit_min: Option<f64>,
 }
 
 /// Evaluate a trained network with the YCB-Video toolbox's metrics.
@@ -322,9 +331,24 @@ fn train(a: TrainArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         syn_ratio: a.syn_ratio,
         backgrounds: a.backgrounds,
+        time_limit: a
+            .time_limit_min
+            .map(|m| {
+                std::time::Duration::try_from_secs_f64(m * 60.0).map_err(|_| {
+                    anyhow::anyhow!(
+                        "invalid --time-limit-min `{m}`: expected a non-negative number of minutes"
+                    )
+                })
+            })
+            .transpose()?,
     };
-    let summary = convposecnn::train(&opts, &mut bars::Bars::default())
-        .with_context(|| format!("training on {} into {}", opts.data.display(), opts.out.display()))?;
+    let summary = convposecnn::train(&opts, &mut bars::Bars::default()).with_context(|| {
+        format!(
+            "training on {} into {}",
+            opts.data.display(),
+            opts.out.display()
+        )
+    })?;
     println!("{summary}");
     Ok(())
 }
@@ -344,8 +368,13 @@ fn eval(a: EvalArgs) -> Result<()> {
         device: a.device,
         seed: a.seed,
     };
-    let outcome = convposecnn::evaluate(&opts, &mut bars::Bars::default())
-        .with_context(|| format!("evaluating on {} split `{}`", opts.data.display(), opts.split))?;
+    let outcome = convposecnn::evaluate(&opts, &mut bars::Bars::default()).with_context(|| {
+        format!(
+            "evaluating on {} split `{}`",
+            opts.data.display(),
+            opts.split
+        )
+    })?;
     println!("{outcome}");
     Ok(())
 }
@@ -360,7 +389,8 @@ fn infer(a: InferArgs) -> Result<()> {
         out: a.out,
         device: a.device,
     };
-    let outcome = convposecnn::infer(&opts).with_context(|| format!("estimating poses in {}", opts.image.display()))?;
+    let outcome = convposecnn::infer(&opts)
+        .with_context(|| format!("estimating poses in {}", opts.image.display()))?;
     println!("{outcome}");
     Ok(())
 }
@@ -393,10 +423,28 @@ mod tests {
 
     #[test]
     fn malformed_values_are_rejected_by_the_parser() {
-        let parse = |args: &[&str]| Cli::try_parse_from(std::iter::once("convposecnn").chain(args.iter().copied()));
+        let parse = |args: &[&str]| {
+            Cli::try_parse_from(std::iter::once("convposecnn").chain(args.iter().copied()))
+        };
         assert!(parse(&["train", "--data", "d", "--out", "o", "--preset", "huge"]).is_err());
-        assert!(parse(&["infer", "--checkpoint", "c", "--image", "i", "--out", "o", "--intrinsics", "1,2"]).is_err());
-        assert!(parse(&["eval", "--data", "d", "--out", "o"]).is_err(), "a checkpoint or --oracle is required");
+        assert!(
+            parse(&[
+                "infer",
+                "--checkpoint",
+                "c",
+                "--image",
+                "i",
+                "--out",
+                "o",
+                "--intrinsics",
+                "1,2"
+            ])
+            .is_err()
+        );
+        assert!(
+            parse(&["eval", "--data", "d", "--out", "o"]).is_err(),
+            "a checkpoint or --oracle is required"
+        );
         assert!(parse(&["eval", "--data", "d", "--out", "o", "--oracle"]).is_ok());
         assert!(parse(&["synth", "--out", "o", "--objects-per-frame", "5..2"]).is_err());
     }

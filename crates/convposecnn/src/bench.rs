@@ -52,15 +52,41 @@ impl std::fmt::Display for BenchReport {
         let ms = |s: f64| s * 1000.0;
         writeln!(f, "| quantity | value |")?;
         writeln!(f, "| --- | ---: |")?;
-        writeln!(f, "| preset | {} at {}x{} |", self.preset, self.resolution.0, self.resolution.1)?;
-        writeln!(f, "| training, batch {} | {:.3} it/s |", self.batch, self.train_it_per_s)?;
-        writeln!(f, "| forward pass, 1 image | {:.1} ms |", ms(self.forward_s))?;
-        writeln!(f, "| Hough voting, 640x480, {} objects | {:.2} ms |", self.objects, ms(self.hough_s))?;
+        writeln!(
+            f,
+            "| preset | {} at {}x{} |",
+            self.preset, self.resolution.0, self.resolution.1
+        )?;
+        writeln!(
+            f,
+            "| training, batch {} | {:.3} it/s |",
+            self.batch, self.train_it_per_s
+        )?;
+        writeln!(
+            f,
+            "| forward pass, 1 image | {:.1} ms |",
+            ms(self.forward_s)
+        )?;
+        writeln!(
+            f,
+            "| Hough voting, 640x480, {} objects | {:.2} ms |",
+            self.objects,
+            ms(self.hough_s)
+        )?;
         for (name, s) in &self.aggregations {
-            writeln!(f, "| aggregation {name}, {} samples | {:.3} ms |", self.samples, ms(*s))?;
+            writeln!(
+                f,
+                "| aggregation {name}, {} samples | {:.3} ms |",
+                self.samples,
+                ms(*s)
+            )?;
         }
         writeln!(f, "| parameters | {} |", self.parameters)?;
-        write!(f, "| checkpoint (weights, f32) | {:.2} MiB |", self.checkpoint_bytes as f64 / (1024.0 * 1024.0))
+        write!(
+            f,
+            "| checkpoint (weights, f32) | {:.2} MiB |",
+            self.checkpoint_bytes as f64 / (1024.0 * 1024.0)
+        )
     }
 }
 
@@ -109,7 +135,10 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     if w == 0 || h == 0 || opts.batch == 0 || opts.train_iters == 0 || opts.frames == 0 {
         return Err(Error::invalid(
             "benchmark size",
-            format!("{w}x{h}, batch {}, {} iterations, {} frames", opts.batch, opts.train_iters, opts.frames),
+            format!(
+                "{w}x{h}, batch {}, {} iterations, {} frames",
+                opts.batch, opts.train_iters, opts.frames
+            ),
             "every size must be at least 1",
         ));
     }
@@ -117,21 +146,29 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     let dev = device(opts.device)?;
     let net = Network::new(&model_config(opts.preset), &dev, opts.seed)?;
     let mut rng = StdRng::seed_from_u64(opts.seed);
-    let image = RgbImage::from_fn(w as u32, h as u32, |_, _| image::Rgb([rng.random(), rng.random(), rng.random()]));
+    let image = RgbImage::from_fn(w as u32, h as u32, |_, _| {
+        image::Rgb([rng.random(), rng.random(), rng.random()])
+    });
 
     let images: Vec<&RgbImage> = vec![&image; opts.batch];
     let targets = bench_targets(w, h);
     let target_refs: Vec<&TrainingTargets> = vec![&targets; opts.batch];
     let tt = target_tensors(&target_refs, padded(w), padded(h), &dev)?;
     let loss_cfg = LossConfig::paper(RotationLoss::Qloss);
-    let mut optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), SgdConfig::posecnn());
+    let mut optimizer = SgdMomentum::new(
+        convposecnn_model::trainable_vars(&net.varmap, &[]),
+        SgdConfig::posecnn(),
+    );
     let total = u64::from(opts.train_iters + opts.frames + 2);
     progress.start("bench", total);
     let mut done = 0;
     let mut train_step = || -> Result<()> {
         let out = net.forward(&images, true)?;
-        let terms = convposecnn_model::compute_losses(&out, &tt, &[], &loss_cfg).map_err(model_err("computing the losses"))?;
-        optimizer.backward_step(&terms.total).map_err(model_err("updating the weights"))
+        let terms = convposecnn_model::compute_losses(&out, &tt, &[], &loss_cfg)
+            .map_err(model_err("computing the losses"))?;
+        optimizer
+            .backward_step(&terms.total)
+            .map_err(model_err("updating the weights"))
     };
     train_step()?;
     done += 1;
@@ -212,7 +249,11 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         hough_s: hough_s / n,
         objects,
         samples,
-        aggregations: aggs.iter().zip(agg_s).map(|(a, s)| (a.to_string(), s / n)).collect(),
+        aggregations: aggs
+            .iter()
+            .zip(agg_s)
+            .map(|(a, s)| (a.to_string(), s / n))
+            .collect(),
         parameters: net.parameter_count(),
         checkpoint_bytes: bytes.len(),
     })

@@ -2,11 +2,13 @@
 
 use crate::atomic::write_json_atomic;
 use crate::error::{Error, Result};
-use crate::estimate::{DenseFields, EstimateConfig, PoseEstimate, angle_to_deg, estimate_poses, hough_config_for};
+use crate::estimate::{
+    DenseFields, EstimateConfig, PoseEstimate, angle_to_deg, estimate_poses, hough_config_for,
+};
 use crate::eval::{load_run, parse_aggs};
 use crate::options::InferOptions;
-use crate::report::write_png;
 use crate::report::plot::line;
+use crate::report::write_png;
 use hough_vote::CameraIntrinsics;
 use image::{Rgb, RgbImage};
 use nalgebra::{Isometry3, Point3};
@@ -70,11 +72,24 @@ impl std::fmt::Display for InferOutcome {
             writeln!(
                 f,
                 "{:<24} t = [{:.3}, {:.3}, {:.3}] m  q = [{:.3}, {:.3}, {:.3}, {:.3}]  score {:.2}",
-                p.name, t[0], t[1], t[2], p.quaternion_wxyz[0], p.quaternion_wxyz[1], p.quaternion_wxyz[2], p.quaternion_wxyz[3], p.score
+                p.name,
+                t[0],
+                t[1],
+                t[2],
+                p.quaternion_wxyz[0],
+                p.quaternion_wxyz[1],
+                p.quaternion_wxyz[2],
+                p.quaternion_wxyz[3],
+                p.score
             )?;
         }
         let files: Vec<String> = self.files.iter().map(|p| p.display().to_string()).collect();
-        write!(f, "{} objects; wrote {}", self.poses.poses.len(), files.join(", "))
+        write!(
+            f,
+            "{} objects; wrote {}",
+            self.poses.poses.len(),
+            files.join(", ")
+        )
     }
 }
 
@@ -90,7 +105,11 @@ fn sibling_meta(image: &Path) -> Option<PathBuf> {
 pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let spec = parse_aggs(&opts.agg)?;
     let [spec] = spec[..] else {
-        return Err(Error::invalid("aggregation", &opts.agg, "infer takes exactly one aggregation"));
+        return Err(Error::invalid(
+            "aggregation",
+            &opts.agg,
+            "infer takes exactly one aggregation",
+        ));
     };
     let run = load_run(&opts.checkpoint, opts.device)?;
     let decoded = image::open(&opts.image).map_err(|source| Error::Image {
@@ -101,7 +120,11 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let factor = run.downsample.max(1);
     let (w, h) = (original.width() / factor, original.height() / factor);
     if w == 0 || h == 0 {
-        return Err(Error::invalid("image", opts.image.display(), "is smaller than the network's downsampling factor"));
+        return Err(Error::invalid(
+            "image",
+            opts.image.display(),
+            "is smaller than the network's downsampling factor",
+        ));
     }
     let image = if factor == 1 {
         original
@@ -118,7 +141,12 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         (None, None) => {
             let sx = f64::from(w * factor) / 640.0;
             let sy = f64::from(h * factor) / 480.0;
-            [YCB_CAMERA[0] * sx, YCB_CAMERA[1] * sy, (YCB_CAMERA[2] + 0.5) * sx - 0.5, (YCB_CAMERA[3] + 0.5) * sy - 0.5]
+            [
+                YCB_CAMERA[0] * sx,
+                YCB_CAMERA[1] * sy,
+                (YCB_CAMERA[2] + 0.5) * sx - 0.5,
+                (YCB_CAMERA[3] + 0.5) * sy - 0.5,
+            ]
         }
     };
     let camera = scaled_camera(full, factor);
@@ -188,17 +216,33 @@ fn pose_json(p: &PoseEstimate) -> PoseJson {
     let t = p.cam_from_obj.translation.vector;
     PoseJson {
         class_id: p.class_id,
-        name: CLASS_NAMES.get(usize::from(p.class_id)).copied().unwrap_or("unknown").to_string(),
+        name: CLASS_NAMES
+            .get(usize::from(p.class_id))
+            .copied()
+            .unwrap_or("unknown")
+            .to_string(),
         quaternion_wxyz: quat_agg::wxyz_from_unit_quat(&p.cam_from_obj.rotation),
-        rotation: [[r[(0, 0)], r[(0, 1)], r[(0, 2)]], [r[(1, 0)], r[(1, 1)], r[(1, 2)]], [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
+        rotation: [
+            [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
+            [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
+            [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
+        ],
         translation_m: [t.x, t.y, t.z],
         score: p.score,
     }
 }
 
 /// Draws the 12 edges of the class's 3D box (from the dataset's extents) posed by `pose`.
-fn draw_box(img: &mut RgbImage, class: u8, pose: &Isometry3<f32>, k: &CameraIntrinsics, color: Rgb<u8>) {
-    let Some(ext) = EXTENTS_M.get(usize::from(class)) else { return };
+fn draw_box(
+    img: &mut RgbImage,
+    class: u8,
+    pose: &Isometry3<f32>,
+    k: &CameraIntrinsics,
+    color: Rgb<u8>,
+) {
+    let Some(ext) = EXTENTS_M.get(usize::from(class)) else {
+        return;
+    };
     let half = ext.map(|e| e as f32 / 2.0);
     let corners: Vec<Option<(i64, i64)>> = (0..8)
         .map(|i| {
@@ -208,7 +252,12 @@ fn draw_box(img: &mut RgbImage, class: u8, pose: &Isometry3<f32>, k: &CameraIntr
                 if i & 4 == 0 { -half[2] } else { half[2] },
             );
             let c = pose * p;
-            (c.z > 1e-3).then(|| ((k.fx * c.x / c.z + k.cx).round() as i64, (k.fy * c.y / c.z + k.cy).round() as i64))
+            (c.z > 1e-3).then(|| {
+                (
+                    (k.fx * c.x / c.z + k.cx).round() as i64,
+                    (k.fy * c.y / c.z + k.cy).round() as i64,
+                )
+            })
         })
         .collect();
     for a in 0..8usize {
@@ -239,12 +288,21 @@ fn ramp(t: f32) -> Rgb<u8> {
 
 /// Per labelled pixel: the angle between its dense quaternion and its object's rotation (the ground truth
 /// when known, else the aggregate), 0°..45° as blue..red; black where there is no object or no reference.
-fn angular_error_map(fields: &DenseFields, poses: &[PoseEstimate], gt: &[(u8, Isometry3<f32>)]) -> RgbImage {
+fn angular_error_map(
+    fields: &DenseFields,
+    poses: &[PoseEstimate],
+    gt: &[(u8, Isometry3<f32>)],
+) -> RgbImage {
     let reference = |class: u8| {
         gt.iter()
             .find(|(c, _)| *c == class)
             .map(|(_, p)| p.rotation)
-            .or_else(|| poses.iter().find(|p| p.class_id == class).map(|p| p.cam_from_obj.rotation))
+            .or_else(|| {
+                poses
+                    .iter()
+                    .find(|p| p.class_id == class)
+                    .map(|p| p.cam_from_obj.rotation)
+            })
     };
     let refs: Vec<_> = (0..fields.num_classes as u8).map(reference).collect();
     RgbImage::from_fn(fields.width as u32, fields.height as u32, |u, v| {
@@ -271,6 +329,10 @@ fn norm_map(fields: &DenseFields) -> RgbImage {
         .max(f32::MIN_POSITIVE);
     RgbImage::from_fn(fields.width as u32, fields.height as u32, |u, v| {
         let p = v as usize * fields.width + u as usize;
-        if fields.labels[p] == 0 { Rgb([0, 0, 0]) } else { ramp(norm(p) / max) }
+        if fields.labels[p] == 0 {
+            Rgb([0, 0, 0])
+        } else {
+            ramp(norm(p) / max)
+        }
     })
 }

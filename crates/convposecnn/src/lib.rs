@@ -17,8 +17,8 @@ pub mod report;
 pub mod synth;
 pub mod train;
 
-pub use error::{Error, Result};
 pub use bench::bench;
+pub use error::{Error, Result};
 pub use eval::evaluate;
 pub use infer::infer;
 pub use synth::synth;

@@ -245,6 +245,8 @@ pub struct TrainOptions {
     pub syn_ratio: f64,
     /// Background images for synthetic frames.
     pub backgrounds: Option<PathBuf>,
+    /// Stop (with a checkpoint and a validation) once this invocation has trained this long.
+    pub time_limit: Option<std::time::Duration>,
 }
 
 /// `convposecnn eval`.

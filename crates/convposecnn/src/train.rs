@@ -138,6 +138,8 @@ pub struct TrainSummary {
     pub best_val_loss: Option<(f64, u64)>,
     /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// Whether the time limit ended this invocation before `iters` (resume to continue).
+    pub timed_out: bool,
     /// Seconds spent in this invocation's steps.
     pub seconds: f64,
     /// Size of the checkpoint file in bytes.
@@ -163,6 +165,9 @@ impl std::fmt::Display for TrainSummary {
         }
         if self.stopped_early {
             write!(f, ", stopped early")?;
+        }
+        if self.timed_out {
+            write!(f, ", stopped at the time limit (--resume continues)")?;
         }
         write!(
             f,
@@ -215,6 +220,39 @@ struct Sampler {
     batch: usize,
     seed: u64,
     downsample: u32,
+    /// Pictures composited behind synthetic frames; a random solid colour when empty.
+    backgrounds: std::sync::Arc<Vec<RgbImage>>,
+}
+
+/// Decodes every JPG/PNG picture of a folder, in name order.
+fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+        })
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        return Err(Error::Run {
+            path: dir.to_path_buf(),
+            reason: "holds no .png, .jpg or .jpeg background pictures".into(),
+        });
+    }
+    paths
+        .iter()
+        .map(|p| {
+            image::open(p)
+                .map(|i| i.to_rgb8())
+                .map_err(|source| Error::Image {
+                    path: p.clone(),
+                    source,
+                })
+        })
+        .collect()
 }
 
 impl Sampler {
@@ -234,7 +272,8 @@ impl Sampler {
             .collect()
     }
 
-    /// Loads the batch of `step`; synthetic frames get a random solid background where their alpha is 0.
+    /// Loads the batch of `step`; synthetic frames get a random background picture (or a random solid
+    /// colour) where their alpha is 0.
     fn load(&self, step: u64) -> Result<Vec<Example>> {
         let mut rng = step_rng(self.seed ^ 0x5bd1_e995, step);
         self.ids(step)
@@ -244,11 +283,25 @@ impl Sampler {
                 let targets = frame.targets()?;
                 let mut color = frame.color.clone();
                 if let Some(alpha) = &frame.alpha {
-                    let fill =
-                        image::Rgb([rng.random::<u8>(), rng.random::<u8>(), rng.random::<u8>()]);
-                    for (p, a) in color.pixels_mut().zip(alpha) {
+                    let background = if self.backgrounds.is_empty() {
+                        let fill = image::Rgb([
+                            rng.random::<u8>(),
+                            rng.random::<u8>(),
+                            rng.random::<u8>(),
+                        ]);
+                        RgbImage::from_pixel(color.width(), color.height(), fill)
+                    } else {
+                        let pick = &self.backgrounds[rng.random_range(0..self.backgrounds.len())];
+                        image::imageops::resize(
+                            pick,
+                            color.width(),
+                            color.height(),
+                            image::imageops::FilterType::Triangle,
+                        )
+                    };
+                    for ((p, a), b) in color.pixels_mut().zip(alpha).zip(background.pixels()) {
                         if *a == 0 {
-                            *p = fill;
+                            *p = *b;
                         }
                     }
                 }
@@ -544,6 +597,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             batch: 1,
             seed: config.seed,
             downsample: config.downsample,
+            backgrounds: std::sync::Arc::new(Vec::new()),
         };
         val_ids
             .iter()
@@ -566,9 +620,14 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         batch: config.batch,
         seed: config.seed,
         downsample: config.downsample,
+        backgrounds: std::sync::Arc::new(match &opts.backgrounds {
+            Some(dir) => load_backgrounds(dir)?,
+            None => Vec::new(),
+        }),
     };
     let started = Instant::now();
     let mut last_loss = None;
+    let mut timed_out = false;
     if state.step < end && !state.stopped_early {
         let batches = prefetch(sampler, state.step, end);
         progress.start("train", end);
@@ -608,8 +667,11 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     losses.total, losses.seg, losses.vertex, losses.rot
                 ),
             );
-            let validate_now =
-                state.step == end || (config.val_every > 0 && state.step % config.val_every == 0);
+            let out_of_time = opts
+                .time_limit
+                .is_some_and(|limit| started.elapsed() >= limit);
+            let last = state.step == end || out_of_time;
+            let validate_now = last || (config.val_every > 0 && state.step % config.val_every == 0);
             if validate_now && !val_batches.is_empty() {
                 let v = validate(&trainer, &val_batches)?;
                 append_log(
@@ -635,13 +697,11 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     }
                 }
             }
-            if state.stopped_early
-                || state.step == end
-                || state.step % config.checkpoint_every.max(1) == 0
-            {
+            if state.stopped_early || last || state.step % config.checkpoint_every.max(1) == 0 {
                 checkpoint_bytes = save(&state, &trainer, &optimizer)?;
             }
-            if state.stopped_early {
+            if state.stopped_early || last {
+                timed_out = out_of_time && state.step < end;
                 break;
             }
         }
@@ -654,6 +714,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         last_loss,
         best_val_loss: state.best_val_loss,
         stopped_early: state.stopped_early,
+        timed_out,
         seconds: started.elapsed().as_secs_f64(),
         checkpoint_bytes,
     })
