@@ -35,7 +35,7 @@ impl QuaternionHead {
         })
     }
 
-    /// `[B, 4·num_classes, H, W]`; channel `4c + k` is (w, x, y, z)[k] of class c, un-normalised.
+    /// `[B, 4·num_classes, H, W]`; channel `4c + k` is component k of (w, x, y, z) of class c, un-normalised.
     pub fn forward_t(
         &self,
         f: &BackboneFeatures,

@@ -31,7 +31,7 @@ impl VertexHead {
         })
     }
 
-    /// `[B, 3·num_classes, H, W]`; channel `3c + k` is (nx, ny, ln z)[k] of class c.
+    /// `[B, 3·num_classes, H, W]`; channel `3c + k` is component k of (nx, ny, ln z) of class c.
     pub fn forward_t(
         &self,
         f: &BackboneFeatures,
