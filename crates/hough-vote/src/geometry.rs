@@ -59,24 +59,30 @@ pub(crate) fn window_reach(half_size: f32, cap: u32) -> Option<i32> {
 /// Cosine margin between the cones used for intervals and the threshold.
 ///
 /// The `f32` cosine of a normal direction and an offset below 2^15 is within about 9·2^-24 ≈ 5.4e-7
-/// of the true cosine, and the `f64` cone edges are far more accurate, so a cell strictly inside the
-/// cone at `t + MARGIN` passes the exact test and one outside the cone at `t − MARGIN` fails it.
+/// of the true cosine. The row bounds of the cones at `t ± MARGIN` are exact to about 1e-15 in `f64`
+/// and to `2^-31·|dy|` in fixed point ([`SLOPE_FRACTION_BITS`]); moving a cell by `ε·|dy|` along its
+/// row turns it by at most `ε` radians, so its cosine changes by at most 5e-10. A cell strictly
+/// inside the computed inner cone therefore passes the exact test, and one outside the computed
+/// outer cone fails it.
 const COSINE_MARGIN: f64 = 1e-5;
+
+/// Fractional bits of the fixed-point edge slopes used off the apex row.
+const SLOPE_FRACTION_BITS: u32 = 30;
+
+/// Slopes are clamped to ±2^16: beyond that, an edge lies outside every window (reach ≤ 2^15) on
+/// every row but the apex row, on the same side, so clipping gives the same cells. Clamped slopes
+/// times `|dy| ≤ 2^15` stay below 2^62 in fixed point.
+const SLOPE_LIMIT: f64 = 65536.0;
 
 /// Edge components below this make an edge nearly horizontal; such pixels use the exact test.
 const MIN_EDGE_SLOPE: f64 = 1e-9;
 
-/// One side of a cone: `dx > ratio·dy` (a lower bound) or `dx < ratio·dy` (an upper bound).
-#[derive(Debug, Clone, Copy)]
-struct EdgeBound {
-    lower: bool,
-    ratio: f64,
-}
-
-/// An open cone with half-angle below 90°, as the intersection of two half-planes through its apex.
+/// An open cone with half-angle below 90°, as the intersection of two half-planes through its
+/// apex, each written as a bound on `dx` per row `dy`: `dx > ratio·dy` or `dx < ratio·dy`.
 #[derive(Debug, Clone, Copy)]
 struct Cone {
-    edges: [EdgeBound; 2],
+    /// The two edges as (bounds from below, ratio).
+    edges: [(bool, f64); 2],
 }
 
 impl Cone {
@@ -87,38 +93,37 @@ impl Cone {
         // The edges are the direction rotated by +α and −α.
         let plus = (nx * cosine - ny * sine, nx * sine + ny * cosine);
         let minus = (nx * cosine + ny * sine, -nx * sine + ny * cosine);
-        // Inside means cross(minus, p) > 0 and cross(p, plus) > 0, each of the form a·dx + b·dy > 0.
-        let half_planes = [(-minus.1, minus.0), (plus.1, -plus.0)];
-        let mut edges = [EdgeBound {
-            lower: true,
-            ratio: 0.0,
-        }; 2];
-        for (edge, (a, b)) in edges.iter_mut().zip(half_planes) {
+        // Inside means cross(minus, p) > 0 and cross(p, plus) > 0, each of the form a·dx + b·dy > 0,
+        // that is dx > (−b/a)·dy for a > 0 and dx < (−b/a)·dy for a < 0.
+        let mut edges = [(true, 0.0); 2];
+        for (edge, (a, b)) in edges
+            .iter_mut()
+            .zip([(-minus.1, minus.0), (plus.1, -plus.0)])
+        {
             if a.abs() < MIN_EDGE_SLOPE {
                 return None;
             }
-            *edge = EdgeBound {
-                lower: a > 0.0,
-                ratio: -b / a,
-            };
+            *edge = (a > 0.0, -b / a);
         }
         Some(Self { edges })
     }
 
-    /// The open interval of real `dx` inside the cone on the row at offset `dy`.
-    #[inline]
-    fn interval(&self, dy: f64) -> (f64, f64) {
-        let mut lo = f64::NEG_INFINITY;
-        let mut hi = f64::INFINITY;
-        for edge in &self.edges {
-            let bound = edge.ratio * dy;
-            if edge.lower {
-                lo = lo.max(bound);
+    /// The integer `dx` inside the cone on the apex row, where every bound is exactly 0,
+    /// clipped to `window`.
+    fn apex_cells(&self, window: (i32, i32)) -> (i32, i32) {
+        let bounded = |is_lower: bool| self.edges.iter().any(|(lower, _)| *lower == is_lower);
+        (
+            if bounded(true) {
+                window.0.max(1)
             } else {
-                hi = hi.min(bound);
-            }
-        }
-        (lo, hi)
+                window.0
+            },
+            if bounded(false) {
+                window.1.min(-1)
+            } else {
+                window.1
+            },
+        )
     }
 
     /// Whether any point of the cone lies on rows below (`dy > 0`) and above (`dy < 0`) the apex.
@@ -127,6 +132,95 @@ impl Cone {
         let plus_y = nx * sine + ny * cosine;
         let minus_y = -nx * sine + ny * cosine;
         (plus_y > 0.0 || minus_y > 0.0, plus_y < 0.0 || minus_y < 0.0)
+    }
+
+    /// The fixed-point slopes on the rows below (`dy > 0`) or above (`dy < 0`) the apex.
+    fn side_slopes(&self, below: bool) -> SideSlopes {
+        // On one side of the apex the binding lower edge is the one with the larger bound, that is
+        // the larger ratio below and the smaller above; likewise for the upper edges. A side with
+        // no edge gets a slope that puts its bound beyond every window.
+        let sign = if below { 1.0 } else { -1.0 };
+        let binding = |is_lower: bool| {
+            let toward_cone = if is_lower { sign } else { -sign };
+            self.edges
+                .iter()
+                .filter(|(lower, _)| *lower == is_lower)
+                .map(|(_, ratio)| ratio * toward_cone)
+                .fold(-SLOPE_LIMIT, f64::max)
+                * toward_cone
+        };
+        let fixed = |ratio: f64| {
+            // |ratio| ≤ 2^16 after clamping, so the scaled value fits i64 exactly after rounding.
+            (ratio.clamp(-SLOPE_LIMIT, SLOPE_LIMIT) * f64::from(1u32 << SLOPE_FRACTION_BITS))
+                .round() as i64
+        };
+        SideSlopes {
+            lower: fixed(binding(true)),
+            upper: fixed(binding(false)),
+        }
+    }
+}
+
+/// One cone's bounds on the rows on one side of the apex, in fixed point with
+/// [`SLOPE_FRACTION_BITS`] fractional bits: on row `dy`, `lower·dy < dx·2^30 < upper·dy`.
+#[derive(Debug, Clone, Copy)]
+struct SideSlopes {
+    lower: i64,
+    upper: i64,
+}
+
+impl SideSlopes {
+    /// The integer `dx` strictly inside the bounds on row `dy` of this side, clipped to `window`.
+    #[inline]
+    fn cells(&self, dy: i64, window: (i32, i32)) -> (i32, i32) {
+        // An arithmetic shift is floor division: floor(b) + 1 is the smallest integer above b,
+        // floor(b − 2^-30) the largest integer below it.
+        let first = ((self.lower * dy) >> SLOPE_FRACTION_BITS) + 1;
+        let last = (self.upper * dy - 1) >> SLOPE_FRACTION_BITS;
+        // Both clip into the window, whose ends fit i32.
+        (
+            first.max(i64::from(window.0)) as i32,
+            last.min(i64::from(window.1)) as i32,
+        )
+    }
+}
+
+impl SideSlopes {
+    /// Slopes that hold no cell on any row of the side below (`dy > 0`) or above the apex.
+    fn empty(below: bool) -> Self {
+        let limit = (SLOPE_LIMIT as i64) << SLOPE_FRACTION_BITS;
+        let sign = if below { 1 } else { -1 };
+        Self {
+            lower: sign * limit,
+            upper: -sign * limit,
+        }
+    }
+}
+
+/// The outer and inner cones' slopes on one side of the apex.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ConeSide {
+    outer: SideSlopes,
+    /// [`SideSlopes::empty`] when the inner cone is empty (threshold + margin ≥ 1).
+    inner: SideSlopes,
+}
+
+impl ConeSide {
+    /// The cells of the row at offset `dy` of this side (`dy ≠ 0`), clipped to `window`; `None`
+    /// when the row holds no possible cell.
+    #[inline]
+    pub(crate) fn row(&self, dy: i32, window: (i32, i32)) -> Option<RowCells> {
+        let dy = i64::from(dy);
+        // Cells on or outside the outer cone's edges have a true cosine of at most t − MARGIN.
+        let possible = self.outer.cells(dy, window);
+        if possible.0 > possible.1 {
+            return None;
+        }
+        let (first, last) = self.inner.cells(dy, window);
+        Some(RowCells {
+            certain: (first.max(possible.0), last.min(possible.1)),
+            possible,
+        })
     }
 }
 
@@ -142,8 +236,12 @@ pub(crate) struct RowCells {
 /// A voting pixel whose cone edges are known well enough to vote by intervals.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ConeRows {
+    /// The cones, used on the apex row `dy = 0`.
     outer: Cone,
     inner: Option<Cone>,
+    /// Fixed-point slopes on the rows below (`dy > 0`) and above (`dy < 0`) the apex.
+    pub below: ConeSide,
+    pub above: ConeSide,
     /// Offset rows `dy` that can hold cells of the cone.
     pub dy_range: (i32, i32),
 }
@@ -175,9 +273,15 @@ impl ConeRows {
             if above { -reach } else { 0 },
             if below { reach } else { 0 },
         );
+        let side = |below: bool| ConeSide {
+            outer: outer.side_slopes(below),
+            inner: inner.map_or(SideSlopes::empty(below), |inner| inner.side_slopes(below)),
+        };
         Some(Self {
             outer,
             inner,
+            below: side(true),
+            above: side(false),
             dy_range,
         })
     }
@@ -185,40 +289,29 @@ impl ConeRows {
     /// The cells of the row at offset `dy`, clipped to `window = (dx_min, dx_max)`; `None` when the
     /// row holds no possible cell.
     #[inline]
-    pub(crate) fn row(&self, dy: i32, window: (i32, i32)) -> Option<RowCells> {
-        let dy = f64::from(dy);
-        // Integer cells strictly inside an open interval, clipped to the window. Clamping first keeps
-        // the bounds finite and small, so truncation stands in for floor and ceil (library calls on
-        // baseline x86-64).
-        let (min, max) = (f64::from(window.0) - 1.0, f64::from(window.1) + 1.0);
-        let strictly_inside = |(lo, hi): (f64, f64)| {
-            let (lo, hi) = (lo.clamp(min, max), hi.clamp(min, max));
-            let (lo_trunc, hi_trunc) = (lo as i64, hi as i64);
-            // Smallest integer > lo and largest integer < hi.
-            let first = lo_trunc + i64::from(lo >= lo_trunc as f64);
-            let last = hi_trunc - i64::from(hi <= hi_trunc as f64);
-            (
-                first.max(i64::from(window.0)),
-                last.min(i64::from(window.1)),
-            )
-        };
-        // Cells on or outside the outer cone's edges have a true cosine of at most t − MARGIN.
-        let possible = strictly_inside(self.outer.interval(dy));
+    #[cfg(test)]
+    fn row(&self, dy: i32, window: (i32, i32)) -> Option<RowCells> {
+        match dy.signum() {
+            1 => self.below.row(dy, window),
+            -1 => self.above.row(dy, window),
+            _ => self.apex_row(window),
+        }
+    }
+
+    /// [`ConeRows::row`] on the apex row.
+    pub(crate) fn apex_row(&self, window: (i32, i32)) -> Option<RowCells> {
+        let possible = self.outer.apex_cells(window);
         if possible.0 > possible.1 {
             return None;
         }
         let certain = match &self.inner {
             Some(inner) => {
-                let (lo, hi) = strictly_inside(inner.interval(dy));
-                (lo.max(possible.0), hi.min(possible.1))
+                let (first, last) = inner.apex_cells(window);
+                (first.max(possible.0), last.min(possible.1))
             }
             None => (possible.1 + 1, possible.1),
         };
-        // All four values lie within the i32 window or are an empty range next to it.
-        Some(RowCells {
-            certain: (certain.0 as i32, certain.1 as i32),
-            possible: (possible.0 as i32, possible.1 as i32),
-        })
+        Some(RowCells { certain, possible })
     }
 }
 
@@ -256,15 +349,35 @@ mod tests {
     #[test]
     fn row_cells_bracket_the_exact_test() {
         let threshold = 0.9f32;
-        for (u, v) in [
+        // Axis-aligned, diagonal and generic directions, and ones whose cone edge is almost
+        // horizontal (the apex row and the slope clamp).
+        let edge_angle = (f64::from(threshold)).acos();
+        let mut directions = vec![
             (1.0f32, 0.0f32),
             (0.3, -0.8),
             (-0.7, 0.71),
             (0.0, 1.0),
             (-2.0, -0.1),
-        ] {
-            let reach = 40;
-            let rows = ConeRows::new(u, v, threshold, reach).expect("normal direction");
+            (1.0, 1.0),
+            (-1.0, -1.0),
+        ];
+        for k in 0..24 {
+            let angle = f64::from(k) * std::f64::consts::PI / 12.0 + 1e-3 * f64::from(k);
+            directions.push((angle.cos() as f32, angle.sin() as f32));
+        }
+        for offset in [1e-6, 1e-4, 1e-2] {
+            for base in [edge_angle, -edge_angle, std::f64::consts::PI - edge_angle] {
+                let angle = base + offset;
+                directions.push((angle.cos() as f32, angle.sin() as f32));
+            }
+        }
+        let (mut interval_directions, mut inside, mut uncertain) = (0, 0, 0);
+        for (u, v) in directions {
+            let reach = 60;
+            let Some(rows) = ConeRows::new(u, v, threshold, reach) else {
+                continue;
+            };
+            interval_directions += 1;
             for dy in -reach..=reach {
                 let cells = rows.row(dy, (-reach, reach));
                 for dx in -reach..=reach {
@@ -272,9 +385,12 @@ mod tests {
                     match cells {
                         None => assert!(!exact, "({u},{v}) dy={dy} dx={dx}"),
                         Some(c) => {
-                            if dx >= c.certain.0 && dx <= c.certain.1 {
+                            let certain = dx >= c.certain.0 && dx <= c.certain.1;
+                            if certain {
                                 assert!(exact, "certain ({u},{v}) dy={dy} dx={dx}");
                             }
+                            let possible = dx >= c.possible.0 && dx <= c.possible.1;
+                            uncertain += usize::from(possible && !certain);
                             if dx < c.possible.0 || dx > c.possible.1 {
                                 assert!(!exact, "impossible ({u},{v}) dy={dy} dx={dx}");
                             }
@@ -283,8 +399,19 @@ mod tests {
                     if dy < rows.dy_range.0 || dy > rows.dy_range.1 {
                         assert!(!exact, "row range ({u},{v}) dy={dy} dx={dx}");
                     }
+                    inside += usize::from(exact);
                 }
             }
         }
+        // Only the near-horizontal edge cases may fall back to the cell-by-cell test, and the
+        // intervals leave few cells to test exactly.
+        assert!(
+            interval_directions >= 30,
+            "{interval_directions} directions by intervals"
+        );
+        assert!(
+            uncertain * 100 < inside,
+            "{uncertain} uncertain of {inside} inside"
+        );
     }
 }
