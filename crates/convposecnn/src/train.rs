@@ -13,7 +13,8 @@ use crate::network::{
 };
 use crate::options::{Preset, RotLoss, TrainOptions};
 use crate::progress::Progress;
-use candle_core::Tensor;
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum, ShapeMatchObject};
 use image::RgbImage;
 use rand::rngs::StdRng;
@@ -36,6 +37,11 @@ const MOMENTUM: f64 = 0.9;
 const WEIGHT_DECAY: f64 = 1e-4;
 /// The learning rate falls by this factor at 3/4 of the iterations (PoseCNN: 0.1 at the half of 160k).
 const LR_GAMMA: f64 = 0.1;
+/// Steps over which the gradient scale rises linearly to 1: a learning-rate warm-up, without which the
+/// first updates from random initialisation are large enough to kill the segmentation score's ReLU.
+const WARMUP_STEPS: u64 = 100;
+/// The global gradient norm is clipped to this before each update.
+const MAX_GRAD_NORM: f64 = 5.0;
 /// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
 const SHAPE_MATCH_POINTS: usize = 500;
 
@@ -107,6 +113,8 @@ pub enum LogLine {
         rot: f64,
         /// Learning rate used.
         lr: f64,
+        /// Global gradient norm before warm-up scaling and clipping.
+        grad_norm: f64,
     },
     /// A validation pass.
     Val {
@@ -538,7 +546,8 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         lr_step: config.lr_step,
         lr_gamma: LR_GAMMA,
     };
-    let mut optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), sgd);
+    let vars = convposecnn_model::trainable_vars(&net.varmap, &[]);
+    let mut optimizer = SgdMomentum::new(vars.clone(), sgd);
     let log_path = run.join(LOG_FILE);
     let state_path = run.join(STATE_FILE);
     let mut state = if opts.resume {
@@ -643,8 +652,10 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     format!("diverged at step {}; lower --lr", state.step + 1),
                 ));
             }
+            let (grads, grad_norm) = scaled_gradients(&terms.total, &vars, state.step)
+                .map_err(model_err("computing the gradients"))?;
             optimizer
-                .backward_step(&terms.total)
+                .step(&grads)
                 .map_err(model_err("updating the weights"))?;
             state.step += 1;
             state.dropout_calls = trainer.net.model.dropout().calls();
@@ -658,6 +669,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     vertex: losses.vertex,
                     rot: losses.rot,
                     lr,
+                    grad_norm,
                 },
             )?;
             progress.update(
@@ -718,6 +730,42 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         seconds: started.elapsed().as_secs_f64(),
         checkpoint_bytes,
     })
+}
+
+/// The gradients of `loss`, scaled by the warm-up factor of `step` and clipped to [`MAX_GRAD_NORM`];
+/// also returns the unscaled global norm.
+fn scaled_gradients(
+    loss: &Tensor,
+    vars: &[(String, Var)],
+    step: u64,
+) -> candle_core::Result<(GradStore, f64)> {
+    let mut grads = loss.backward()?;
+    let mut squares = 0.0;
+    for (_, var) in vars {
+        if let Some(g) = grads.get(var.as_tensor()) {
+            squares += g
+                .sqr()?
+                .sum_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .to_scalar::<f64>()?;
+        }
+    }
+    let norm = squares.sqrt();
+    let warm_up = ((step + 1) as f64 / WARMUP_STEPS as f64).min(1.0);
+    let clip = if norm > MAX_GRAD_NORM {
+        MAX_GRAD_NORM / norm
+    } else {
+        1.0
+    };
+    let factor = warm_up * clip;
+    if factor < 1.0 {
+        for (_, var) in vars {
+            if let Some(g) = grads.remove(var.as_tensor()) {
+                grads.insert(var.as_tensor(), (g * factor)?);
+            }
+        }
+    }
+    Ok((grads, norm))
 }
 
 /// Mean losses over the validation frames, one at a time, without dropout.

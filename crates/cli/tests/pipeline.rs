@@ -1,0 +1,175 @@
+//! Every subcommand on tiny data: synth, train (untrained, resumed), eval (network and oracle), infer and bench.
+
+use crate::common::{arg, full_resolution_dataset, json, run_ok, small_dataset};
+use serde_json::Value;
+use std::path::Path;
+
+fn keys(v: &Value) -> Vec<String> {
+    let mut k: Vec<String> = v.as_object().expect("an object").keys().cloned().collect();
+    k.sort();
+    k
+}
+
+fn sorted(names: &[&str]) -> Vec<String> {
+    let mut k: Vec<String> = names.iter().map(|s| s.to_string()).collect();
+    k.sort();
+    k
+}
+
+/// `report.json` has exactly the documented schema, with AUCs in percent.
+fn check_report_schema(report: &Value) {
+    assert_eq!(keys(report), sorted(&["frames", "instances", "segmentation_iou", "methods"]));
+    assert!(report["frames"].as_u64().unwrap() > 0);
+    assert!(report["instances"].as_u64().unwrap() > 0);
+    assert!(report["segmentation_iou"].as_f64().is_some());
+    for m in report["methods"].as_array().unwrap() {
+        assert_eq!(
+            keys(m),
+            sorted(&[
+                "name",
+                "auc_add",
+                "auc_adds",
+                "rot_auc_add",
+                "rot_auc_adds",
+                "nonsym_auc_add",
+                "sym_auc_adds",
+                "mean_translation_error_m",
+                "per_class"
+            ])
+        );
+        for key in ["auc_add", "auc_adds", "rot_auc_add", "rot_auc_adds", "nonsym_auc_add", "sym_auc_adds"] {
+            let v = m[key].as_f64().unwrap();
+            assert!((0.0..=100.0).contains(&v), "{key} = {v}");
+        }
+        for c in m["per_class"].as_array().unwrap() {
+            assert_eq!(keys(c), sorted(&["class_id", "name", "instances", "auc_add", "auc_adds"]));
+            assert!((1..=21).contains(&c["class_id"].as_u64().unwrap()));
+        }
+    }
+}
+
+fn train_steps(log: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|v| v["kind"] == "train")
+        .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+        .collect()
+}
+
+fn train(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
+    let mut args = vec![
+        "train",
+        "--data",
+        arg(data),
+        "--out",
+        arg(out),
+        "--iters",
+        iters,
+        "--val-every",
+        "2",
+        "--val-frames",
+        "2",
+        "--checkpoint-every",
+        "2",
+        "--seed",
+        "5",
+    ];
+    args.extend_from_slice(extra);
+    run_ok(&args)
+}
+
+#[test]
+fn train_resume_eval_infer_and_bench_work_end_to_end() {
+    let data = small_dataset();
+    assert!(data.join("image_sets/keyframe.txt").is_file());
+    let tmp = tempfile::tempdir().unwrap();
+
+    // --iters 0 writes the untrained network.
+    let untrained = tmp.path().join("untrained");
+    train(data, &untrained, "0", &[]);
+    assert!(untrained.join("checkpoint.safetensors").is_file());
+    assert_eq!(json(&untrained.join("run.json"))["preset"], "small");
+    assert!(train_steps(&untrained.join("train.jsonl")).is_empty());
+
+    // An uninterrupted run of 4 steps, and one of 2 steps resumed to 4, log the same losses.
+    let straight = tmp.path().join("straight");
+    train(data, &straight, "4", &[]);
+    let resumed = tmp.path().join("resumed");
+    train(data, &resumed, "2", &[]);
+    let stdout = train(data, &resumed, "4", &["--resume"]);
+    assert!(stdout.contains("trained steps 2..4"), "{stdout}");
+    let a = train_steps(&straight.join("train.jsonl"));
+    let b = train_steps(&resumed.join("train.jsonl"));
+    assert_eq!(a.len(), 4);
+    assert_eq!(a, b, "a resumed run continues the loss sequence exactly");
+    assert!(straight.join("best.safetensors").is_file());
+
+    // Evaluation writes every report file.
+    let report_dir = tmp.path().join("report");
+    run_ok(&[
+        "eval",
+        "--data",
+        arg(data),
+        "--split",
+        "keyframe",
+        "--checkpoint",
+        arg(&straight),
+        "--agg",
+        "markley,pruned(0.75),wransac(0.2)",
+        "--max-frames",
+        "2",
+        "--out",
+        arg(&report_dir),
+    ]);
+    let report = json(&report_dir.join("report.json"));
+    check_report_schema(&report);
+    assert_eq!(report["frames"], 2);
+    assert_eq!(report["methods"].as_array().unwrap().len(), 3);
+    let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
+    for section in ["## Weighting strategies", "## Pruning", "## Clustering", "## Summary", "## Class-wise AUC"] {
+        assert!(md.contains(section), "report.md lacks {section}");
+    }
+    for metric in ["add", "adds", "rotation", "translation"] {
+        let png = image::open(report_dir.join(format!("curve_{metric}.png"))).unwrap();
+        assert!(png.width() > 500 && png.height() > 400);
+    }
+    let csv = std::fs::read_to_string(report_dir.join("curves.csv")).unwrap();
+    assert!(csv.starts_with("metric,method,threshold,accuracy\n"));
+    assert!(csv.lines().any(|l| l.starts_with("adds,wransac(0.2),")));
+    let bop = std::fs::read_to_string(report_dir.join("convposecnn_data-keyframe.csv")).unwrap();
+    assert!(bop.starts_with("scene_id,im_id,obj_id,score,R,t,time"));
+
+    // Inference on a keyframe writes the poses and the three pictures.
+    let first = std::fs::read_to_string(data.join("image_sets/keyframe.txt")).unwrap();
+    let image = data.join("data").join(format!("{}-color.png", first.lines().next().unwrap()));
+    let infer_dir = tmp.path().join("infer");
+    run_ok(&["infer", "--checkpoint", arg(&straight), "--image", arg(&image), "--out", arg(&infer_dir)]);
+    let poses = json(&infer_dir.join("poses.json"));
+    assert_eq!(poses["aggregation"], "markley");
+    assert!(poses["poses"].is_array());
+    for picture in ["boxes", "angular_error", "quat_norm"] {
+        let png = image::open(infer_dir.join(format!("{picture}.png"))).unwrap();
+        assert_eq!((png.width(), png.height()), (160, 128));
+    }
+
+    // The benchmark prints its table.
+    let table = run_ok(&[
+        "bench", "--width", "64", "--height", "48", "--train-iters", "1", "--frames", "1", "--agg", "markley,wransac(0.2)",
+    ]);
+    assert!(table.contains("it/s") && table.contains("aggregation wransac(0.2)"), "{table}");
+}
+
+#[test]
+fn the_oracle_reaches_the_geometric_limit_through_the_cli() {
+    let data = full_resolution_dataset();
+    let out = tempfile::tempdir().unwrap();
+    run_ok(&["eval", "--data", arg(data), "--oracle", "--agg", "markley,wransac(0.2)", "--out", arg(out.path())]);
+    let report = json(&out.path().join("report.json"));
+    check_report_schema(&report);
+    for m in report["methods"].as_array().unwrap() {
+        assert!(m["auc_adds"].as_f64().unwrap() >= 99.0, "{m}");
+        assert!(m["mean_translation_error_m"].as_f64().unwrap() <= 0.005, "{m}");
+    }
+}

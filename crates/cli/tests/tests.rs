@@ -1,0 +1,5 @@
+//! End-to-end tests of the `convposecnn` binary on tiny synthetic datasets: every subcommand, its files and its errors.
+
+mod bad_input;
+mod common;
+mod pipeline;
