@@ -249,6 +249,10 @@ fn refined_center(
 /// need the per-cell statistics.
 fn candidates(grid: &VoteGrid, selection: Selection) -> Vec<usize> {
     let votes = &grid.votes;
+    // A class none of whose voters can vote has an empty rectangle.
+    if votes.is_empty() {
+        return Vec::new();
+    }
     match selection {
         Selection::GlobalArgmax => {
             // The first index of the maximum, as thrust::max_element returns; raster order of the

@@ -167,14 +167,22 @@ fn nan_and_degenerate_predictions_give_no_votes() {
         ..HoughConfig::posecnn()
     };
     let extents = &YCB_VIDEO_EXTENTS_M[..C];
+    let multi = HoughConfig {
+        label_threshold: 0,
+        skip_pixels: 1,
+        ..HoughConfig::posecnn_multi_instance()
+    };
     for value in [f32::NAN, 0.0, f32::INFINITY] {
         let vertex = vec![value; 3 * C * W * H];
         let field = VoteField::new(W, H, C, &labels(), &vertex).unwrap();
-        assert!(
-            try_vote(&field, extents, &YCB_VIDEO_CAMERA, &cfg)
-                .unwrap()
-                .is_empty(),
-            "all {value}"
-        );
+        for cfg in [cfg, multi] {
+            assert!(
+                try_vote(&field, extents, &YCB_VIDEO_CAMERA, &cfg)
+                    .unwrap()
+                    .is_empty(),
+                "all {value}, {:?}",
+                cfg.selection
+            );
+        }
     }
 }
