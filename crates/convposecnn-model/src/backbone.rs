@@ -13,7 +13,8 @@
 
 use crate::config::ModelConfig;
 use crate::conv::SameConv2d;
-use candle_core::{Module, Result, Tensor};
+use crate::pool::max_pool_2x2;
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
 /// One VGG16 conv layer at full width: torchvision index, input and output channels.
@@ -103,12 +104,12 @@ impl Vgg16Features {
         let mut xs = images.clone();
         let mut conv4_3 = None;
         for (conv, layer) in &self.convs {
-            xs = layer.forward(&xs)?.relu()?;
+            xs = layer.forward_act(&xs, true)?;
             if conv.index == CONV4_3 {
                 conv4_3 = Some(xs.clone());
             }
             if POOLED_AFTER.contains(&conv.index) {
-                xs = xs.max_pool2d(2)?;
+                xs = max_pool_2x2(&xs)?;
             }
         }
         match conv4_3 {

@@ -1,46 +1,131 @@
-//! Stride-1 "same" convolutions as im2col + gemm, with a col2im backward.
+//! Stride-1 "same" convolutions as one fused candle op: im2col + gemm + bias (+ ReLU).
 //!
-//! Candle's CPU conv2d backward goes through conv_transpose2d, which is slow. Here a k×k
-//! convolution is `y[b] = W · cols[b] + bias`, where `cols = im2col(x)` is a custom op whose
-//! backward is col2im. Candle's matmul autograd then yields dW = dY·colsᵀ and dcols = Wᵀ·dY,
-//! and col2im scatters dcols back onto dX. A 1×1 convolution needs no im2col at all.
-//! On a non-CPU device the layer falls back to candle's own conv2d.
+//! Candle's CPU conv2d backward goes through conv_transpose2d, which is slow, and every node of
+//! an autograd graph costs a zero-fill and an add of its gradient. So a k×k convolution with bias
+//! and optional ReLU is a single [`CustomOp3`], [`ConvOp`]:
+//!
+//! - forward: `y[b] = act(W · cols(x[b]) + bias)`, with `cols = im2col(x)` built band by band
+//!   (so the column buffer stays small) and multiplied with the `gemm` crate;
+//! - backward: `g = dY ⊙ [y > 0]` (ReLU) or `dY`; `dW = Σ_b g[b] · cols(x[b])ᵀ` (columns
+//!   recomputed, not stored), `db = Σ g`, `dX = col2im(Wᵀ · g)`.
+//!
+//! A 1×1 convolution needs no im2col at all. On a non-CPU device, or for non-f32 tensors, the
+//! layer falls back to candle's own conv2d.
 
-use candle_core::{CpuStorage, CustomOp1, DType, Layout, Module, Result, Shape, Tensor, bail};
+use candle_core::{
+    CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, bail,
+};
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
 
-/// im2col for a stride-1 convolution with an odd `kernel` and zero padding `kernel / 2`.
-///
-/// Maps `[B, C, H, W]` to `[B, C·k·k, H·W]`; row `c·k² + ky·k + kx` matches the row-major
-/// flattening of a `[C_out, C, k, k]` weight. Its backward is [`Col2Im`].
+/// Upper bound on the floats of one im2col band (16 MiB), so full-resolution layers do not need
+/// a column buffer of the whole image.
+const BAND_FLOATS: usize = 4 << 20;
+
+/// A read-only matrix view inside a slice: element (r, c) is `data[r·row_stride + c·col_stride]`.
 #[derive(Debug, Clone, Copy)]
-pub struct Im2Col {
-    /// The (odd) kernel size k.
-    pub kernel: usize,
+struct MatRef<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
 }
 
-/// The adjoint of [`Im2Col`]: sums `[B, C·k·k, H·W]` columns back onto `[B, C, H, W]`.
-#[derive(Debug, Clone, Copy)]
-pub struct Col2Im {
-    /// The (odd) kernel size k.
-    pub kernel: usize,
-    /// Number of image channels C.
-    pub channels: usize,
-    /// Image height H.
-    pub height: usize,
-    /// Image width W.
-    pub width: usize,
+impl<'a> MatRef<'a> {
+    /// A row-major `rows × cols` matrix whose rows are `row_stride` apart.
+    fn row_major(data: &'a [f32], rows: usize, cols: usize, row_stride: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride,
+            col_stride: 1,
+        }
+    }
+
+    fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Whether every element lies inside `data`.
+    fn in_bounds(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
 }
 
-/// The valid destination range `[lo, hi)` of a row of `len` when shifted by `shift`.
-fn shifted_range(len: usize, shift: isize) -> (usize, usize) {
-    let lo = (-shift).clamp(0, len as isize) as usize;
-    let hi = (len as isize - shift).clamp(0, len as isize) as usize;
-    (lo, hi.max(lo))
+/// `dst = a · b` (or `dst += a · b` when `accumulate`), `dst` row-major with rows `dst_stride`
+/// apart; multithreaded by the `gemm` crate on rayon's pool.
+fn gemm_into(
+    dst: &mut [f32],
+    dst_stride: usize,
+    a: MatRef,
+    b: MatRef,
+    accumulate: bool,
+) -> Result<()> {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    let dst_fits = m == 0 || n == 0 || (m - 1) * dst_stride + n <= dst.len();
+    if b.rows != k || !a.in_bounds() || !b.in_bounds() || !dst_fits || (m > 1 && n > dst_stride) {
+        bail!(
+            "gemm_into: shapes {m}×{k} · {}×{n} do not fit their buffers",
+            b.rows
+        )
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            for row in dst.chunks_mut(dst_stride).take(m) {
+                row[..n].fill(0.0);
+            }
+        }
+        return Ok(());
+    }
+    // SAFETY: the checks above prove that every element gemm reads from `a` and `b` and every
+    // element it writes in `dst` (m rows `dst_stride` apart, n columns) lies inside the slices,
+    // and `dst` is borrowed mutably, so it does not alias `a` or `b`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_stride as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::Rayon(0),
+        );
+    }
+    Ok(())
 }
 
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+/// The contiguous f32 data of a CPU tensor argument.
+pub(crate) fn contiguous_f32<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         bail!("{op}: only f32 storage is supported")
     };
@@ -50,19 +135,54 @@ fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Res
     }
 }
 
-/// Fills one channel's `k·k` column rows from its `h×w` plane.
-fn im2col_plane(plane: &[f32], cols: &mut [f32], kernel: usize, h: usize, w: usize) {
-    let pad = (kernel / 2) as isize;
-    let hw = h * w;
-    for ky in 0..kernel {
-        for kx in 0..kernel {
-            let rows = &mut cols[(ky * kernel + kx) * hw..][..hw];
-            let dy = ky as isize - pad;
+/// The valid destination range `[lo, hi)` of a row of `len` when shifted by `shift`.
+fn shifted_range(len: usize, shift: isize) -> (usize, usize) {
+    let lo = (-shift).clamp(0, len as isize) as usize;
+    let hi = (len as isize - shift).clamp(0, len as isize) as usize;
+    (lo, hi.max(lo))
+}
+
+/// Geometry of one image and kernel.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
+    kernel: usize,
+    height: usize,
+    width: usize,
+}
+
+impl Geometry {
+    fn pixels(&self) -> usize {
+        self.height * self.width
+    }
+
+    /// Output rows per im2col band for `channels` input channels.
+    fn band_rows(&self, channels: usize) -> usize {
+        let per_row = channels * self.kernel * self.kernel * self.width;
+        (BAND_FLOATS / per_row.max(1)).clamp(1, self.height.max(1))
+    }
+
+    /// Iterates `(y0, y1)` bands of output rows.
+    fn bands(&self, channels: usize) -> impl Iterator<Item = (usize, usize)> {
+        let step = self.band_rows(channels);
+        let h = self.height;
+        (0..h).step_by(step).map(move |y0| (y0, (y0 + step).min(h)))
+    }
+}
+
+/// Fills one channel's `k·k` column rows for output rows `y0..y1` from its `h×w` plane.
+///
+/// Row `ky·k + kx` of the channel's block holds `plane[y + ky − p, x + kx − p]` (0 outside).
+fn im2col_band(plane: &[f32], cols: &mut [f32], g: Geometry, y0: usize, y1: usize) {
+    let (k, h, w) = (g.kernel, g.height, g.width);
+    let pad = (k / 2) as isize;
+    let n = (y1 - y0) * w;
+    for ky in 0..k {
+        for kx in 0..k {
+            let rows = &mut cols[(ky * k + kx) * n..][..n];
             let dx = kx as isize - pad;
             let (x_lo, x_hi) = shifted_range(w, dx);
-            for y in 0..h {
-                let dst = &mut rows[y * w..][..w];
-                let sy = y as isize + dy;
+            for (y, dst) in (y0..y1).zip(rows.chunks_mut(w)) {
+                let sy = y as isize + ky as isize - pad;
                 if sy < 0 || sy >= h as isize || x_lo == x_hi {
                     dst.fill(0.0);
                     continue;
@@ -77,29 +197,27 @@ fn im2col_plane(plane: &[f32], cols: &mut [f32], kernel: usize, h: usize, w: usi
     }
 }
 
-/// Accumulates one channel's `k·k` column rows back onto its `h×w` plane.
-fn col2im_plane(cols: &[f32], plane: &mut [f32], kernel: usize, h: usize, w: usize) {
-    let pad = (kernel / 2) as isize;
-    let hw = h * w;
-    plane.fill(0.0);
-    for ky in 0..kernel {
-        for kx in 0..kernel {
-            let rows = &cols[(ky * kernel + kx) * hw..][..hw];
-            let dy = ky as isize - pad;
+/// Adds one channel's `k·k` column rows for output rows `y0..y1` onto its `h×w` plane.
+fn col2im_band(cols: &[f32], plane: &mut [f32], g: Geometry, y0: usize, y1: usize) {
+    let (k, h, w) = (g.kernel, g.height, g.width);
+    let pad = (k / 2) as isize;
+    let n = (y1 - y0) * w;
+    for ky in 0..k {
+        for kx in 0..k {
+            let rows = &cols[(ky * k + kx) * n..][..n];
             let dx = kx as isize - pad;
             let (x_lo, x_hi) = shifted_range(w, dx);
             if x_lo == x_hi {
                 continue;
             }
-            for y in 0..h {
-                let sy = y as isize + dy;
+            for (y, src) in (y0..y1).zip(rows.chunks(w)) {
+                let sy = y as isize + ky as isize - pad;
                 if sy < 0 || sy >= h as isize {
                     continue;
                 }
-                let src = &rows[y * w + x_lo..y * w + x_hi];
                 let s_lo = (x_lo as isize + dx) as usize;
                 let dst = &mut plane[sy as usize * w + s_lo..][..x_hi - x_lo];
-                for (d, s) in dst.iter_mut().zip(src) {
+                for (d, s) in dst.iter_mut().zip(&src[x_lo..x_hi]) {
                     *d += s;
                 }
             }
@@ -107,63 +225,266 @@ fn col2im_plane(cols: &[f32], plane: &mut [f32], kernel: usize, h: usize, w: usi
     }
 }
 
-impl CustomOp1 for Im2Col {
+/// im2col of all channels of one image for rows `y0..y1`, parallel over channels.
+fn im2col_image(image: &[f32], cols: &mut [f32], g: Geometry, y0: usize, y1: usize) {
+    let block = g.kernel * g.kernel * (y1 - y0) * g.width;
+    cols.par_chunks_mut(block)
+        .zip(image.par_chunks(g.pixels()))
+        .for_each(|(cols, plane)| im2col_band(plane, cols, g, y0, y1));
+}
+
+/// The fused convolution: arguments `x` `[B, C_in, H, W]`, `w` `[C_out, C_in, k, k]`,
+/// `b` `[C_out]`, all contiguous f32; result `[B, C_out, H, W]`.
+#[derive(Debug, Clone, Copy)]
+pub struct ConvOp {
+    /// The (odd) kernel size k; padding is `k / 2`.
+    pub kernel: usize,
+    /// Apply `max(0, ·)` to the result.
+    pub relu: bool,
+}
+
+fn conv_dims(x: &Layout, w: &Layout, kernel: usize, op: &str) -> Result<(usize, usize, usize)> {
+    let (_, c_in, _, _) = x.shape().dims4()?;
+    let (c_out, w_in, kh, kw) = w.shape().dims4()?;
+    if w_in != c_in || kh != kernel || kw != kernel {
+        bail!(
+            "{op}: weight {:?} does not fit input {:?} and kernel {kernel}",
+            w.shape(),
+            x.shape()
+        )
+    }
+    Ok((c_in, c_out, c_in * kernel * kernel))
+}
+
+impl CustomOp3 for ConvOp {
     fn name(&self) -> &'static str {
-        "im2col"
+        "same-conv2d"
     }
 
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, c, h, w) = layout.shape().dims4()?;
-        let input = contiguous_f32(storage, layout, self.name())?;
-        let k2 = self.kernel * self.kernel;
-        let mut cols = vec![0f32; b * c * k2 * h * w];
-        cols.par_chunks_mut(k2 * h * w)
-            .zip(input.par_chunks(h * w))
-            .for_each(|(cols, plane)| im2col_plane(plane, cols, self.kernel, h, w));
-        Ok((CpuStorage::F32(cols), Shape::from((b, c * k2, h * w))))
-    }
-
-    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        let (_, channels, height, width) = arg.dims4()?;
-        let col2im = Col2Im {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (batch, _, height, width) = l1.shape().dims4()?;
+        let (c_in, c_out, k_len) = conv_dims(l1, l2, self.kernel, self.name())?;
+        let x = contiguous_f32(s1, l1, self.name())?;
+        let weight = contiguous_f32(s2, l2, self.name())?;
+        let bias = contiguous_f32(s3, l3, self.name())?;
+        if bias.len() != c_out {
+            bail!("{}: bias {:?} is not [{c_out}]", self.name(), l3.shape())
+        }
+        let g = Geometry {
             kernel: self.kernel,
-            channels,
             height,
             width,
         };
-        Ok(Some(grad_res.contiguous()?.apply_op1(col2im)?))
+        let n = g.pixels();
+        let w_mat = MatRef::row_major(weight, c_out, k_len, k_len);
+        let mut y = vec![0f32; batch * c_out * n];
+        let mut cols = Vec::new();
+        for (image, out) in x.chunks(c_in * n).zip(y.chunks_mut(c_out * n)) {
+            if self.kernel == 1 {
+                gemm_into(out, n, w_mat, MatRef::row_major(image, c_in, n, n), false)?;
+            } else {
+                for (y0, y1) in g.bands(c_in) {
+                    let band = (y1 - y0) * width;
+                    cols.resize(k_len * band, 0.0);
+                    im2col_image(image, &mut cols, g, y0, y1);
+                    let cols_mat = MatRef::row_major(&cols, k_len, band, band);
+                    gemm_into(&mut out[y0 * width..], n, w_mat, cols_mat, false)?;
+                }
+            }
+            let relu = self.relu;
+            out.par_chunks_mut(n).zip(bias).for_each(|(row, &b)| {
+                if relu {
+                    row.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
+                } else {
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            });
+        }
+        Ok((
+            CpuStorage::F32(y),
+            Shape::from((batch, c_out, height, width)),
+        ))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = if self.relu {
+            grad_res.apply_op2_no_bwd(res, &ReluGrad)?
+        } else {
+            grad_res.contiguous()?
+        };
+        let kernel = self.kernel;
+        let dx = if x.track_op() {
+            Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
+        } else {
+            None
+        };
+        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel })?;
+        let (b, c_out, h, w) = grad.dims4()?;
+        let db = grad.reshape((b, c_out, h * w))?.sum(2)?.sum(0)?;
+        Ok((dx, Some(dw), Some(db)))
     }
 }
 
-impl CustomOp1 for Col2Im {
+/// `dY ⊙ [y > 0]`: arguments dY and y, same shape.
+struct ReluGrad;
+
+impl CustomOp2 for ReluGrad {
     fn name(&self) -> &'static str {
-        "col2im"
+        "relu-grad"
     }
 
-    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (b, rows, n) = layout.shape().dims3()?;
-        let (c, h, w) = (self.channels, self.height, self.width);
-        let k2 = self.kernel * self.kernel;
-        if rows != c * k2 || n != h * w {
-            bail!(
-                "col2im: columns {:?} do not match C={c}, k={}, H={h}, W={w}",
-                layout.shape(),
-                self.kernel
-            )
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        if l1.shape() != l2.shape() {
+            bail!("relu-grad: shapes {:?} and {:?}", l1.shape(), l2.shape())
         }
-        let cols = contiguous_f32(storage, layout, self.name())?;
-        let mut image = vec![0f32; b * c * h * w];
-        image
-            .par_chunks_mut(h * w)
-            .zip(cols.par_chunks(k2 * h * w))
-            .for_each(|(plane, cols)| col2im_plane(cols, plane, self.kernel, h, w));
-        Ok((CpuStorage::F32(image), Shape::from((b, c, h, w))))
+        let grad = contiguous_f32(s1, l1, self.name())?;
+        let y = contiguous_f32(s2, l2, self.name())?;
+        let mut out = vec![0f32; grad.len()];
+        out.par_chunks_mut(1 << 14)
+            .zip(grad.par_chunks(1 << 14).zip(y.par_chunks(1 << 14)))
+            .for_each(|(o, (g, y))| {
+                for ((o, g), y) in o.iter_mut().zip(g).zip(y) {
+                    *o = if *y > 0.0 { *g } else { 0.0 };
+                }
+            });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// `dX = col2im(Wᵀ · g)`: arguments g `[B, C_out, H, W]` and w `[C_out, C_in, k, k]`.
+struct ConvInputGrad {
+    kernel: usize,
+}
+
+impl CustomOp2 for ConvInputGrad {
+    fn name(&self) -> &'static str {
+        "same-conv2d-input-grad"
     }
 
-    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(grad_res.contiguous()?.apply_op1(Im2Col {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (batch, c_out, height, width) = l1.shape().dims4()?;
+        let (c_out_w, c_in, _, _) = l2.shape().dims4()?;
+        if c_out_w != c_out {
+            bail!("{}: {:?} vs {:?}", self.name(), l1.shape(), l2.shape())
+        }
+        let k_len = c_in * self.kernel * self.kernel;
+        let grad = contiguous_f32(s1, l1, self.name())?;
+        let weight = contiguous_f32(s2, l2, self.name())?;
+        let g = Geometry {
             kernel: self.kernel,
-        })?))
+            height,
+            width,
+        };
+        let n = g.pixels();
+        let w_t = MatRef::row_major(weight, c_out, k_len, k_len).t();
+        let mut dx = vec![0f32; batch * c_in * n];
+        let mut cols = Vec::new();
+        for (grad, dx) in grad.chunks(c_out * n).zip(dx.chunks_mut(c_in * n)) {
+            if self.kernel == 1 {
+                gemm_into(dx, n, w_t, MatRef::row_major(grad, c_out, n, n), false)?;
+                continue;
+            }
+            for (y0, y1) in g.bands(c_in) {
+                let band = (y1 - y0) * width;
+                cols.resize(k_len * band, 0.0);
+                let g_band = MatRef::row_major(&grad[y0 * width..], c_out, band, n);
+                gemm_into(&mut cols, band, w_t, g_band, false)?;
+                let block = self.kernel * self.kernel * band;
+                dx.par_chunks_mut(n)
+                    .zip(cols.par_chunks(block))
+                    .for_each(|(plane, cols)| col2im_band(cols, plane, g, y0, y1));
+            }
+        }
+        Ok((
+            CpuStorage::F32(dx),
+            Shape::from((batch, c_in, height, width)),
+        ))
+    }
+}
+
+/// `dW = Σ_b g[b] · cols(x[b])ᵀ`: arguments x `[B, C_in, H, W]` and g `[B, C_out, H, W]`.
+struct ConvWeightGrad {
+    kernel: usize,
+}
+
+impl CustomOp2 for ConvWeightGrad {
+    fn name(&self) -> &'static str {
+        "same-conv2d-weight-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (batch, c_in, height, width) = l1.shape().dims4()?;
+        let (batch_g, c_out, height_g, width_g) = l2.shape().dims4()?;
+        if (batch, height, width) != (batch_g, height_g, width_g) {
+            bail!("{}: {:?} vs {:?}", self.name(), l1.shape(), l2.shape())
+        }
+        let k_len = c_in * self.kernel * self.kernel;
+        let x = contiguous_f32(s1, l1, self.name())?;
+        let grad = contiguous_f32(s2, l2, self.name())?;
+        let g = Geometry {
+            kernel: self.kernel,
+            height,
+            width,
+        };
+        let n = g.pixels();
+        let mut dw = vec![0f32; c_out * k_len];
+        let mut cols = Vec::new();
+        let mut first = true;
+        for (image, grad) in x.chunks(c_in * n).zip(grad.chunks(c_out * n)) {
+            if self.kernel == 1 {
+                let cols_t = MatRef::row_major(image, c_in, n, n).t();
+                let g_mat = MatRef::row_major(grad, c_out, n, n);
+                gemm_into(&mut dw, k_len, g_mat, cols_t, !first)?;
+                first = false;
+                continue;
+            }
+            for (y0, y1) in g.bands(c_in) {
+                let band = (y1 - y0) * width;
+                cols.resize(k_len * band, 0.0);
+                im2col_image(image, &mut cols, g, y0, y1);
+                let cols_t = MatRef::row_major(&cols, k_len, band, band).t();
+                let g_band = MatRef::row_major(&grad[y0 * width..], c_out, band, n);
+                gemm_into(&mut dw, k_len, g_band, cols_t, !first)?;
+                first = false;
+            }
+        }
+        Ok((
+            CpuStorage::F32(dw),
+            Shape::from((c_out, c_in, self.kernel, self.kernel)),
+        ))
     }
 }
 
@@ -206,49 +527,43 @@ impl SameConv2d {
     pub fn out_channels(&self) -> usize {
         self.bias.dims1().unwrap_or(0)
     }
+
+    /// The convolution followed by `max(0, ·)` when `relu`, fused into one op on the CPU.
+    pub fn forward_act(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+        if x.device().is_cpu() && x.dtype() == DType::F32 {
+            return conv2d_fused(x, &self.weight, &self.bias, relu);
+        }
+        let y = x
+            .conv2d(&self.weight, self.kernel / 2, 1, 1, 1)?
+            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?;
+        if relu { y.relu() } else { Ok(y) }
+    }
 }
 
-/// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]` through im2col + gemm (CPU, f32).
-pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
-    let (b, c_in, h, w) = x.dims4()?;
-    let (c_out, w_in, kh, kw) = weight.dims4()?;
-    if w_in != c_in || kh != kw {
+/// `x` `[B, C_in, H, W]` → `act([B, C_out, H, W])` through the fused [`ConvOp`] (CPU, f32).
+pub fn conv2d_fused(x: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
+    let (_, _, kh, kw) = weight.dims4()?;
+    if kh != kw || kh.is_multiple_of(2) {
         bail!(
-            "conv2d_im2col: weight {:?} does not fit input {:?}",
-            weight.shape(),
-            x.shape()
+            "conv2d_fused: weight {:?} is not odd and square",
+            weight.shape()
         )
     }
-    let x = x.contiguous()?;
-    let cols = if kh == 1 {
-        x.reshape((b, c_in, h * w))?
-    } else {
-        x.apply_op1(Im2Col { kernel: kh })?
-    };
-    let w2 = weight.reshape((c_out, c_in * kh * kw))?;
-    let y = w2.broadcast_matmul(&cols)?;
-    y.broadcast_add(&bias.reshape((1, c_out, 1))?)?
-        .reshape((b, c_out, h, w))
+    x.contiguous()?.apply_op3(
+        &weight.contiguous()?,
+        &bias.contiguous()?,
+        ConvOp { kernel: kh, relu },
+    )
+}
+
+/// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]` through im2col + gemm (CPU, f32), no activation.
+pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    conv2d_fused(x, weight, bias, false)
 }
 
 impl Module for SameConv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        if x.device().is_cpu() && x.dtype() == DType::F32 {
-            conv2d_im2col(x, &self.weight, &self.bias)
-        } else {
-            let cfg = candle_nn::Conv2dConfig {
-                padding: self.kernel / 2,
-                ..Default::default()
-            };
-            let y = x.conv2d(
-                &self.weight,
-                cfg.padding,
-                cfg.stride,
-                cfg.dilation,
-                cfg.groups,
-            )?;
-            y.broadcast_add(&self.bias.reshape((1, (), 1, 1))?)
-        }
+        self.forward_act(x, false)
     }
 }
 
@@ -261,5 +576,19 @@ mod tests {
         assert_eq!(shifted_range(5, -1), (1, 5));
         assert_eq!(shifted_range(5, 1), (0, 4));
         assert_eq!(shifted_range(2, 3), (0, 0));
+    }
+
+    #[test]
+    fn bands_cover_every_row_once() {
+        let g = Geometry {
+            kernel: 3,
+            height: 37,
+            width: 4096,
+        };
+        let bands: Vec<_> = g.bands(64).collect();
+        assert!(bands.len() > 1, "{bands:?}");
+        assert_eq!(bands[0].0, 0);
+        assert_eq!(bands[bands.len() - 1].1, 37);
+        assert!(bands.windows(2).all(|p| p[0].1 == p[1].0));
     }
 }

@@ -4,6 +4,7 @@
 //! The matching channels are gathered from the dense per-class predictions, so a dense
 //! per-class target is never built.
 
+use crate::loss_ops::{GatherClassChannels, SoftmaxCrossEntropy};
 use crate::model::ModelOutput;
 use candle_core::{D, DType, Result, Tensor, bail};
 
@@ -127,6 +128,12 @@ pub fn gather_class_channels(pred: &Tensor, label: &Tensor, k: usize) -> Result<
             label.shape()
         )
     }
+    if pred.device().is_cpu() && pred.dtype() == DType::F32 {
+        let label = label.to_dtype(DType::U32)?.contiguous()?;
+        return pred
+            .contiguous()?
+            .apply_op2(&label, GatherClassChannels { k });
+    }
     let pred = pred.reshape((b, kc / k, k, h, w))?;
     let index = label
         .to_dtype(DType::U32)?
@@ -138,6 +145,12 @@ pub fn gather_class_channels(pred: &Tensor, label: &Tensor, k: usize) -> Result<
 
 /// Mean cross-entropy over all pixels: `seg_logits` `[B, C, H, W]`, `label` `[B, H, W]` u32.
 pub fn segmentation_loss(seg_logits: &Tensor, label: &Tensor) -> Result<Tensor> {
+    if seg_logits.device().is_cpu() && seg_logits.dtype() == DType::F32 {
+        let label = label.to_dtype(DType::U32)?.contiguous()?;
+        return seg_logits
+            .contiguous()?
+            .apply_op2(&label, SoftmaxCrossEntropy);
+    }
     let log_prob = candle_nn::ops::log_softmax(seg_logits, 1)?;
     let picked = gather_class_channels(&log_prob, label, 1)?;
     picked.mean_all()?.neg()

@@ -15,7 +15,7 @@ use crate::backbone::BackboneFeatures;
 use crate::conv::SameConv2d;
 use crate::seeded::{splitmix64, uniform};
 use crate::upsample::upsample_bilinear;
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -29,11 +29,8 @@ pub enum Activation {
 }
 
 impl Activation {
-    fn apply(self, xs: Tensor) -> Result<Tensor> {
-        match self {
-            Activation::Relu => xs.relu(),
-            Activation::Linear => Ok(xs),
-        }
+    fn is_relu(self) -> bool {
+        self == Activation::Relu
     }
 }
 
@@ -84,16 +81,14 @@ impl DenseBranch {
         dropout: &SeededDropout,
         train: bool,
     ) -> Result<Tensor> {
-        let conv4 = self
-            .embed_activation
-            .apply(self.conv4_embed.forward(&features.conv4_3)?)?;
-        let conv5 = self
-            .embed_activation
-            .apply(self.conv5_embed.forward(&features.conv5_3)?)?;
+        let relu = self.embed_activation.is_relu();
+        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
+        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
         let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
         let sum = if train { dropout.apply(&sum)? } else { sum };
         let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
-        self.score_activation.apply(self.score.forward(&full)?)
+        self.score
+            .forward_act(&full, self.score_activation.is_relu())
     }
 }
 
