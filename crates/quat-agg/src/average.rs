@@ -116,7 +116,33 @@ pub fn most_confident(samples: &[DenseSample]) -> Option<UnitQuaternion<f32>> {
 /// Samples tied with the last kept weight are all kept, so the result does not depend on the input order.
 /// `None` when no sample is usable. The paper sorts by confidence; a selection gives the same set in O(n).
 pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<UnitQuaternion<f32>> {
-    // Positive finite f32 are ordered as their bit patterns; unusable samples get key 0, below all others.
+    let (keys, usable) = squared_norm_keys(samples);
+    if usable == 0 {
+        return None;
+    }
+    // λ < 1 makes ⌊λn⌋ < n, so at least one sample is kept; `max(1)` guards the f64 rounding anyway.
+    let dropped = (f64::from(drop_fraction.get()) * usable as f64).floor() as usize;
+    let kept = usable.saturating_sub(dropped).max(1);
+    // The kept samples are those whose squared norm is at least the kept-th largest one.
+    let threshold = f32::from_bits(kth_largest_key(&keys, kept));
+    accumulate_dense(samples, DenseFactor::NormAtLeast(threshold)).dominant_rotation()
+}
+
+/// The bit pattern of every sample's squared norm, and how many are usable.
+///
+/// Positive finite f32 are ordered as their bit patterns; unusable samples get key 0, below all others.
+fn squared_norm_keys(samples: &[DenseSample]) -> (Vec<u32>, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::avx2::available() {
+        let mut keys = vec![0; samples.len()];
+        // SAFETY: the CPU has AVX2 and FMA, checked just above.
+        let usable = unsafe { crate::avx2::squared_norm_keys(samples, &mut keys) };
+        return (keys, usable);
+    }
+    squared_norm_keys_portable(samples)
+}
+
+fn squared_norm_keys_portable(samples: &[DenseSample]) -> (Vec<u32>, usize) {
     let keys: Vec<u32> = samples
         .iter()
         .map(|sample| {
@@ -128,16 +154,8 @@ pub fn pruned(samples: &[DenseSample], drop_fraction: DropFraction) -> Option<Un
             }
         })
         .collect();
-    let usable = keys.iter().filter(|&&key| key != 0).count();
-    if usable == 0 {
-        return None;
-    }
-    // λ < 1 makes ⌊λn⌋ < n, so at least one sample is kept; `max(1)` guards the f64 rounding anyway.
-    let dropped = (f64::from(drop_fraction.get()) * usable as f64).floor() as usize;
-    let kept = usable.saturating_sub(dropped).max(1);
-    // The kept samples are those whose squared norm is at least the kept-th largest one.
-    let threshold = f32::from_bits(kth_largest_key(&keys, kept));
-    accumulate_dense(samples, DenseFactor::NormAtLeast(threshold)).dominant_rotation()
+    let usable = keys.iter().map(|&key| usize::from(key != 0)).sum();
+    (keys, usable)
 }
 
 /// Leading key bits that pick a histogram bucket in [`kth_largest_key`]; keys below 2³¹ use 12 of them.
@@ -163,20 +181,22 @@ fn kth_largest_key(keys: &[u32], rank: usize) -> u32 {
         histograms[bucket_of(key)][0] += 1;
     }
     let mut above = 0_usize;
-    let mut chosen = 0_usize;
+    let (mut chosen, mut chosen_count) = (0_usize, 0_usize);
     for (bucket, counts) in histograms.iter().enumerate().rev() {
         let count: usize = counts.iter().map(|&c| c as usize).sum();
         if above + count >= rank {
-            chosen = bucket;
+            (chosen, chosen_count) = (bucket, count);
             break;
         }
         above += count;
     }
-    let mut candidates: Vec<u32> = keys
-        .iter()
-        .copied()
-        .filter(|&key| bucket_of(key) == chosen)
-        .collect();
+    // The chosen bucket is a small share of the keys, so the branch is well predicted.
+    let mut candidates = Vec::with_capacity(chosen_count);
+    for &key in keys {
+        if bucket_of(key) == chosen {
+            candidates.push(key);
+        }
+    }
     // The chosen bucket holds at least `rank - above` keys, so the index is in range; with an empty
     // list (only when `rank` was out of range) the smallest possible key keeps every sample.
     let index = (rank - above).saturating_sub(1);

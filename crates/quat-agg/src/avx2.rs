@@ -64,6 +64,57 @@ fn load_group(group: &[DenseSample; LANES]) -> [__m256; 4] {
     [lo(t0, t2), hi(t0, t2), lo(t1, t3), hi(t1, t3)]
 }
 
+/// The squared norm of every lane, rounded exactly as `DenseSample::norm_squared` (no FMA, same order),
+/// so that a pruning threshold taken from either compares equal in the other.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn norms_squared([w, x, y, z]: [__m256; 4]) -> __m256 {
+    let square = |c: __m256| _mm256_mul_ps(c, c);
+    _mm256_add_ps(
+        _mm256_add_ps(_mm256_add_ps(square(w), square(x)), square(y)),
+        square(z),
+    )
+}
+
+/// Lanes whose squared norm is in (0, ∞); ordered comparisons are false for NaN.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn usable_lanes(n2: __m256) -> __m256 {
+    _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(n2, _mm256_setzero_ps()),
+        _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_set1_ps(f32::INFINITY), n2),
+    )
+}
+
+/// Writes the bit pattern of each sample's squared norm to `keys`, 0 for unusable samples, and returns
+/// how many are usable; `keys` has one slot per sample.
+#[target_feature(enable = "avx2,fma")]
+pub(crate) fn squared_norm_keys(samples: &[DenseSample], keys: &mut [u32]) -> usize {
+    let (groups, tail) = samples.as_chunks::<LANES>();
+    let (key_groups, key_tail) = keys.as_chunks_mut::<LANES>();
+    let mut usable = _mm256_setzero_si256();
+    for (group, out) in groups.iter().zip(key_groups) {
+        let n2 = norms_squared(load_group(group));
+        let kept = usable_lanes(n2);
+        usable = _mm256_sub_epi32(usable, _mm256_castps_si256(kept));
+        // SAFETY: `out` is eight writable u32; the store is unaligned.
+        unsafe {
+            _mm256_storeu_si256(
+                out.as_mut_ptr().cast(),
+                _mm256_castps_si256(_mm256_and_ps(kept, n2)),
+            )
+        };
+    }
+    let mut count: usize = int_lanes(usable).iter().map(|&c| c as usize).sum();
+    for (sample, key) in tail.iter().zip(key_tail) {
+        let n2 = sample.norm_squared();
+        let kept = n2 > 0.0 && n2 < f32::INFINITY;
+        *key = if kept { n2.to_bits() } else { 0 };
+        count += usize::from(kept);
+    }
+    count
+}
+
 /// Σ fᵢ qᵢ qᵢᵀ over raw samples, with the same factors and the same skipping rules as the portable kernel.
 #[target_feature(enable = "avx2,fma")]
 pub(crate) fn dense_moments(samples: &[DenseSample], factor: DenseFactor) -> Moments {
@@ -120,26 +171,10 @@ fn add_group(
     factor: &impl Fn(__m256, &[DenseSample; LANES]) -> __m256,
 ) {
     let [w, x, y, z] = load_group(group);
-    // Rounded exactly as `DenseSample::norm_squared` (no FMA, same order), so that a pruning threshold
-    // taken from that function compares equal here.
-    let square = |c: __m256| _mm256_mul_ps(c, c);
-    let n2 = _mm256_add_ps(
-        _mm256_add_ps(_mm256_add_ps(square(w), square(x)), square(y)),
-        square(z),
-    );
+    let n2 = norms_squared([w, x, y, z]);
     let f = factor(n2, group);
-    // Ordered comparisons are false for NaN, so NaN samples and NaN factors fail this mask.
-    let zero = _mm256_setzero_ps();
-    let infinity = _mm256_set1_ps(f32::INFINITY);
-    let usable = _mm256_and_ps(
-        _mm256_cmp_ps::<_CMP_GT_OQ>(n2, zero),
-        _mm256_cmp_ps::<_CMP_GT_OQ>(infinity, n2),
-    );
-    let weighted = _mm256_and_ps(
-        _mm256_cmp_ps::<_CMP_GT_OQ>(f, zero),
-        _mm256_cmp_ps::<_CMP_GT_OQ>(infinity, f),
-    );
-    let keep = _mm256_and_ps(usable, weighted);
+    // NaN samples and NaN factors fail both masks.
+    let keep = _mm256_and_ps(usable_lanes(n2), usable_lanes(f));
     let [w, x, y, z] = [w, x, y, z].map(|c| _mm256_and_ps(keep, c));
     let f = _mm256_and_ps(keep, f);
     let (fw, fx, fy, fz) = (
@@ -291,6 +326,26 @@ mod tests {
             for (a, b) in fast.sum.iter().zip(&portable.sum) {
                 assert!((a - b).abs() <= 1e-5 * scale, "{factor:?}: {a} against {b}");
             }
+        }
+    }
+
+    #[test]
+    fn keys_are_the_bits_of_the_squared_norms() {
+        if !available() {
+            return;
+        }
+        let samples = samples();
+        let mut keys = vec![0; samples.len()];
+        // SAFETY: `available` confirmed AVX2 and FMA above.
+        let usable = unsafe { squared_norm_keys(&samples, &mut keys) };
+        assert_eq!(usable, samples.iter().filter(|s| s.is_usable()).count());
+        for (sample, &key) in samples.iter().zip(&keys) {
+            let expected = if sample.is_usable() {
+                sample.norm_squared().to_bits()
+            } else {
+                0
+            };
+            assert_eq!(key, expected, "{sample:?}");
         }
     }
 }

@@ -82,64 +82,55 @@ const PADDING: usize = 8;
 
 impl UnitComponents {
     fn new(samples: &[DenseSample], variant: RansacVariant) -> Self {
-        let n = samples.len().div_ceil(PADDING) * PADDING;
-        let mut components = Self {
-            w: vec![0.0; n],
-            x: vec![0.0; n],
-            y: vec![0.0; n],
-            z: vec![0.0; n],
-            weight: vec![0.0; n],
-        };
         #[cfg(target_arch = "x86_64")]
         if crate::avx2::available() {
             // SAFETY: the CPU has AVX2 and FMA, checked just above.
-            unsafe { components.fill_avx2(samples, variant) };
-            return components;
+            return unsafe { Self::fill_avx2(samples, variant) };
         }
-        components.fill(samples, variant);
-        components
+        Self::fill(samples, variant)
     }
 
     /// [`Self::fill`] compiled for AVX2 and FMA, which lets the compiler vectorise it.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn fill_avx2(&mut self, samples: &[DenseSample], variant: RansacVariant) {
-        self.fill(samples, variant);
+    fn fill_avx2(samples: &[DenseSample], variant: RansacVariant) -> Self {
+        Self::fill(samples, variant)
     }
 
     /// Writes the normalised samples and their weights; branch-free per sample, so that it vectorises.
     #[inline(always)]
-    fn fill(&mut self, samples: &[DenseSample], variant: RansacVariant) {
+    fn fill(samples: &[DenseSample], variant: RansacVariant) -> Self {
         match variant {
             RansacVariant::Uniform | RansacVariant::Weighted(Weighting::Unit) => {
-                self.fill_with(samples, |_, _| 1.0);
+                Self::fill_with(samples, |_, _| 1.0)
             }
-            RansacVariant::Weighted(Weighting::Norm) => self.fill_with(samples, |_, norm| norm),
+            RansacVariant::Weighted(Weighting::Norm) => Self::fill_with(samples, |_, norm| norm),
             RansacVariant::Weighted(Weighting::Segmentation) => {
-                self.fill_with(samples, |sample, _| sample.seg_confidence);
+                Self::fill_with(samples, |sample, _| sample.seg_confidence)
             }
         }
     }
 
     #[inline(always)]
-    fn fill_with(&mut self, samples: &[DenseSample], weight_of: impl Fn(&DenseSample, f32) -> f32) {
-        let Self { w, x, y, z, weight } = self;
-        let slots = w
-            .iter_mut()
-            .zip(x.iter_mut())
-            .zip(y.iter_mut())
-            .zip(z.iter_mut())
-            .zip(weight.iter_mut());
-        for (((((w, x), y), z), weight), sample) in slots.zip(samples) {
-            let n2 = sample.norm_squared();
-            let norm = n2.sqrt();
-            let raw_weight = weight_of(sample, norm);
-            let usable = is_usable_norm_squared(n2) & is_usable_weight(raw_weight);
-            let inverse = 1.0 / norm;
-            let [qw, qx, qy, qz] = sample.wxyz.map(|c| if usable { c * inverse } else { 0.0 });
-            (*w, *x, *y, *z) = (qw, qx, qy, qz);
-            *weight = if usable { raw_weight } else { 0.0 };
-        }
+    fn fill_with(samples: &[DenseSample], weight_of: impl Fn(&DenseSample, f32) -> f32) -> Self {
+        let n = samples.len().div_ceil(PADDING) * PADDING;
+        let padding = std::iter::repeat_n(DenseSample::default(), n - samples.len());
+        // Collecting writes every slot once, without zeroing the vectors first.
+        let (w, x, y, z, weight) = samples
+            .iter()
+            .copied()
+            .chain(padding)
+            .map(|sample| {
+                let n2 = sample.norm_squared();
+                let norm = n2.sqrt();
+                let raw_weight = weight_of(&sample, norm);
+                let usable = is_usable_norm_squared(n2) & is_usable_weight(raw_weight);
+                let inverse = 1.0 / norm;
+                let [qw, qx, qy, qz] = sample.wxyz.map(|c| if usable { c * inverse } else { 0.0 });
+                (qw, qx, qy, qz, if usable { raw_weight } else { 0.0 })
+            })
+            .collect();
+        Self { w, x, y, z, weight }
     }
 
     /// The inlier count and inlier weight sum of every hypothesis; weights are summed only if `weighted`.
