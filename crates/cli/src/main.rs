@@ -114,9 +114,13 @@ struct TrainArgs {
     /// Seed of the weight initialisation, frame sampling, augmentation and dropout.
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
-    /// Base learning rate of momentum SGD (momentum 0.9); divided by 10 at 3/4 of --iters.
+    /// Base learning rate of momentum SGD (momentum 0.9, weight decay 1e-4). The first 100 steps warm
+    /// up linearly and the global gradient norm is clipped to 5.
     #[arg(long, value_name = "LR", default_value_t = 0.001)]
     lr: f64,
+    /// Multiply the learning rate by 0.1 every N steps (PoseCNN: 80000 of 160000); never when omitted.
+    #[arg(long, value_name = "N")]
+    lr_step: Option<u64>,
     /// Integer factor by which frames and their intrinsics are downsampled for training (1 keeps the
     /// dataset's resolution; 2 turns 640x480 into 320x240). Images are zero-padded to multiples of 16.
     #[arg(long, value_name = "F", default_value_t = 1)]
@@ -322,6 +326,7 @@ fn train(a: TrainArgs) -> Result<()> {
         resume: a.resume,
         seed: a.seed,
         lr: a.lr,
+        lr_step: a.lr_step,
         downsample: a.downsample,
         train_split: a.train_split,
         val_split: a.val_split,

@@ -7,8 +7,14 @@ fn assert_clean_failure(args: &[&str], needle: &str) {
     let out = run(args);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "convposecnn {args:?} succeeded");
-    assert!(!stderr.contains("panicked"), "convposecnn {args:?} panicked: {stderr}");
-    assert!(stderr.contains(needle), "convposecnn {args:?}: `{stderr}` does not name `{needle}`");
+    assert!(
+        !stderr.contains("panicked"),
+        "convposecnn {args:?} panicked: {stderr}"
+    );
+    assert!(
+        stderr.contains(needle),
+        "convposecnn {args:?}: `{stderr}` does not name `{needle}`"
+    );
     let error_lines = stderr.lines().filter(|l| l.starts_with("error")).count();
     assert_eq!(error_lines, 1, "convposecnn {args:?}: {stderr}");
 }
@@ -18,27 +24,104 @@ fn missing_and_malformed_inputs_fail_cleanly() {
     let tmp = tempfile::tempdir().unwrap();
     let missing = tmp.path().join("no-such-dataset");
     let out = tmp.path().join("out");
-    assert_clean_failure(&["eval", "--data", arg(&missing), "--oracle", "--out", arg(&out)], "no-such-dataset");
-    assert_clean_failure(&["train", "--data", arg(&missing), "--out", arg(&out)], "no-such-dataset");
-    assert_clean_failure(&["train", "--data", "d", "--out", arg(&out), "--preset", "huge"], "huge");
+    assert_clean_failure(
+        &[
+            "eval",
+            "--data",
+            arg(&missing),
+            "--oracle",
+            "--out",
+            arg(&out),
+        ],
+        "no-such-dataset",
+    );
+    assert_clean_failure(
+        &["train", "--data", arg(&missing), "--out", arg(&out)],
+        "no-such-dataset",
+    );
+    assert_clean_failure(
+        &[
+            "train",
+            "--data",
+            "d",
+            "--out",
+            arg(&out),
+            "--preset",
+            "huge",
+        ],
+        "huge",
+    );
     let data = small_dataset();
     assert_clean_failure(
-        &["eval", "--data", arg(data), "--oracle", "--agg", "markley,bogus(1)", "--out", arg(&out)],
+        &[
+            "eval",
+            "--data",
+            arg(data),
+            "--oracle",
+            "--agg",
+            "markley,bogus(1)",
+            "--out",
+            arg(&out),
+        ],
         "bogus(1)",
     );
-    assert_clean_failure(&["eval", "--data", arg(data), "--split", "nosuchsplit", "--oracle", "--out", arg(&out)], "nosuchsplit");
     assert_clean_failure(
-        &["eval", "--data", arg(data), "--checkpoint", arg(&tmp.path().join("no-run")), "--out", arg(&out)],
+        &[
+            "eval",
+            "--data",
+            arg(data),
+            "--split",
+            "nosuchsplit",
+            "--oracle",
+            "--out",
+            arg(&out),
+        ],
+        "nosuchsplit",
+    );
+    assert_clean_failure(
+        &[
+            "eval",
+            "--data",
+            arg(data),
+            "--checkpoint",
+            arg(&tmp.path().join("no-run")),
+            "--out",
+            arg(&out),
+        ],
         "no-run",
     );
     let not_png = tmp.path().join("broken.png");
     std::fs::write(&not_png, b"not a png").unwrap();
-    assert_clean_failure(&["infer", "--checkpoint", arg(&missing), "--image", arg(&not_png), "--out", arg(&out)], "no-such-dataset");
     assert_clean_failure(
-        &["infer", "--checkpoint", "c", "--image", arg(&not_png), "--intrinsics", "1,2", "--out", arg(&out)],
+        &[
+            "infer",
+            "--checkpoint",
+            arg(&missing),
+            "--image",
+            arg(&not_png),
+            "--out",
+            arg(&out),
+        ],
+        "no-such-dataset",
+    );
+    assert_clean_failure(
+        &[
+            "infer",
+            "--checkpoint",
+            "c",
+            "--image",
+            arg(&not_png),
+            "--intrinsics",
+            "1,2",
+            "--out",
+            arg(&out),
+        ],
         "1,2",
     );
-    assert_clean_failure(&["synth", "--out", arg(&out), "--objects-per-frame", "5..2"], "5..2");
+    assert_clean_failure(
+        &["synth", "--out", arg(&out), "--objects-per-frame", "5..2"],
+        "5..2",
+    );
     assert_clean_failure(&["bench", "--width", "0", "--height", "48"], "0x48");
 }
 
@@ -48,6 +131,9 @@ fn every_subcommand_has_help() {
         let out = run(&[sub, "--help"]);
         assert!(out.status.success(), "{sub} --help failed");
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(text.contains("--") && text.lines().count() > 10, "{sub} --help is too short: {text}");
+        assert!(
+            text.contains("--") && text.lines().count() > 10,
+            "{sub} --help is too short: {text}"
+        );
     }
 }

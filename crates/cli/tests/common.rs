@@ -28,7 +28,12 @@ pub(crate) fn arg(p: &Path) -> &str {
     p.to_str().expect("temporary paths are UTF-8")
 }
 
-fn synthesize(cell: &'static OnceLock<(tempfile::TempDir, PathBuf)>, frames: &str, width: &str, height: &str) -> &'static Path {
+fn synthesize(
+    cell: &'static OnceLock<(tempfile::TempDir, PathBuf)>,
+    frames: &str,
+    width: &str,
+    height: &str,
+) -> &'static Path {
     let (_, root) = cell.get_or_init(|| {
         let dir = tempfile::tempdir().expect("a temporary folder");
         let root = dir.path().join("data");

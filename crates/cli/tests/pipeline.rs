@@ -18,7 +18,10 @@ fn sorted(names: &[&str]) -> Vec<String> {
 
 /// `report.json` has exactly the documented schema, with AUCs in percent.
 fn check_report_schema(report: &Value) {
-    assert_eq!(keys(report), sorted(&["frames", "instances", "segmentation_iou", "methods"]));
+    assert_eq!(
+        keys(report),
+        sorted(&["frames", "instances", "segmentation_iou", "methods"])
+    );
     assert!(report["frames"].as_u64().unwrap() > 0);
     assert!(report["instances"].as_u64().unwrap() > 0);
     assert!(report["segmentation_iou"].as_f64().is_some());
@@ -37,12 +40,22 @@ fn check_report_schema(report: &Value) {
                 "per_class"
             ])
         );
-        for key in ["auc_add", "auc_adds", "rot_auc_add", "rot_auc_adds", "nonsym_auc_add", "sym_auc_adds"] {
+        for key in [
+            "auc_add",
+            "auc_adds",
+            "rot_auc_add",
+            "rot_auc_adds",
+            "nonsym_auc_add",
+            "sym_auc_adds",
+        ] {
             let v = m[key].as_f64().unwrap();
             assert!((0.0..=100.0).contains(&v), "{key} = {v}");
         }
         for c in m["per_class"].as_array().unwrap() {
-            assert_eq!(keys(c), sorted(&["class_id", "name", "instances", "auc_add", "auc_adds"]));
+            assert_eq!(
+                keys(c),
+                sorted(&["class_id", "name", "instances", "auc_add", "auc_adds"])
+            );
             assert!((1..=21).contains(&c["class_id"].as_u64().unwrap()));
         }
     }
@@ -128,7 +141,13 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
     assert_eq!(report["frames"], 2);
     assert_eq!(report["methods"].as_array().unwrap().len(), 3);
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
-    for section in ["## Weighting strategies", "## Pruning", "## Clustering", "## Summary", "## Class-wise AUC"] {
+    for section in [
+        "## Weighting strategies",
+        "## Pruning",
+        "## Clustering",
+        "## Summary",
+        "## Class-wise AUC",
+    ] {
         assert!(md.contains(section), "report.md lacks {section}");
     }
     for metric in ["add", "adds", "rotation", "translation"] {
@@ -143,9 +162,19 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
 
     // Inference on a keyframe writes the poses and the three pictures.
     let first = std::fs::read_to_string(data.join("image_sets/keyframe.txt")).unwrap();
-    let image = data.join("data").join(format!("{}-color.png", first.lines().next().unwrap()));
+    let image = data
+        .join("data")
+        .join(format!("{}-color.png", first.lines().next().unwrap()));
     let infer_dir = tmp.path().join("infer");
-    run_ok(&["infer", "--checkpoint", arg(&straight), "--image", arg(&image), "--out", arg(&infer_dir)]);
+    run_ok(&[
+        "infer",
+        "--checkpoint",
+        arg(&straight),
+        "--image",
+        arg(&image),
+        "--out",
+        arg(&infer_dir),
+    ]);
     let poses = json(&infer_dir.join("poses.json"));
     assert_eq!(poses["aggregation"], "markley");
     assert!(poses["poses"].is_array());
@@ -156,20 +185,45 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
 
     // The benchmark prints its table.
     let table = run_ok(&[
-        "bench", "--width", "64", "--height", "48", "--train-iters", "1", "--frames", "1", "--agg", "markley,wransac(0.2)",
+        "bench",
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--train-iters",
+        "1",
+        "--frames",
+        "1",
+        "--agg",
+        "markley,wransac(0.2)",
     ]);
-    assert!(table.contains("it/s") && table.contains("aggregation wransac(0.2)"), "{table}");
+    assert!(
+        table.contains("it/s") && table.contains("aggregation wransac(0.2)"),
+        "{table}"
+    );
 }
 
 #[test]
 fn the_oracle_reaches_the_geometric_limit_through_the_cli() {
     let data = full_resolution_dataset();
     let out = tempfile::tempdir().unwrap();
-    run_ok(&["eval", "--data", arg(data), "--oracle", "--agg", "markley,wransac(0.2)", "--out", arg(out.path())]);
+    run_ok(&[
+        "eval",
+        "--data",
+        arg(data),
+        "--oracle",
+        "--agg",
+        "markley,wransac(0.2)",
+        "--out",
+        arg(out.path()),
+    ]);
     let report = json(&out.path().join("report.json"));
     check_report_schema(&report);
     for m in report["methods"].as_array().unwrap() {
         assert!(m["auc_adds"].as_f64().unwrap() >= 99.0, "{m}");
-        assert!(m["mean_translation_error_m"].as_f64().unwrap() <= 0.005, "{m}");
+        assert!(
+            m["mean_translation_error_m"].as_f64().unwrap() <= 0.005,
+            "{m}"
+        );
     }
 }

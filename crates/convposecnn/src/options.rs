@@ -227,6 +227,8 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Base learning rate of momentum SGD.
     pub lr: f64,
+    /// The learning rate is multiplied by 0.1 every this many steps; never when `None`.
+    pub lr_step: Option<u64>,
     /// Integer factor by which frames (and their intrinsics) are downsampled for training; 1 keeps them.
     pub downsample: u32,
     /// The image set trained on.

@@ -35,7 +35,7 @@ pub const LOG_FILE: &str = "train.jsonl";
 const MOMENTUM: f64 = 0.9;
 /// L2 weight decay (PoseCNN `WEIGHT_REG`: 1e-4).
 const WEIGHT_DECAY: f64 = 1e-4;
-/// The learning rate falls by this factor at 3/4 of the iterations (PoseCNN: 0.1 at the half of 160k).
+/// The learning rate falls by this factor every `lr_step` steps (PoseCNN: 0.1 every 80k of 160k).
 const LR_GAMMA: f64 = 0.1;
 /// Steps over which the gradient scale rises linearly to 1: a learning-rate warm-up, without which the
 /// first updates from random initialisation are large enough to kill the segmentation score's ReLU.
@@ -58,7 +58,7 @@ pub struct RunConfig {
     pub rot_loss: RotLoss,
     /// Base learning rate.
     pub lr: f64,
-    /// Steps between learning-rate drops.
+    /// Steps between learning-rate drops by [`LR_GAMMA`] (`u64::MAX`: never).
     pub lr_step: u64,
     /// Images per batch.
     pub batch: usize,
@@ -505,7 +505,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             downsample: opts.downsample,
             rot_loss: opts.rot_loss,
             lr: opts.lr,
-            lr_step: (opts.iters * 3 / 4).max(1),
+            lr_step: opts.lr_step.unwrap_or(u64::MAX),
             batch: opts.batch,
             seed: opts.seed,
             train_split: opts.train_split.clone(),
@@ -590,13 +590,15 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         loss: LossConfig::paper(rotation_loss(config.rot_loss)),
         net,
     };
-    let save = |state: &TrainState, trainer: &Trainer, optimizer: &SgdMomentum| -> Result<u64> {
-        write_json_atomic(&state_path, state)?;
-        trainer
-            .net
-            .save_checkpoint(&checkpoint_path, Some(optimizer), state.step)
-    };
-    let mut checkpoint_bytes = save(&state, &trainer, &optimizer)?;
+    let save =
+        |state: &mut TrainState, trainer: &Trainer, optimizer: &SgdMomentum| -> Result<u64> {
+            state.dropout_calls = trainer.net.model.dropout().calls();
+            write_json_atomic(&state_path, state)?;
+            trainer
+                .net
+                .save_checkpoint(&checkpoint_path, Some(optimizer), state.step)
+        };
+    let mut checkpoint_bytes = save(&mut state, &trainer, &optimizer)?;
     let val_batches: Vec<Example> = {
         let sampler_val = Sampler {
             dataset: dataset.clone(),
@@ -658,7 +660,6 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                 .step(&grads)
                 .map_err(model_err("updating the weights"))?;
             state.step += 1;
-            state.dropout_calls = trainer.net.model.dropout().calls();
             last_loss = Some(losses.total);
             append_log(
                 &log_path,
@@ -710,7 +711,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                 }
             }
             if state.stopped_early || last || state.step % config.checkpoint_every.max(1) == 0 {
-                checkpoint_bytes = save(&state, &trainer, &optimizer)?;
+                checkpoint_bytes = save(&mut state, &trainer, &optimizer)?;
             }
             if state.stopped_early || last {
                 timed_out = out_of_time && state.step < end;
