@@ -84,7 +84,8 @@ fn bench_adds(c: &mut Criterion) {
     let close = perturbed(&mut rng, &gt, 0.005, 0.03);
     let far = perturbed(&mut rng, &gt, 0.1, 0.5);
     let mut group = c.benchmark_group("adds");
-    group.bench_function(BenchmarkId::new("kdtree", MODEL_POINTS), |b| {
+    // `adds/2620`: the k-d tree at a typical error, the figure the 0.5 ms target refers to.
+    group.bench_function(BenchmarkId::from_parameter(MODEL_POINTS), |b| {
         b.iter(|| add_s(black_box(&model), black_box(&est), black_box(&gt)))
     });
     group.bench_function(BenchmarkId::new("kdtree_close", MODEL_POINTS), |b| {

@@ -1,52 +1,143 @@
 //! A static k-d tree over one model's points, answering nearest-neighbour distances for ADD-S.
+//!
+//! The tree is complete and implicitly indexed (root 1, children 2i and 2i + 1), so parents,
+//! siblings and leaves are found by arithmetic. Leaves store their points in blocks of
+//! [`LANES`] structure-of-arrays coordinates that the compiler turns into vector code.
+//! A search starts at a leaf known to be close (the previous query's answer) and climbs until
+//! the ball of the best distance lies inside the current node's cell, which usually happens a
+//! few levels up; siblings on the way are searched top-down with bounding-box pruning.
 
 use nalgebra::Point3;
 
-/// Leaves hold at most this many points; scanning a few contiguous points beats descending further.
-const LEAF_SIZE: usize = 16;
+/// Leaves hold at most this many points before the tree gets another level.
+const MAX_LEAF_POINTS: usize = 32;
 
-/// Pending siblings: at most one per level of the current path, and a balanced tree over
-/// u32-indexed points has at most 33 levels.
-const STACK_DEPTH: usize = 64;
+/// Points per structure-of-arrays block: one SSE register of f32.
+const LANES: usize = 4;
 
-/// A balanced k-d tree whose points are stored contiguously in tree order.
+/// A query or point padded to four lanes (the fourth is 0), so that box tests are vector code.
+type Lanes = [f32; 4];
+
+/// The larger of two values that are never NaN (every coordinate is finite or infinite); unlike
+/// `f32::max` this is a single vector instruction.
+fn larger(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+/// The smaller of two values that are never NaN.
+fn smaller(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+/// An axis-aligned box in four lanes; the fourth lane is [0, 0] for bounding boxes and
+/// [-inf, +inf] for cells, so that it never constrains anything.
+#[derive(Debug, Clone, Copy)]
+struct Aabb {
+    lo: Lanes,
+    hi: Lanes,
+}
+
+impl Aabb {
+    /// The bounding box of no points: every distance to it is +inf.
+    const EMPTY: Self = Self {
+        lo: [f32::INFINITY, f32::INFINITY, f32::INFINITY, 0.0],
+        hi: [f32::NEG_INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY, 0.0],
+    };
+
+    /// The root's cell, all of space.
+    const EVERYTHING: Self = Self {
+        lo: [f32::NEG_INFINITY; 4],
+        hi: [f32::INFINITY; 4],
+    };
+
+    fn around(points: &[[f32; 3]]) -> Self {
+        let mut b = Self::EMPTY;
+        for p in points {
+            for (k, &c) in p.iter().enumerate() {
+                b.lo[k] = smaller(b.lo[k], c);
+                b.hi[k] = larger(b.hi[k], c);
+            }
+        }
+        b
+    }
+
+    /// Squared distance from `q` to the box (0 inside, +inf for an empty box).
+    ///
+    /// Rounding is monotone and the axes are summed in [`dist_sq`]'s order, so for every point p
+    /// in the box `dist_sq(q, p) >= self.dist_sq(q)` holds for the computed values too.
+    #[inline]
+    fn dist_sq(&self, q: Lanes) -> f32 {
+        let mut gap = [0.0; 4];
+        for (k, g) in gap.iter_mut().enumerate() {
+            *g = larger(larger(self.lo[k] - q[k], q[k] - self.hi[k]), 0.0);
+        }
+        gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2]
+    }
+
+    /// Whether every point on or outside the box's faces is at least `sqrt(radius_sq)` from `q`,
+    /// so that no point outside the box can beat that distance.
+    ///
+    /// The same monotonicity argument as for [`Aabb::dist_sq`] makes this exact in f32: a
+    /// point beyond a face has a coordinate gap at least the computed gap to that face.
+    #[inline]
+    fn holds_ball(&self, q: Lanes, radius_sq: f32) -> bool {
+        let mut margin = [0.0; 4];
+        for (k, m) in margin.iter_mut().enumerate() {
+            *m = smaller(q[k] - self.lo[k], self.hi[k] - q[k]);
+        }
+        let margin = smaller(smaller(margin[0], margin[1]), smaller(margin[2], margin[3]));
+        margin >= 0.0 && margin * margin >= radius_sq
+    }
+}
+
+/// An inner node's splitting plane: the left child holds coordinates `<= value` on `axis`, the
+/// right child `>= value`.
+#[derive(Debug, Clone, Copy)]
+struct Split {
+    /// 0, 1 or 2.
+    axis: usize,
+    value: f32,
+}
+
+/// [`LANES`] points in structure-of-arrays form; unused lanes are at +inf.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    x: [f32; LANES],
+    y: [f32; LANES],
+    z: [f32; LANES],
+}
+
+impl Block {
+    const PADDING: Self = Self {
+        x: [f32::INFINITY; LANES],
+        y: [f32::INFINITY; LANES],
+        z: [f32::INFINITY; LANES],
+    };
+}
+
+/// A complete, balanced k-d tree whose points are stored contiguously in tree order.
 #[derive(Debug, Clone)]
 pub(crate) struct KdTree {
     /// The model points, permuted so that every node covers one contiguous range.
     points: Vec<[f32; 3]>,
-    /// Nodes in pre-order: an inner node's left child directly follows it.
-    nodes: Vec<Node>,
-}
-
-/// One node: the bounding box of its points and, for inner nodes, where the right child is.
-#[derive(Debug, Clone, Copy)]
-struct Node {
-    lo: [f32; 3],
-    hi: [f32; 3],
-    /// The node's points are `start..end` of the tree-ordered array.
-    start: u32,
-    end: u32,
-    /// Index of the right child; 0 marks a leaf (the root is never a child).
-    right: u32,
-}
-
-impl Node {
-    /// Squared distance from `q` to the box (0 inside): a lower bound for every point in it.
-    fn box_dist_sq(&self, q: [f32; 3]) -> f32 {
-        let mut d = 0.0;
-        for ((lo, hi), q) in self.lo.iter().zip(&self.hi).zip(&q) {
-            let gap = (lo - q).max(q - hi).max(0.0);
-            d += gap * gap;
-        }
-        d
-    }
+    /// Number of leaves, a power of two; leaf k is node `leaf_count + k`.
+    leaf_count: usize,
+    /// Bounding box of each node's points, indexed by node (index 0 unused).
+    bounds: Vec<Aabb>,
+    /// Each node's cell: the region its ancestors' splitting planes assign to it.
+    cells: Vec<Aabb>,
+    /// Splitting plane of each inner node (indices `1..leaf_count`).
+    splits: Vec<Split>,
+    /// Leaf k's points are blocks `k * blocks_per_leaf..(k + 1) * blocks_per_leaf`.
+    blocks: Vec<Block>,
+    blocks_per_leaf: usize,
 }
 
 /// The nearest point found for one query.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Nearest {
-    /// Index into [`KdTree::points`].
-    pub(crate) index: usize,
+    /// The leaf holding the nearest point: a good start for a nearby query.
+    pub(crate) leaf: usize,
     /// Squared distance in square metres.
     pub(crate) dist_sq: f32,
 }
@@ -54,13 +145,28 @@ pub(crate) struct Nearest {
 impl KdTree {
     /// Builds the tree; `points` must be non-empty and finite (checked by the caller).
     pub(crate) fn new(points: &[Point3<f32>]) -> Self {
-        let mut tree_points: Vec<[f32; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
-        let mut nodes = Vec::with_capacity(2 * points.len() / LEAF_SIZE + 1);
-        build(&mut tree_points, 0, &mut nodes);
-        Self {
-            points: tree_points,
-            nodes,
-        }
+        let leaf_count = points.len().div_ceil(MAX_LEAF_POINTS).next_power_of_two();
+        // Recursive halving gives every leaf floor or ceil of n / leaf_count points.
+        let blocks_per_leaf = points.len().div_ceil(leaf_count).div_ceil(LANES);
+        let mut tree = Self {
+            points: points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            leaf_count,
+            bounds: vec![Aabb::EMPTY; 2 * leaf_count],
+            cells: vec![Aabb::EVERYTHING; 2 * leaf_count],
+            splits: vec![
+                Split {
+                    axis: 0,
+                    value: 0.0
+                };
+                leaf_count
+            ],
+            blocks: vec![Block::PADDING; leaf_count * blocks_per_leaf],
+            blocks_per_leaf,
+        };
+        let mut points = std::mem::take(&mut tree.points);
+        tree.build(1, &mut points, Aabb::EVERYTHING);
+        tree.points = points;
+        tree
     }
 
     /// The points in tree order; consecutive points are spatially close.
@@ -68,61 +174,122 @@ impl KdTree {
         &self.points
     }
 
-    /// The exact nearest neighbour of `query`, starting from the upper bound given by point `seed`.
+    /// The leaf holding the first point of [`KdTree::points`].
+    pub(crate) const FIRST_LEAF: usize = 0;
+
+    /// The exact nearest-neighbour distance of `query`, starting at leaf `start`
+    /// (`start < leaf count`, as every [`Nearest::leaf`] is).
     ///
-    /// A good seed (a point known to be close) prunes most of the tree; any seed gives the same distance.
-    pub(crate) fn nearest(&self, query: [f32; 3], seed: usize) -> Nearest {
+    /// A start close to the answer lets the search stop after a few levels; any start gives the
+    /// same distance.
+    pub(crate) fn nearest(&self, query: [f32; 3], start: usize) -> Nearest {
+        let query = [query[0], query[1], query[2], 0.0];
         let mut best = Nearest {
-            index: seed,
-            dist_sq: dist_sq(query, self.points[seed]),
+            leaf: start,
+            dist_sq: self.leaf_dist_sq(start, query),
         };
-        // Pending far children with the lower bound they had when pushed.
-        let mut pending = [(0u32, 0.0f32); STACK_DEPTH];
-        let mut top = 0;
-        let mut node = 0;
+        let mut node = self.leaf_count + start;
+        // Points outside a node's cell are at least as far as its faces, so once the ball of the
+        // best distance fits inside, nothing outside the node can be closer.
+        while node > 1 && !self.cells[node].holds_ball(query, best.dist_sq) {
+            self.search_subtree(node ^ 1, query, &mut best);
+            node /= 2;
+        }
+        best
+    }
+
+    /// Improves `best` with the points below `root`, nearer child first, without a stack:
+    /// climbing back from a finished node, the far child of the first ancestor reached from its
+    /// near child is the next one to visit.
+    fn search_subtree(&self, root: usize, query: Lanes, best: &mut Nearest) {
+        let mut node = root;
         loop {
-            let n = &self.nodes[node];
-            if n.right == 0 {
-                for index in n.start as usize..n.end as usize {
-                    let d = dist_sq(query, self.points[index]);
-                    // Selects rather than branches: which point wins is unpredictable.
-                    let better = d < best.dist_sq;
-                    best.index = if better { index } else { best.index };
-                    best.dist_sq = if better { d } else { best.dist_sq };
-                }
-            } else {
-                let (left, right) = (node + 1, n.right as usize);
-                let d_left = self.nodes[left].box_dist_sq(query);
-                let d_right = self.nodes[right].box_dist_sq(query);
-                let (near, d_near, far, d_far) = if d_left <= d_right {
-                    (left, d_left, right, d_right)
-                } else {
-                    (right, d_right, left, d_left)
-                };
-                // A balanced tree over u32-indexed points is at most 33 levels deep, so the
-                // stack (one entry per level) cannot overflow.
-                if d_far < best.dist_sq {
-                    pending[top] = (far as u32, d_far);
-                    top += 1;
-                }
-                if d_near < best.dist_sq {
-                    node = near;
+            if self.bounds[node].dist_sq(query) < best.dist_sq {
+                if node < self.leaf_count {
+                    node = self.near_child(node, query);
                     continue;
+                }
+                let leaf = node - self.leaf_count;
+                let d = self.leaf_dist_sq(leaf, query);
+                if d < best.dist_sq {
+                    *best = Nearest { leaf, dist_sq: d };
                 }
             }
             loop {
-                if top == 0 {
-                    return best;
+                if node == root {
+                    return;
                 }
-                top -= 1;
-                let (candidate, bound) = pending[top];
-                // The best distance may have shrunk since the node was pushed.
-                if bound < best.dist_sq {
-                    node = candidate as usize;
+                let parent = node / 2;
+                if node == self.near_child(parent, query) {
+                    node ^= 1;
                     break;
                 }
+                node = parent;
             }
         }
+    }
+
+    /// The child of inner node `node` on `query`'s side of the splitting plane.
+    #[inline]
+    fn near_child(&self, node: usize, query: Lanes) -> usize {
+        let split = self.splits[node];
+        // The mask keeps the index provably in bounds; the axis is below 3 anyway.
+        2 * node + usize::from(query[split.axis & 3] > split.value)
+    }
+
+    /// The smallest squared distance from `query` to a point of leaf `leaf`.
+    #[inline]
+    fn leaf_dist_sq(&self, leaf: usize, query: Lanes) -> f32 {
+        let start = leaf * self.blocks_per_leaf;
+        let q = [query[0], query[1], query[2]];
+        let mut lane_min = [f32::INFINITY; LANES];
+        for block in &self.blocks[start..start + self.blocks_per_leaf] {
+            for (lane, m) in lane_min.iter_mut().enumerate() {
+                let d = dist_sq(q, [block.x[lane], block.y[lane], block.z[lane]]);
+                *m = smaller(d, *m);
+            }
+        }
+        lane_min.into_iter().fold(f32::INFINITY, smaller)
+    }
+
+    /// Fills node `node` and its subtree from `points`, whose cell is `cell`.
+    fn build(&mut self, node: usize, points: &mut [[f32; 3]], cell: Aabb) {
+        let bounds = Aabb::around(points);
+        self.bounds[node] = bounds;
+        self.cells[node] = cell;
+        if node >= self.leaf_count {
+            let start = (node - self.leaf_count) * self.blocks_per_leaf;
+            for (block, chunk) in self.blocks[start..].iter_mut().zip(points.chunks(LANES)) {
+                for (lane, p) in chunk.iter().enumerate() {
+                    block.x[lane] = p[0];
+                    block.y[lane] = p[1];
+                    block.z[lane] = p[2];
+                }
+            }
+            return;
+        }
+        // Split at the median of the widest axis, so that the tree stays balanced.
+        let extent = [0, 1, 2].map(|k| bounds.hi[k] - bounds.lo[k]);
+        let axis = if extent[0] >= extent[1] && extent[0] >= extent[2] {
+            0
+        } else if extent[1] >= extent[2] {
+            1
+        } else {
+            2
+        };
+        let mid = points.len() / 2;
+        // Every leaf gets at least one point (n > leaf_count / 2 * MAX_LEAF_POINTS), so every
+        // inner node has at least two and `mid` indexes a point.
+        points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
+        let value = points[mid][axis];
+        self.splits[node] = Split { axis, value };
+        let (left, right) = points.split_at_mut(mid);
+        let mut left_cell = cell;
+        left_cell.hi[axis] = value;
+        let mut right_cell = cell;
+        right_cell.lo[axis] = value;
+        self.build(2 * node, left, left_cell);
+        self.build(2 * node + 1, right, right_cell);
     }
 }
 
@@ -134,45 +301,6 @@ pub(crate) fn dist_sq(a: [f32; 3], b: [f32; 3]) -> f32 {
     dx * dx + dy * dy + dz * dz
 }
 
-/// Builds the subtree over `points` (which start at `offset` in the whole array) in pre-order.
-fn build(points: &mut [[f32; 3]], offset: usize, nodes: &mut Vec<Node>) {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in points.iter() {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    let this = nodes.len();
-    // Model sizes are far below u32::MAX points (YCB-Video models have 2,621).
-    nodes.push(Node {
-        lo,
-        hi,
-        start: offset as u32,
-        end: (offset + points.len()) as u32,
-        right: 0,
-    });
-    if points.len() <= LEAF_SIZE {
-        return;
-    }
-    // Split at the median of the widest axis, so that the tree stays balanced.
-    let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    let axis = if extent[0] >= extent[1] && extent[0] >= extent[2] {
-        0
-    } else if extent[1] >= extent[2] {
-        1
-    } else {
-        2
-    };
-    let mid = points.len() / 2;
-    points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
-    let (left, right) = points.split_at_mut(mid);
-    build(left, offset, nodes);
-    nodes[this].right = nodes.len() as u32;
-    build(right, offset + mid, nodes);
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -182,6 +310,19 @@ mod tests {
             .iter()
             .map(|&p| dist_sq(q, p))
             .fold(f32::INFINITY, f32::min)
+    }
+
+    /// Checks every start leaf: the distance equals brute force and the leaf holds such a point.
+    fn assert_exact(tree: &KdTree, q: [f32; 3]) {
+        let expected = brute(tree.points(), q);
+        for start in 0..tree.leaf_count {
+            let got = tree.nearest(q, start);
+            assert_eq!(got.dist_sq, expected, "query {q:?}, start leaf {start}");
+            assert_eq!(
+                tree.leaf_dist_sq(got.leaf, [q[0], q[1], q[2], 0.0]),
+                expected
+            );
+        }
     }
 
     #[test]
@@ -199,25 +340,73 @@ mod tests {
         }
         let tree = KdTree::new(&pts);
         assert_eq!(tree.points().len(), pts.len());
+        assert!(tree.leaf_count >= 8);
         for a in 0..20 {
             let q = [
                 (a as f32 * 0.37).sin() * 0.08,
                 (a as f32 * 0.71).cos() * 0.1,
                 a as f32 * 0.005 - 0.02,
             ];
-            for seed in [0, pts.len() - 1] {
-                let got = tree.nearest(q, seed);
-                assert_eq!(got.dist_sq, brute(tree.points(), q));
-                assert_eq!(got.dist_sq, dist_sq(q, tree.points()[got.index]));
-            }
+            assert_exact(&tree, q);
+        }
+        // Queries exactly on grid points and split planes.
+        for p in pts.iter().step_by(7) {
+            assert_exact(&tree, [p.x, p.y, p.z]);
+        }
+    }
+
+    #[test]
+    fn matches_brute_force_on_a_sphere_with_queries_off_the_surface() {
+        // A deeper tree (2,000 points) over a surface, queried inside and outside it.
+        let pts: Vec<Point3<f32>> = (0..2000)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f32 + 0.5) / 2000.0;
+                let r = (1.0 - z * z).sqrt();
+                let a = i as f32 * 2.399_963;
+                Point3::new(0.05 * r * a.cos(), 0.05 * r * a.sin(), 0.05 * z)
+            })
+            .collect();
+        let tree = KdTree::new(&pts);
+        assert!(tree.leaf_count >= 32);
+        for (i, p) in pts.iter().enumerate().step_by(37) {
+            let scale = 0.6 + 0.02 * (i % 40) as f32;
+            assert_exact(&tree, [p.x * scale, p.y * scale + 0.003, p.z * scale]);
+        }
+    }
+
+    #[test]
+    fn every_leaf_is_filled_evenly() {
+        for n in [1, 2, 16, 17, 100, 2620, 2621] {
+            let pts: Vec<Point3<f32>> = (0..n)
+                .map(|i| Point3::new(i as f32, (i * 7 % 13) as f32, 0.0))
+                .collect();
+            let tree = KdTree::new(&pts);
+            let counts: Vec<usize> = (0..tree.leaf_count)
+                .map(|leaf| {
+                    let blocks =
+                        &tree.blocks[leaf * tree.blocks_per_leaf..][..tree.blocks_per_leaf];
+                    blocks
+                        .iter()
+                        .flat_map(|b| b.x)
+                        .filter(|x| x.is_finite())
+                        .count()
+                })
+                .collect();
+            assert_eq!(counts.iter().sum::<usize>(), n);
+            let (min, max) = (counts.iter().min(), counts.iter().max());
+            assert!(*min.unwrap_or(&0) >= 1 && *max.unwrap_or(&0) <= MAX_LEAF_POINTS);
+            assert!(
+                max.unwrap_or(&0) - min.unwrap_or(&0) <= 1,
+                "n = {n}: {counts:?}"
+            );
         }
     }
 
     #[test]
     fn single_point_tree_is_one_leaf() {
         let tree = KdTree::new(&[Point3::new(1.0, 2.0, 3.0)]);
-        let got = tree.nearest([1.0, 2.0, 4.0], 0);
-        assert_eq!(got.index, 0);
+        let got = tree.nearest([1.0, 2.0, 4.0], KdTree::FIRST_LEAF);
+        assert_eq!(got.leaf, 0);
         assert!((got.dist_sq - 1.0).abs() < 1e-6);
     }
 }

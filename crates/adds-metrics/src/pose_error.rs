@@ -82,18 +82,12 @@ pub fn add_s(model: &ModelPoints, est: &Isometry3<f32>, gt: &Isometry3<f32>) -> 
     let query = QueryMap::new(est, gt);
     let tree_points = model.tree.points();
     let mut sum = 0.0f64;
-    let mut previous = 0usize;
-    for (i, x) in tree_points.iter().enumerate() {
-        let q = query.apply(*x);
-        // Tree-ordered queries are spatially coherent: the previous answer or the corresponding
-        // point is usually close, which makes the search prune almost everything.
-        let seed = if dist_sq(q, tree_points[previous]) < dist_sq(q, *x) {
-            previous
-        } else {
-            i
-        };
-        let nearest = model.tree.nearest(q, seed);
-        previous = nearest.index;
+    let mut start = KdTree::FIRST_LEAF;
+    for x in tree_points {
+        // Tree-ordered queries are spatially coherent: the previous answer's leaf is usually at
+        // or next to this one's, so the search stops after a few levels.
+        let nearest = model.tree.nearest(query.apply(*x), start);
+        start = nearest.leaf;
         sum += f64::from(nearest.dist_sq.sqrt());
     }
     (sum / tree_points.len() as f64) as f32

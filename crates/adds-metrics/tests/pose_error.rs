@@ -5,7 +5,7 @@ use adds_metrics::{
     Error, ModelPoints, add, add_rotation_only, add_s, add_s_brute_force, add_s_rotation_only,
     rotation_error_deg, translation_error_m,
 };
-use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 use std::f32::consts::{PI, TAU};
 
@@ -98,6 +98,33 @@ fn model_construction_rejects_bad_points() {
     assert_eq!(model.len(), 1);
     assert!(!model.is_empty());
     assert_eq!(model.points(), &points[..1]);
+}
+
+#[test]
+fn tree_search_equals_brute_force_on_a_ycb_sized_model() {
+    // 2,646 points give the tree as many levels as a YCB-Video model's 2,621.
+    let model = box_model([0.1, 0.07, 0.2], 21);
+    assert!(model.len() > 2600);
+    let gt = pose([0.4, -1.1, 2.0], [0.05, -0.1, 0.9]);
+    for (rot, trans) in [
+        ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+        ([0.01, -0.02, 0.005], [0.003, 0.0, -0.002]),
+        ([0.12, 0.08, -0.15], [0.02, -0.025, 0.01]),
+        ([0.5, -0.4, 0.3], [0.1, 0.05, -0.08]),
+        ([2.5, 1.0, -0.5], [0.3, 0.2, 0.4]),
+    ] {
+        let est = gt * pose(rot, trans);
+        assert_eq!(
+            add_s(&model, &est, &gt),
+            add_s_brute_force(&model, &est, &gt)
+        );
+        let rotation_only =
+            |p: &Isometry3<f32>| Isometry3::from_parts(Translation3::identity(), p.rotation);
+        assert_eq!(
+            add_s_rotation_only(&model, &est, &gt),
+            add_s_brute_force(&model, &rotation_only(&est), &rotation_only(&gt))
+        );
+    }
 }
 
 proptest! {
