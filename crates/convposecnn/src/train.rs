@@ -58,7 +58,7 @@ pub struct RunConfig {
     pub rot_loss: RotLoss,
     /// Base learning rate.
     pub lr: f64,
-    /// Steps between learning-rate drops by [`LR_GAMMA`] (`u64::MAX`: never).
+    /// Steps between learning-rate drops by a factor 0.1 (`u64::MAX`: never).
     pub lr_step: u64,
     /// Images per batch.
     pub batch: usize,
