@@ -9,6 +9,9 @@ use candle_nn::VarBuilder;
 /// PoseCNN's `PIXEL_MEANS`, in BGR order (config.py), subtracted from 0..255 pixel values.
 pub const PIXEL_MEANS_BGR: [f32; 3] = [102.9801, 115.9465, 122.7717];
 
+/// Pixel values and means are divided by this ([`normalise_rgb_u8`]).
+pub const PIXEL_SCALE: f32 = 255.0;
+
 /// Everything the network predicts for a batch.
 #[derive(Debug, Clone)]
 pub struct ModelOutput {
@@ -84,10 +87,14 @@ impl ConvPoseCnn {
     }
 }
 
-/// PoseCNN's input normalisation for RGB images.
+/// PoseCNN-PyTorch's input normalisation for RGB images: BGR order, divided by 255, minus
+/// [`PIXEL_MEANS_BGR`]` / 255`, with no division by a standard deviation.
 ///
-/// `rgb` `[B, 3, H, W]`, u8 or float in 0..255, RGB order. Returns f32 `[B, 3, H, W]` in BGR order
-/// minus [`PIXEL_MEANS_BGR`], with no division by a standard deviation.
+/// `rgb` `[B, 3, H, W]`, u8 or float in 0..255, RGB order; returns f32 `[B, 3, H, W]` of roughly
+/// unit scale. PoseCNN-TF fed the unscaled 0..255 values minus the means instead; with
+/// He-initialised weights those make every activation ~100× larger, and from-scratch training
+/// diverges at learning rates that the unit-scale inputs train with. Unit-scale inputs are also
+/// the range torchvision's ImageNet VGG16 weights expect.
 pub fn normalise_rgb_u8(rgb: &Tensor) -> Result<Tensor> {
     let (_, c, _, _) = rgb.dims4()?;
     if c != 3 {
@@ -100,5 +107,5 @@ pub fn normalise_rgb_u8(rgb: &Tensor) -> Result<Tensor> {
     let bgr_order = Tensor::new(&[2u32, 1, 0], device)?;
     let bgr = rgb.to_dtype(DType::F32)?.index_select(&bgr_order, 1)?;
     let means = Tensor::new(&PIXEL_MEANS_BGR, device)?.reshape((1, 3, 1, 1))?;
-    bgr.broadcast_sub(&means)
+    bgr.broadcast_sub(&means)? / f64::from(PIXEL_SCALE)
 }

@@ -54,12 +54,19 @@ const SCORE_LAYERS: [&str; 3] = ["conv_score", "conv_vertex_score", "conv_quat_s
 /// PoseCNN's conv init std (truncated normal, 0.001), used for the output convolutions.
 const SCORE_INIT_STD: f32 = 0.001;
 
-/// Re-initialises every variable reproducibly: biases to 0, the output convolutions N(0, 0.001)
-/// as PoseCNN, and every other weight He-normal (std `sqrt(2 / fan_in)`), each drawn from a
-/// stream keyed by `seed` and the variable's name.
+/// The segmentation score's initial bias; see [`initialise_seeded`].
+pub const SEG_SCORE_INIT_BIAS: f32 = 0.01;
+
+/// Re-initialises every variable reproducibly: biases to 0 (the segmentation score's to
+/// [`SEG_SCORE_INIT_BIAS`]), the output convolutions N(0, 0.001) as PoseCNN, and every other
+/// weight He-normal (std `sqrt(2 / fan_in)`), each drawn from a stream keyed by `seed` and the
+/// variable's name.
 ///
 /// The backbone and embeddings start from He rather than PoseCNN's N(0, 0.001) because the
 /// small preset trains from scratch, where a 0.001 scale would vanish through 13 layers.
+/// The class scores keep PoseCNN's ReLU; with a zero bias, a class whose small random score
+/// weights are negative against the (non-negative) embeddings has a zero score and a zero
+/// gradient at every pixel and never learns, so its bias starts slightly positive instead.
 pub fn initialise_seeded(varmap: &VarMap, seed: u64) -> Result<()> {
     let data = varmap
         .data()
@@ -67,7 +74,9 @@ pub fn initialise_seeded(varmap: &VarMap, seed: u64) -> Result<()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner());
     for (name, var) in data.iter() {
         let tensor = var.as_tensor();
-        let value = if name.ends_with(".bias") {
+        let value = if name == "conv_score.bias" {
+            (tensor.ones_like()? * f64::from(SEG_SCORE_INIT_BIAS))?
+        } else if name.ends_with(".bias") {
             tensor.zeros_like()?
         } else {
             let dims = tensor.dims();

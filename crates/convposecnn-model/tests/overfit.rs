@@ -1,18 +1,70 @@
-//! Training the small preset on two synthetic 64×64 frames with three textured objects each.
+//! Training the small preset from scratch on two synthetic 64×64 frames with three textured
+//! objects each, until it segments every object class and regresses its orientation.
 
 use crate::common::{seeded_model, synth_batch, two_frame_objects};
-use candle_core::Result;
+use candle_core::{DType, Result, Tensor};
+use convposecnn_model::loss::gather_class_channels;
 use convposecnn_model::{
-    LossConfig, ModelConfig, RotationLoss, SgdConfig, SgdMomentum, compute_losses,
+    LossConfig, ModelConfig, RotationLoss, SgdConfig, SgdMomentum, TargetTensors, compute_losses,
     normalise_rgb_u8, trainable_vars,
 };
+use std::collections::BTreeMap;
 
 /// Training steps; bounded so that the test runs in well under a minute.
-const STEPS: usize = 40;
+const STEPS: usize = 200;
+
+/// Intersection over union of prediction and ground truth, per class present in the ground truth.
+fn iou_per_class(pred: &[u32], truth: &[u32]) -> BTreeMap<u32, f64> {
+    let mut counts: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    for &t in truth.iter().filter(|&&t| t > 0) {
+        counts.entry(t).or_default();
+    }
+    for (&p, &t) in pred.iter().zip(truth) {
+        for (&class, (inter, union)) in counts.iter_mut() {
+            let (in_p, in_t) = (p == class, t == class);
+            *inter += usize::from(in_p && in_t);
+            *union += usize::from(in_p || in_t);
+        }
+    }
+    counts
+        .into_iter()
+        .map(|(c, (i, u))| (c, i as f64 / u.max(1) as f64))
+        .collect()
+}
+
+/// Mean angle in degrees between the ground-truth class's predicted quaternion and the target,
+/// over object pixels, sign-invariant.
+fn mean_angular_error_deg(quaternion: &Tensor, targets: &TargetTensors) -> Result<f64> {
+    let pred = gather_class_channels(quaternion, &targets.label, 4)?;
+    let (b, _, h, w) = pred.dims4()?;
+    let pred = pred.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let gt = targets
+        .quaternion
+        .to_dtype(DType::F64)?
+        .flatten_all()?
+        .to_vec1::<f64>()?;
+    let label = targets.label.flatten_all()?.to_vec1::<u32>()?;
+    let n = h * w;
+    let (mut sum, mut count) = (0.0, 0usize);
+    for bi in 0..b {
+        for p in 0..n {
+            if label[bi * n + p] == 0 {
+                continue;
+            }
+            let at = |v: &[f64], k: usize| v[(bi * 4 + k) * n + p];
+            let norm = (0..4).map(|k| at(&pred, k).powi(2)).sum::<f64>().sqrt();
+            let dot = (0..4).map(|k| at(&pred, k) * at(&gt, k)).sum::<f64>() / norm.max(1e-12);
+            sum += 2.0 * dot.abs().min(1.0).acos().to_degrees();
+            count += 1;
+        }
+    }
+    Ok(sum / count.max(1) as f64)
+}
 
 #[test]
-fn small_preset_training_reduces_every_loss_term() -> Result<()> {
-    // Dropout off: the property is that the network and its gradients fit the frames.
+fn small_preset_overfits_two_synthetic_frames() -> Result<()> {
+    // Dropout off: the property is that the network and its gradients fit the frames. From
+    // scratch (He init, unit-scale inputs) lr 0.01 with momentum 0.9 converges in 200 steps.
     let cfg = ModelConfig {
         dropout_keep: 1.0,
         ..ModelConfig::small()
@@ -21,7 +73,7 @@ fn small_preset_training_reduces_every_loss_term() -> Result<()> {
     let batch = synth_batch(&two_frame_objects(), 64)?;
     let images = normalise_rgb_u8(&batch.rgb)?;
     let sgd_cfg = SgdConfig {
-        learning_rate: 1e-3,
+        learning_rate: 1e-2,
         momentum: 0.9,
         weight_decay: 1e-4,
         lr_step: 1000,
@@ -29,33 +81,23 @@ fn small_preset_training_reduces_every_loss_term() -> Result<()> {
     };
     let mut sgd = SgdMomentum::new(trainable_vars(&varmap, &[]), sgd_cfg);
     let loss_cfg = LossConfig::paper(RotationLoss::L2);
-    let terms = |l: &convposecnn_model::LossTerms| -> Result<[f32; 3]> {
-        Ok([
-            l.segmentation.to_scalar()?,
-            l.vertex.to_scalar()?,
-            l.rotation.to_scalar()?,
-        ])
-    };
-    let mut first = None;
     for _ in 0..STEPS {
         let out = model.forward_t(&images, true)?;
         let loss = compute_losses(&out, &batch.targets, &[], &loss_cfg)?;
-        if first.is_none() {
-            first = Some(terms(&loss)?);
-        }
         sgd.backward_step(&loss.total)?;
     }
-    let first = first.expect("STEPS > 0");
     let out = model.forward_t(&images, false)?;
-    let last = terms(&compute_losses(&out, &batch.targets, &[], &loss_cfg)?)?;
-    for (name, (a, b)) in ["segmentation", "vertex", "rotation"]
-        .iter()
-        .zip(first.iter().zip(last))
-    {
-        assert!(
-            b.is_finite() && b < 0.8 * a,
-            "{name} loss {a} -> {b} (all: {first:?} -> {last:?})"
-        );
+    let pred = out.seg_logits.argmax(1)?.flatten_all()?.to_vec1::<u32>()?;
+    let truth = batch.targets.label.flatten_all()?.to_vec1::<u32>()?;
+    let ious = iou_per_class(&pred, &truth);
+    let angle = mean_angular_error_deg(&out.quaternion, &batch.targets)?;
+    assert_eq!(ious.keys().copied().collect::<Vec<_>>(), [1, 5, 16, 21]);
+    for (class, iou) in &ious {
+        assert!(*iou > 0.9, "class {class}: IoU {iou:.3} (all: {ious:?})");
     }
+    assert!(
+        angle < 10.0,
+        "mean angular error {angle:.2}° on object pixels"
+    );
     Ok(())
 }

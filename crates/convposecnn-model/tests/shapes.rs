@@ -32,13 +32,13 @@ fn sizes_not_divisible_by_16_are_rejected() -> candle_core::Result<()> {
 }
 
 #[test]
-fn normalisation_swaps_to_bgr_and_subtracts_posecnn_means() -> candle_core::Result<()> {
+fn normalisation_swaps_to_bgr_scales_and_subtracts_posecnn_means() -> candle_core::Result<()> {
     let rgb = candle_core::Tensor::new(&[10u8, 20, 30], &candle_core::Device::Cpu)?
         .reshape((1, 3, 1, 1))?;
     let out = normalise_rgb_u8(&rgb)?.flatten_all()?.to_vec1::<f32>()?;
-    let expected = [30.0 - 102.9801, 20.0 - 115.9465, 10.0 - 122.7717];
+    let expected = [30.0 - 102.9801, 20.0 - 115.9465, 10.0 - 122.7717].map(|v| v / 255.0);
     for (a, b) in out.iter().zip(expected) {
-        assert!((a - b).abs() < 1e-4, "{out:?}");
+        assert!((a - b).abs() < 1e-6, "{out:?}");
     }
     Ok(())
 }

@@ -6,6 +6,8 @@ mod common;
 mod shapes;
 // The im2col convolution against candle's conv2d and finite differences.
 mod conv_op;
+// The fused CPU ops against candle's generic path.
+mod fused_ops;
 // Loss gradients against finite differences, and sign invariances.
 mod losses;
 // The small preset overfits two synthetic frames.
