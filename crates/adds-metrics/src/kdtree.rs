@@ -10,7 +10,9 @@
 use nalgebra::Point3;
 
 /// Leaves hold at most this many points before the tree gets another level.
-const MAX_LEAF_POINTS: usize = 32;
+/// Large leaves trade vector work (about one instruction per point) for fewer unpredictable
+/// branches in the climb; 128 was fastest over many different poses and models.
+const MAX_LEAF_POINTS: usize = 128;
 
 /// Points per structure-of-arrays block: one SSE register of f32.
 const LANES: usize = 4;
@@ -145,7 +147,13 @@ pub(crate) struct Nearest {
 impl KdTree {
     /// Builds the tree; `points` must be non-empty and finite (checked by the caller).
     pub(crate) fn new(points: &[Point3<f32>]) -> Self {
-        let leaf_count = points.len().div_ceil(MAX_LEAF_POINTS).next_power_of_two();
+        Self::with_max_leaf_points(points, MAX_LEAF_POINTS)
+    }
+
+    /// [`KdTree::new`] with another leaf size (`max_leaf_points >= 1`); tests use small leaves to
+    /// get deep trees from few points.
+    fn with_max_leaf_points(points: &[Point3<f32>], max_leaf_points: usize) -> Self {
+        let leaf_count = points.len().div_ceil(max_leaf_points).next_power_of_two();
         // Recursive halving gives every leaf floor or ceil of n / leaf_count points.
         let blocks_per_leaf = points.len().div_ceil(leaf_count).div_ceil(LANES);
         let mut tree = Self {
@@ -278,8 +286,9 @@ impl KdTree {
             2
         };
         let mid = points.len() / 2;
-        // Every leaf gets at least one point (n > leaf_count / 2 * MAX_LEAF_POINTS), so every
-        // inner node has at least two and `mid` indexes a point.
+        // Nodes one level above the leaves hold at least floor(n / (leaf_count / 2)) >= max leaf
+        // points >= 1 points (n > leaf_count / 2 * max leaf points), so `mid` indexes a point.
+        // Leaves hold at least half the maximum, rounded down; an empty one has an empty box.
         points.select_nth_unstable_by(mid, |a, b| a[axis].total_cmp(&b[axis]));
         let value = points[mid][axis];
         self.splits[node] = Split { axis, value };
@@ -338,20 +347,21 @@ mod tests {
                 }
             }
         }
-        let tree = KdTree::new(&pts);
-        assert_eq!(tree.points().len(), pts.len());
-        assert!(tree.leaf_count >= 8);
-        for a in 0..20 {
-            let q = [
-                (a as f32 * 0.37).sin() * 0.08,
-                (a as f32 * 0.71).cos() * 0.1,
-                a as f32 * 0.005 - 0.02,
-            ];
-            assert_exact(&tree, q);
-        }
-        // Queries exactly on grid points and split planes.
-        for p in pts.iter().step_by(7) {
-            assert_exact(&tree, [p.x, p.y, p.z]);
+        for max_leaf_points in [1, 4, 16, MAX_LEAF_POINTS] {
+            let tree = KdTree::with_max_leaf_points(&pts, max_leaf_points);
+            assert_eq!(tree.points().len(), pts.len());
+            for a in 0..20 {
+                let q = [
+                    (a as f32 * 0.37).sin() * 0.08,
+                    (a as f32 * 0.71).cos() * 0.1,
+                    a as f32 * 0.005 - 0.02,
+                ];
+                assert_exact(&tree, q);
+            }
+            // Queries exactly on grid points and split planes.
+            for p in pts.iter().step_by(7) {
+                assert_exact(&tree, [p.x, p.y, p.z]);
+            }
         }
     }
 
@@ -366,21 +376,33 @@ mod tests {
                 Point3::new(0.05 * r * a.cos(), 0.05 * r * a.sin(), 0.05 * z)
             })
             .collect();
-        let tree = KdTree::new(&pts);
-        assert!(tree.leaf_count >= 32);
-        for (i, p) in pts.iter().enumerate().step_by(37) {
-            let scale = 0.6 + 0.02 * (i % 40) as f32;
-            assert_exact(&tree, [p.x * scale, p.y * scale + 0.003, p.z * scale]);
+        for max_leaf_points in [8, 32, MAX_LEAF_POINTS] {
+            let tree = KdTree::with_max_leaf_points(&pts, max_leaf_points);
+            assert!(tree.leaf_count >= 2000 / (2 * max_leaf_points));
+            for (i, p) in pts.iter().enumerate().step_by(37) {
+                let scale = 0.6 + 0.02 * (i % 40) as f32;
+                assert_exact(&tree, [p.x * scale, p.y * scale + 0.003, p.z * scale]);
+            }
         }
     }
 
     #[test]
     fn every_leaf_is_filled_evenly() {
-        for n in [1, 2, 16, 17, 100, 2620, 2621] {
+        for (n, max_leaf_points) in [
+            (1, 16),
+            (2, 16),
+            (16, 16),
+            (17, 16),
+            (100, 16),
+            (2620, 16),
+            (2621, MAX_LEAF_POINTS),
+            (300, 2),
+            (7, 3),
+        ] {
             let pts: Vec<Point3<f32>> = (0..n)
                 .map(|i| Point3::new(i as f32, (i * 7 % 13) as f32, 0.0))
                 .collect();
-            let tree = KdTree::new(&pts);
+            let tree = KdTree::with_max_leaf_points(&pts, max_leaf_points);
             let counts: Vec<usize> = (0..tree.leaf_count)
                 .map(|leaf| {
                     let blocks =
@@ -394,7 +416,7 @@ mod tests {
                 .collect();
             assert_eq!(counts.iter().sum::<usize>(), n);
             let (min, max) = (counts.iter().min(), counts.iter().max());
-            assert!(*min.unwrap_or(&0) >= 1 && *max.unwrap_or(&0) <= MAX_LEAF_POINTS);
+            assert!(*min.unwrap_or(&0) >= 1 && *max.unwrap_or(&0) <= max_leaf_points);
             assert!(
                 max.unwrap_or(&0) - min.unwrap_or(&0) <= 1,
                 "n = {n}: {counts:?}"
