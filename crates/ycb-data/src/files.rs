@@ -6,13 +6,15 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 
 /// Writes `bytes` to a temporary file next to `path`, then renames it into place, so that no
-/// reader ever sees a half-written file.
+/// reader ever sees a half-written file, even when the writing process is killed.
+///
+/// There is no fsync: dataset files are cheap to write again after a power loss, and syncing every
+/// frame would make dataset generation disk-bound. Checkpoints, which are not, are synced by their writer.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = temporary_path(path);
     let result = (|| {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(bytes)?;
-        file.sync_data()?;
         std::fs::rename(&tmp, path)
     })();
     result.map_err(|e| {

@@ -3,12 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 
-use image::ImageEncoder;
-use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use ycb_data::files::{
+    depth_png_from_m, write_atomic, write_depth_png, write_label_png, write_rgb8_png,
+    write_rgba8_png,
+};
 use ycb_data::meta::matrix_from_isometry;
 use ycb_data::{CLASS_NAMES, ClassId, FrameMeta, NUM_CLASSES, Vertmap};
 
@@ -305,7 +307,7 @@ fn write_lines<'a>(path: &Path, lines: impl Iterator<Item = &'a str>) -> Result<
         text.push_str(line);
         text.push('\n');
     }
-    write_atomic(path, text.as_bytes())
+    Ok(write_atomic(path, text.as_bytes())?)
 }
 
 /// `classes.txt` (at the root and in `image_sets/`) and `models/<name>/points.xyz`.
@@ -496,47 +498,19 @@ impl FrameContext<'_> {
         let r = &frame.rendered;
         let (w, h) = (r.width as u32, r.height as u32);
         match job {
-            Job::Video { .. } => write_png(
-                &path("-color.png"),
-                &r.color,
-                w,
-                h,
-                image::ExtendedColorType::Rgb8,
-            )?,
+            Job::Video { .. } => write_rgb8_png(&path("-color.png"), &r.color, w, h)?,
             Job::Synthetic { .. } => {
                 let mut rgba = Vec::with_capacity(r.color.len() / 3 * 4);
                 for (rgb, &l) in r.color.chunks_exact(3).zip(&r.label) {
                     rgba.extend_from_slice(rgb);
                     rgba.push(if l == 0 { 0 } else { 255 });
                 }
-                write_png(
-                    &path("-color.png"),
-                    &rgba,
-                    w,
-                    h,
-                    image::ExtendedColorType::Rgba8,
-                )?;
+                write_rgba8_png(&path("-color.png"), &rgba, w, h)?;
             }
         }
-        // The encoder takes 16-bit samples in native byte order and stores them big-endian.
-        let depth: Vec<u8> = ycb_data::files::depth_png_from_m(&r.depth_m, FACTOR_DEPTH)
-            .iter()
-            .flat_map(|d| d.to_ne_bytes())
-            .collect();
-        write_png(
-            &path("-depth.png"),
-            &depth,
-            w,
-            h,
-            image::ExtendedColorType::L16,
-        )?;
-        write_png(
-            &path("-label.png"),
-            &r.label,
-            w,
-            h,
-            image::ExtendedColorType::L8,
-        )?;
+        let depth = depth_png_from_m(&r.depth_m, FACTOR_DEPTH);
+        write_depth_png(&path("-depth.png"), &depth, w, h)?;
+        write_label_png(&path("-label.png"), &r.label, w, h)?;
         let boxes = match job {
             Job::Video { .. } => Some(self.boxes(&frame.poses)),
             Job::Synthetic { .. } => None,
@@ -610,40 +584,4 @@ impl FrameContext<'_> {
         }
         text
     }
-}
-
-fn write_png(
-    path: &Path,
-    pixels: &[u8],
-    width: u32,
-    height: u32,
-    color: image::ExtendedColorType,
-) -> Result<()> {
-    let mut bytes = Vec::new();
-    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Adaptive)
-        .write_image(pixels, width, height, color)
-        .map_err(|e| ycb_data::Error::ImageEncode {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })?;
-    write_atomic(path, &bytes)
-}
-
-/// Writes `bytes` to a temporary file beside `path` and renames it into place, so that no reader sees
-/// a half-written file. There is no fsync: a generated dataset is cheap to write again after a crash,
-/// and syncing every file would make generation disk-bound.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    let tmp = path.with_file_name(name);
-    std::fs::write(&tmp, bytes)
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(|e| {
-            // Best effort: the temporary file is garbage once the write failed.
-            let _ = std::fs::remove_file(&tmp);
-            SynthError::io(path, e)
-        })
 }
