@@ -19,7 +19,7 @@ struct Plan {
 
 const FULL: Plan = Plan {
     frames: "400",
-    iters: "1000",
+    iters: "4000",
     time_limit_min: "16",
 };
 const QUICK: Plan = Plan {
@@ -33,9 +33,12 @@ const WIDTH: &str = "160";
 const HEIGHT: &str = "128";
 /// The aggregations compared in the demo's table (the paper's best of each family).
 const AGGS: &str = "markley-norm,pruned(0.75),wransac(0.2)";
-/// With the trainer's warm-up and gradient clipping, 0.01 trains from random initialisation stably and
-/// lowers the validation loss about twice as fast as the paper's 0.001.
+/// With the trainer's warm-up, 0.01 trains from random initialisation stably and lowers the
+/// validation loss about twice as fast as the paper's 0.001.
 const LEARNING_RATE: &str = "0.01";
+/// PoseCNN-PyTorch's hard-pixel mining of the segmentation loss: from random initialisation the
+/// background, most of every frame, otherwise dominates the loss.
+const SEG_HARD_THRESHOLD: &str = "0.9";
 
 fn step(what: &str, args: &[&str], sub: &str) -> Result<()> {
     eprintln!("\n== {what}");
@@ -133,6 +136,8 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             plan.iters,
             "--lr",
             LEARNING_RATE,
+            "--seg-hard-threshold",
+            SEG_HARD_THRESHOLD,
             "--val-every",
             "100",
             "--val-frames",

@@ -101,6 +101,12 @@ struct TrainArgs {
     /// per-object average; weighted 100 as in the paper).
     #[arg(long, value_name = "l2|qloss|shape", default_value = "qloss")]
     rot_loss: RotLoss,
+    /// Online hard-pixel mining of the segmentation loss, as PoseCNN-PyTorch: only pixels whose
+    /// probability of their true class is below P count (PoseCNN-PyTorch uses 0.9). Without it every
+    /// pixel counts, as in PoseCNN-TF. It helps a network trained from scratch, where background
+    /// pixels dominate.
+    #[arg(long, value_name = "P")]
+    seg_hard_threshold: Option<f64>,
     /// torchvision ImageNet VGG16 weights (`.pth` or `.safetensors`) for the backbone; without it the
     /// backbone starts from random weights.
     #[arg(long, value_name = "PATH")]
@@ -115,7 +121,7 @@ struct TrainArgs {
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
     /// Base learning rate of momentum SGD (momentum 0.9, weight decay 1e-4). The first 100 steps warm
-    /// up linearly and the global gradient norm is clipped to 5.
+    /// up linearly and the global gradient norm is clipped to 100.
     #[arg(long, value_name = "LR", default_value_t = 0.001)]
     lr: f64,
     /// Multiply the learning rate by 0.1 every N steps (PoseCNN: 80000 of 160000); never when omitted.
@@ -321,6 +327,7 @@ fn train(a: TrainArgs) -> Result<()> {
         iters: a.iters,
         batch: a.batch,
         rot_loss: a.rot_loss,
+        seg_hard_threshold: a.seg_hard_threshold,
         vgg16: a.vgg16,
         device: a.device,
         resume: a.resume,

@@ -64,6 +64,10 @@ pub struct LossConfig {
     /// adds a constant, so the equivalent knob here scales the ln-z difference; 1 reproduces
     /// PoseCNN's published loss.
     pub depth_scale: f64,
+    /// Online hard-pixel mining of the segmentation loss: when set, only pixels whose probability of
+    /// their ground-truth class is below this count (PoseCNN-PyTorch's `HARD_LABEL_THRESHOLD`, 0.9).
+    /// `None` averages over every pixel, as PoseCNN-TF does with its threshold of 1.0.
+    pub hard_pixel_threshold: Option<f64>,
 }
 
 impl LossConfig {
@@ -79,6 +83,7 @@ impl LossConfig {
             alpha_trans: 1.0,
             alpha_rot,
             depth_scale: 1.0,
+            hard_pixel_threshold: None,
         }
     }
 }
@@ -154,6 +159,25 @@ pub fn segmentation_loss(seg_logits: &Tensor, label: &Tensor) -> Result<Tensor> 
     let log_prob = candle_nn::ops::log_softmax(seg_logits, 1)?;
     let picked = gather_class_channels(&log_prob, label, 1)?;
     picked.mean_all()?.neg()
+}
+
+/// Cross-entropy over the hard pixels only: those whose ground-truth class probability is below
+/// `threshold` (PoseCNN-PyTorch's hard-label loss). The mask carries no gradient; the mean is over
+/// the masked pixels (`+1e-10`), so confidently right pixels, mostly background, stop diluting the rest.
+pub fn hard_pixel_segmentation_loss(
+    seg_logits: &Tensor,
+    label: &Tensor,
+    threshold: f64,
+) -> Result<Tensor> {
+    let log_prob = candle_nn::ops::log_softmax(seg_logits, 1)?;
+    let picked = gather_class_channels(&log_prob, label, 1)?;
+    let mask = picked
+        .detach()
+        .exp()?
+        .lt(threshold)?
+        .to_dtype(picked.dtype())?;
+    let count = (mask.sum_all()? + DENOMINATOR_EPSILON)?;
+    (picked * mask)?.sum_all()?.neg()?.div(&count)
 }
 
 /// PoseCNN's vertex loss: `diff = w·(pred − target)`, smooth-L1, summed, over `Σ w·3 + 1e-10`.
@@ -325,7 +349,12 @@ pub fn compute_losses(
     objects: &[ShapeMatchObject],
     cfg: &LossConfig,
 ) -> Result<LossTerms> {
-    let segmentation = segmentation_loss(&output.seg_logits, &targets.label)?;
+    let segmentation = match cfg.hard_pixel_threshold {
+        Some(threshold) => {
+            hard_pixel_segmentation_loss(&output.seg_logits, &targets.label, threshold)?
+        }
+        None => segmentation_loss(&output.seg_logits, &targets.label)?,
+    };
     let vertex = vertex_loss(&output.vertex, targets, cfg.depth_scale)?;
     let rotation = match cfg.rotation {
         RotationLoss::L2 => l2_rotation_loss(&output.quaternion, targets)?,

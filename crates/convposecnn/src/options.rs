@@ -217,6 +217,9 @@ pub struct TrainOptions {
     pub batch: usize,
     /// The orientation loss.
     pub rot_loss: RotLoss,
+    /// Hard-pixel mining of the segmentation loss: only pixels whose GT-class probability is below
+    /// this count (PoseCNN-PyTorch: 0.9); `None` counts every pixel (PoseCNN-TF).
+    pub seg_hard_threshold: Option<f64>,
     /// torchvision VGG16 weights (`.pth` or `.safetensors`) for the backbone; random init when `None`.
     pub vgg16: Option<PathBuf>,
     /// Where the network runs.

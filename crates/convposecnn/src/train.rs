@@ -40,8 +40,9 @@ const LR_GAMMA: f64 = 0.1;
 /// Steps over which the gradient scale rises linearly to 1: a learning-rate warm-up, without which the
 /// first updates from random initialisation are large enough to kill the segmentation score's ReLU.
 const WARMUP_STEPS: u64 = 100;
-/// The global gradient norm is clipped to this before each update.
-const MAX_GRAD_NORM: f64 = 5.0;
+/// The global gradient norm is clipped to this before each update: a guard against rare spikes, well
+/// above the norms of ordinary steps (about 1 to 10 for the small preset from random initialisation).
+const MAX_GRAD_NORM: f64 = 100.0;
 /// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
 const SHAPE_MATCH_POINTS: usize = 500;
 
@@ -58,6 +59,9 @@ pub struct RunConfig {
     pub rot_loss: RotLoss,
     /// Base learning rate.
     pub lr: f64,
+    /// Hard-pixel threshold of the segmentation loss (`None`: every pixel, as PoseCNN-TF).
+    #[serde(default)]
+    pub seg_hard_threshold: Option<f64>,
     /// Steps between learning-rate drops by a factor 0.1 (`u64::MAX`: never).
     pub lr_step: u64,
     /// Images per batch.
@@ -505,6 +509,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             downsample: opts.downsample,
             rot_loss: opts.rot_loss,
             lr: opts.lr,
+            seg_hard_threshold: opts.seg_hard_threshold,
             lr_step: opts.lr_step.unwrap_or(u64::MAX),
             batch: opts.batch,
             seed: opts.seed,
@@ -587,7 +592,10 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         } else {
             Vec::new()
         },
-        loss: LossConfig::paper(rotation_loss(config.rot_loss)),
+        loss: LossConfig {
+            hard_pixel_threshold: config.seg_hard_threshold,
+            ..LossConfig::paper(rotation_loss(config.rot_loss))
+        },
         net,
     };
     let save =
