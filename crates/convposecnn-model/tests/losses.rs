@@ -3,8 +3,8 @@
 use crate::common::{max_fd_error, pseudo_random};
 use candle_core::{DType, Device, Result, Tensor, Var};
 use convposecnn_model::loss::{
-    ShapeMatchObject, TargetTensors, l2_rotation_loss, posecnn_point_scale, qloss,
-    segmentation_loss, shape_match_loss, vertex_loss,
+    ShapeMatchObject, TargetTensors, hard_pixel_segmentation_loss, l2_rotation_loss,
+    posecnn_point_scale, qloss, segmentation_loss, shape_match_loss, vertex_loss,
 };
 
 const CLASSES: usize = 3;
@@ -195,4 +195,39 @@ fn shape_match_vanishes_at_the_target_and_sloss_ignores_symmetries() -> Result<(
 fn with_half_turn_images(points: &Tensor) -> Result<Tensor> {
     let flip = Tensor::new(&[-1f64, -1.0, 1.0], points.device())?.reshape((1, 3))?;
     Tensor::cat(&[points, &points.broadcast_mul(&flip)?], 0)
+}
+
+#[test]
+fn hard_pixel_loss_averages_only_the_pixels_below_the_threshold() -> Result<()> {
+    let logits = (pseudo_random(&[2, CLASSES, SIZE, SIZE], 31, DType::F64)? * 3.0)?;
+    let label = labels()?;
+    // Above every probability, every pixel counts: the plain mean cross-entropy.
+    let all = hard_pixel_segmentation_loss(&logits, &label, 1.5)?.to_scalar::<f64>()?;
+    let plain = segmentation_loss(&logits, &label)?.to_scalar::<f64>()?;
+    assert!((all - plain).abs() < 1e-9, "{all} vs {plain}");
+
+    // At a threshold between the pixels' GT probabilities, the mean is over the hard ones only.
+    let log_prob = candle_nn::ops::log_softmax(&logits, 1)?;
+    let lp: Vec<f64> = log_prob.flatten_all()?.to_vec1()?;
+    let lb: Vec<u32> = label.flatten_all()?.to_vec1()?;
+    let area = SIZE * SIZE;
+    let picked: Vec<f64> = (0..lb.len())
+        .map(|i| {
+            let (b, p) = (i / area, i % area);
+            lp[(b * CLASSES + lb[i] as usize) * area + p]
+        })
+        .collect();
+    let mut probs: Vec<f64> = picked.iter().map(|l| l.exp()).collect();
+    probs.sort_by(f64::total_cmp);
+    let threshold = 0.5 * (probs[probs.len() / 2] + probs[probs.len() / 2 + 1]);
+    let hard: Vec<f64> = picked
+        .iter()
+        .copied()
+        .filter(|l| l.exp() < threshold)
+        .collect();
+    assert!(!hard.is_empty() && hard.len() < picked.len());
+    let expected = -hard.iter().sum::<f64>() / hard.len() as f64;
+    let got = hard_pixel_segmentation_loss(&logits, &label, threshold)?.to_scalar::<f64>()?;
+    assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
+    Ok(())
 }
