@@ -10,13 +10,16 @@ use ycb_data::mat::{WriteOptions, encode_meta, parse_arrays, parse_meta};
 use ycb_data::{ClassId, FrameMeta, Vertmap};
 
 fn meta(objects: &[u8], vertmap: Option<(usize, usize)>) -> FrameMeta {
-    let k = Matrix3::new(1066.778, 0.0, 312.9869, 0.0, 1067.487, 241.3109, 0.0, 0.0, 1.0);
+    let k = Matrix3::new(
+        1066.778, 0.0, 312.9869, 0.0, 1067.487, 241.3109, 0.0, 0.0, 1.0,
+    );
     let poses: Vec<Matrix3x4<f64>> = objects
         .iter()
         .enumerate()
         .map(|(i, _)| {
             let mut p = Matrix3x4::zeros();
-            p.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
+            p.fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&Matrix3::identity());
             p[(0, 3)] = 0.05 * i as f64;
             p[(2, 3)] = 0.6 + 0.1 * i as f64;
             p
@@ -36,7 +39,9 @@ fn meta(objects: &[u8], vertmap: Option<(usize, usize)>) -> FrameMeta {
         vertmap: vertmap.map(|(width, height)| Vertmap {
             width,
             height,
-            data: (0..width * height * 3).map(|i| (i % 7) as f32 * 0.01).collect(),
+            data: (0..width * height * 3)
+                .map(|i| (i % 7) as f32 * 0.01)
+                .collect(),
         }),
     }
 }
@@ -47,10 +52,22 @@ fn seeds() -> Vec<(&'static str, Vec<u8>)> {
     let three = meta(&[8, 14, 21], Some((6, 5)));
     let none = meta(&[2, 5], None);
     vec![
-        ("one-object-compressed.mat", encode_meta(&one, &WriteOptions::compressed()).unwrap()),
-        ("one-object-raw.mat", encode_meta(&one, &WriteOptions::uncompressed()).unwrap()),
-        ("three-objects-compressed.mat", encode_meta(&three, &WriteOptions::compressed()).unwrap()),
-        ("no-vertmap-raw.mat", encode_meta(&none, &WriteOptions::uncompressed()).unwrap()),
+        (
+            "one-object-compressed.mat",
+            encode_meta(&one, &WriteOptions::compressed()).unwrap(),
+        ),
+        (
+            "one-object-raw.mat",
+            encode_meta(&one, &WriteOptions::uncompressed()).unwrap(),
+        ),
+        (
+            "three-objects-compressed.mat",
+            encode_meta(&three, &WriteOptions::compressed()).unwrap(),
+        ),
+        (
+            "no-vertmap-raw.mat",
+            encode_meta(&none, &WriteOptions::uncompressed()).unwrap(),
+        ),
     ]
 }
 
@@ -70,7 +87,12 @@ fn fuzz_seed_corpus_is_what_the_writer_produces() {
         }
         let committed = std::fs::read(&path)
             .unwrap_or_else(|e| panic!("{}: {e} (run with UPDATE_FUZZ_SEEDS=1)", path.display()));
-        assert_eq!(committed, bytes, "{} is stale (run with UPDATE_FUZZ_SEEDS=1)", path.display());
+        assert_eq!(
+            committed,
+            bytes,
+            "{} is stale (run with UPDATE_FUZZ_SEEDS=1)",
+            path.display()
+        );
         let parsed = parse_meta(&bytes, Path::new(name)).expect("a seed parses");
         assert!(parsed.num_objects() >= 1);
     }

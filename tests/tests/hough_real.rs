@@ -30,7 +30,9 @@ fn check_real_frame(cfg: &HoughConfig, centre_tolerance_px: f32) {
         return;
     };
     let dataset = Dataset::open(&dir).expect("the sample is a dataset root");
-    let frame = dataset.frame(&FrameId::Video { video: 0, frame: 1 }).expect("frame 0000/000001 loads");
+    let frame = dataset
+        .frame(&FrameId::Video { video: 0, frame: 1 })
+        .expect("frame 0000/000001 loads");
     let (w, h) = (frame.width as usize, frame.height as usize);
     let meta = &frame.meta;
     assert!(meta.num_objects() >= 3, "the sample shows three objects");
@@ -43,7 +45,8 @@ fn check_real_frame(cfg: &HoughConfig, centre_tolerance_px: f32) {
         })
         .collect();
     let vertex = ground_truth_vertex(w, h, NUM_CLASSES, &frame.label, &objects).expect("GT field");
-    let field = VoteField::new(w, h, NUM_CLASSES, &frame.label, &vertex).expect("field is consistent");
+    let field =
+        VoteField::new(w, h, NUM_CLASSES, &frame.label, &vertex).expect("field is consistent");
     let k = &meta.intrinsic_matrix;
     let camera = CameraIntrinsics {
         fx: k[(0, 0)] as f32,
@@ -61,7 +64,9 @@ fn check_real_frame(cfg: &HoughConfig, centre_tolerance_px: f32) {
         let det = detections
             .iter()
             .find(|d| d.class_id == object.class_id)
-            .unwrap_or_else(|| panic!("class {} was not detected: {detections:?}", object.class_id));
+            .unwrap_or_else(|| {
+                panic!("class {} was not detected: {detections:?}", object.class_id)
+            });
         let du = det.center_px[0] - object.center_px[0];
         let dv = det.center_px[1] - object.center_px[1];
         assert!(
@@ -83,6 +88,10 @@ fn check_real_frame(cfg: &HoughConfig, centre_tolerance_px: f32) {
             + (det.translation_m[1] as f64 - t[1]).powi(2)
             + (det.translation_m[2] as f64 - t[2]).powi(2))
         .sqrt();
-        assert!(err < 5e-3, "class {}: translation error {err} m", object.class_id);
+        assert!(
+            err < 5e-3,
+            "class {}: translation error {err} m",
+            object.class_id
+        );
     }
 }
