@@ -56,6 +56,21 @@ pub fn write_json_atomic(path: &Path, value: &impl serde::Serialize) -> Result<(
     write_atomic(path, &bytes)
 }
 
+/// Removes the temporary files (`.name.<pid>.tmp`) that writes interrupted by a killed process left
+/// in `dir`; they are never complete files, so nothing of value is lost.
+pub fn remove_interrupted_writes(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| crate::Error::io(dir, e))?;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with('.') && name.ends_with(".tmp") {
+            let path = entry.path();
+            std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -29,6 +29,9 @@ use ycb_data::{Dataset, FrameId, TrainingTargets};
 pub const RUN_FILE: &str = "run.json";
 /// The training state besides the checkpoint: dropout counter, best validation loss, patience.
 pub const STATE_FILE: &str = "train_state.json";
+/// The state of the checkpoint before the current one, so that a run killed between writing the
+/// state and writing its checkpoint still finds the state that matches the checkpoint on disk.
+pub const PREVIOUS_STATE_FILE: &str = "train_state.prev.json";
 /// One JSON object per logged iteration and per validation.
 pub const LOG_FILE: &str = "train.jsonl";
 /// Momentum of SGD (PoseCNN: 0.9).
@@ -557,16 +560,21 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     let state_path = run.join(STATE_FILE);
     let mut state = if opts.resume {
         let step = net.load_checkpoint(&checkpoint_path, Some(&mut optimizer))?;
-        let state: TrainState = read_json(&state_path)?;
-        if state.step != step {
+        crate::atomic::remove_interrupted_writes(run)?;
+        let previous_path = run.join(PREVIOUS_STATE_FILE);
+        let matching = [&state_path, &previous_path]
+            .into_iter()
+            .filter(|p| p.is_file())
+            .map(|p| read_json::<TrainState>(p))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .find(|s| s.step == step);
+        let Some(state) = matching else {
             return Err(Error::Run {
                 path: state_path,
-                reason: format!(
-                    "is at step {}, but the checkpoint is at step {step}",
-                    state.step
-                ),
+                reason: format!("holds no training state for the checkpoint's step {step}"),
             });
-        }
+        };
         net.model.dropout().set_calls(state.dropout_calls);
         truncate_log(&log_path, step)?;
         state
@@ -601,6 +609,12 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     let save =
         |state: &mut TrainState, trainer: &Trainer, optimizer: &SgdMomentum| -> Result<u64> {
             state.dropout_calls = trainer.net.model.dropout().calls();
+            // Order matters for a kill at any point: the old state moves aside, the new state is
+            // written, then the checkpoint; the state matching the checkpoint on disk always exists.
+            if state_path.is_file() {
+                let previous = run.join(PREVIOUS_STATE_FILE);
+                std::fs::rename(&state_path, &previous).map_err(|e| Error::io(&previous, e))?;
+            }
             write_json_atomic(&state_path, state)?;
             trainer
                 .net
