@@ -159,6 +159,11 @@ fn bench_test_set(c: &mut Criterion) {
     group.bench_function("errors_and_report/1500x3", |b| {
         b.iter(|| evaluate(black_box(&tenth)))
     });
+    // The whole keyframe test set; about 15 s per sample, so run it on its own:
+    // `cargo bench -p adds-metrics --bench metrics -- test_set/errors_and_report/15000x3`.
+    group.bench_function("errors_and_report/15000x3", |b| {
+        b.iter(|| evaluate(black_box(&jobs)))
+    });
     group.bench_function("report_only/15000x3", |b| {
         b.iter(|| {
             let methods: Vec<MethodInstances<'_>> = METHODS
