@@ -545,6 +545,30 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         .take(config.val_frames)
         .collect();
 
+    // Loaded before anything is written: a bad validation frame leaves no run folder behind.
+    let val_batches: Vec<Example> = {
+        let sampler_val = Sampler {
+            dataset: dataset.clone(),
+            train: Vec::new(),
+            synthetic: Vec::new(),
+            syn_ratio: 0.0,
+            batch: 1,
+            seed: config.seed,
+            downsample: config.downsample,
+            backgrounds: std::sync::Arc::new(Vec::new()),
+        };
+        val_ids
+            .iter()
+            .map(|id| {
+                let frame = load_frame(&sampler_val.dataset, id, config.downsample)?;
+                Ok(Example {
+                    targets: frame.targets()?,
+                    color: frame.color,
+                })
+            })
+            .collect::<Result<_>>()?
+    };
+
     let dev = device(opts.device)?;
     let net = Network::new(&model_config(config.preset), &dev, config.seed)?;
     let sgd = SgdConfig {
@@ -621,29 +645,6 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                 .save_checkpoint(&checkpoint_path, Some(optimizer), state.step)
         };
     let mut checkpoint_bytes = save(&mut state, &trainer, &optimizer)?;
-    let val_batches: Vec<Example> = {
-        let sampler_val = Sampler {
-            dataset: dataset.clone(),
-            train: Vec::new(),
-            synthetic: Vec::new(),
-            syn_ratio: 0.0,
-            batch: 1,
-            seed: config.seed,
-            downsample: config.downsample,
-            backgrounds: std::sync::Arc::new(Vec::new()),
-        };
-        val_ids
-            .iter()
-            .map(|id| {
-                let frame = load_frame(&sampler_val.dataset, id, config.downsample)?;
-                Ok(Example {
-                    targets: frame.targets()?,
-                    color: frame.color,
-                })
-            })
-            .collect::<Result<_>>()?
-    };
-
     let end = opts.iters;
     let sampler = Sampler {
         dataset,
