@@ -8,6 +8,7 @@
     reason = "xtask is a user-facing printer"
 )]
 
+mod bench_torch;
 mod ci;
 mod demo;
 mod run;
@@ -27,6 +28,8 @@ tasks:
   train [ARGS]       `convposecnn train` in a release build; default --out runs/<name>
   eval [ARGS]        `convposecnn eval` in a release build; default --out runs/<name>/eval
   bench [ARGS]       `convposecnn bench` in a release build
+  bench-torch [ARGS] `convposecnn bench` and the PyTorch reference (xtask/torch) side by side;
+                     needs python3 with torch (`pip install torch`)
 
 Any task accepts --features cuda after the task name to build the CUDA variant.";
 
@@ -43,6 +46,7 @@ fn main() -> Result<()> {
         "train" => run::train(rest),
         "eval" => run::eval(rest),
         "bench" => run::bench(rest),
+        "bench-torch" => bench_torch::run(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())

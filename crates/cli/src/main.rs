@@ -6,6 +6,7 @@
 )]
 
 mod bars;
+mod diagnostics;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -279,15 +280,18 @@ struct BenchArgs {
     /// Seed of the random weights and inputs.
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
+    /// Print the figures as one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    diagnostics::init_logging();
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // One line: the context chain joined by ": ".
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", diagnostics::one_line(&e));
             ExitCode::FAILURE
         }
     }
@@ -419,7 +423,11 @@ fn bench(a: BenchArgs) -> Result<()> {
         seed: a.seed,
     };
     let report = convposecnn::bench(&opts, &mut bars::Bars::default()).context("benchmarking")?;
-    println!("{report}");
+    if a.json {
+        println!("{}", report.to_json());
+    } else {
+        println!("{report}");
+    }
     Ok(())
 }
 

@@ -5,14 +5,14 @@ use crate::error::{Error, Result};
 use crate::estimate::{DenseFields, EstimateConfig, estimate_poses};
 use crate::eval::parse_aggs;
 use crate::frames::target_tensors;
-use crate::network::{Network, device, model_config, model_err, padded};
+use crate::network::{Network, device, fields_from_output, model_config, model_err, padded};
 use crate::options::{BenchOptions, Selection};
 use crate::progress::Progress;
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
 use image::RgbImage;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use ycb_data::TrainingTargets;
 
 /// Share of the dense quaternions replaced by random ones in the aggregation workload (the quat-agg benches use 20 %).
@@ -31,8 +31,12 @@ pub struct BenchReport {
     pub batch: usize,
     /// Training iterations per second.
     pub train_it_per_s: f64,
-    /// Seconds per forward pass of one image.
+    /// Median seconds of one training step (forward, losses, backward, SGD update).
+    pub train_step_s: f64,
+    /// Seconds per forward pass of one image, including the move of its outputs into per-image fields.
     pub forward_s: f64,
+    /// Median seconds of the network's forward pass alone, one image, inference mode.
+    pub network_forward_s: f64,
     /// Seconds of Hough voting on the 640×480, 5-object frame of `hough_vote::testing`.
     pub hough_s: f64,
     /// Objects and dense samples in that frame.
@@ -64,8 +68,18 @@ impl std::fmt::Display for BenchReport {
         )?;
         writeln!(
             f,
+            "| training step, batch {} (median) | {:.3} s |",
+            self.batch, self.train_step_s
+        )?;
+        writeln!(
+            f,
             "| forward pass, 1 image | {:.1} ms |",
             ms(self.forward_s)
+        )?;
+        writeln!(
+            f,
+            "| network forward alone, 1 image (median) | {:.1} ms |",
+            ms(self.network_forward_s)
         )?;
         writeln!(
             f,
@@ -87,6 +101,41 @@ impl std::fmt::Display for BenchReport {
             "| checkpoint (weights, f32) | {:.2} MiB |",
             self.checkpoint_bytes as f64 / (1024.0 * 1024.0)
         )
+    }
+}
+
+impl BenchReport {
+    /// The report as one JSON object, with the same field names as the struct.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "preset": self.preset,
+            "width": self.resolution.0,
+            "height": self.resolution.1,
+            "batch": self.batch,
+            "train_it_per_s": self.train_it_per_s,
+            "train_step_s": self.train_step_s,
+            "forward_s": self.forward_s,
+            "network_forward_s": self.network_forward_s,
+            "hough_s": self.hough_s,
+            "objects": self.objects,
+            "samples": self.samples,
+            "aggregations": self.aggregations
+                .iter()
+                .map(|(name, s)| serde_json::json!({ "name": name, "s": s }))
+                .collect::<Vec<_>>(),
+            "parameters": self.parameters,
+            "checkpoint_bytes": self.checkpoint_bytes,
+        })
+    }
+}
+
+/// The median of `samples` in seconds; 0 for none.
+fn median_s(mut samples: Vec<Duration>) -> f64 {
+    samples.sort();
+    match samples.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => samples[n / 2].as_secs_f64(),
+        n => (samples[n / 2 - 1] + samples[n / 2]).as_secs_f64() / 2.0,
     }
 }
 
@@ -173,24 +222,32 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     train_step()?;
     done += 1;
     progress.update(done, "training warm-up");
-    let started = Instant::now();
+    let mut step_times = Vec::new();
     for _ in 0..opts.train_iters {
+        let started = Instant::now();
         train_step()?;
+        step_times.push(started.elapsed());
         done += 1;
         progress.update(done, "training");
     }
-    let train_it_per_s = f64::from(opts.train_iters) / started.elapsed().as_secs_f64();
+    let train_it_per_s =
+        f64::from(opts.train_iters) / step_times.iter().sum::<Duration>().as_secs_f64();
 
     net.dense_fields(&[&image])?;
     done += 1;
     progress.update(done, "forward warm-up");
-    let started = Instant::now();
+    let mut network_times = Vec::new();
+    let mut frame_total = Duration::ZERO;
     for _ in 0..opts.frames {
-        net.dense_fields(&[&image])?;
+        let started = Instant::now();
+        let out = net.forward(&[&image], false)?;
+        network_times.push(started.elapsed());
+        fields_from_output(&out, w, h)?;
+        frame_total += started.elapsed();
         done += 1;
         progress.update(done, "forward");
     }
-    let forward_s = started.elapsed().as_secs_f64() / f64::from(opts.frames);
+    let forward_s = frame_total.as_secs_f64() / f64::from(opts.frames);
     progress.finish();
 
     let frame = hough_vote::testing::synthetic_frame(opts.seed);
@@ -245,7 +302,9 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         resolution: opts.resolution,
         batch: opts.batch,
         train_it_per_s,
+        train_step_s: median_s(step_times),
         forward_s,
+        network_forward_s: median_s(network_times),
         hough_s: hough_s / n,
         objects,
         samples,
@@ -257,4 +316,17 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         parameters: net.parameter_count(),
         checkpoint_bytes: bytes.len(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_even_and_empty_samples() {
+        let ms = |v: &[u64]| v.iter().map(|&m| Duration::from_millis(m)).collect();
+        assert!((median_s(ms(&[30, 10, 20])) - 0.020).abs() < 1e-12);
+        assert!((median_s(ms(&[40, 10, 30, 20])) - 0.025).abs() < 1e-12);
+        assert_eq!(median_s(Vec::new()), 0.0);
+    }
 }
