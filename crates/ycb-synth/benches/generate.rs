@@ -3,8 +3,8 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
 use ycb_synth::{
-    Intrinsics, Light, ObjectPose, ObjectsPerFrame, SceneOptions, SynthConfig, generate,
-    render_frame, sample_camera, sample_scene,
+    ClassSubset, Intrinsics, Light, ObjectPose, ObjectsPerFrame, SceneOptions, SynthConfig,
+    generate, render_frame, sample_camera, sample_scene,
 };
 
 /// Frames written per generation iteration.
@@ -14,6 +14,7 @@ fn bench(c: &mut Criterion) {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let options = SceneOptions {
         objects_per_frame: ObjectsPerFrame::new(5, 5).unwrap_or_else(|e| panic!("{e}")),
+        classes: ClassSubset::all(),
         table_plane: true,
     };
     let scene = sample_scene(&options, &mut rng);

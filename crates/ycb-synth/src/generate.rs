@@ -18,8 +18,8 @@ use crate::error::{Result, SynthError};
 use crate::objects::{object_mesh, object_points};
 use crate::raster::{Intrinsics, ObjectPose, RenderedFrame, render_frame};
 use crate::scene::{
-    BackgroundStyle, ObjectsPerFrame, Scene, SceneOptions, background_pixel, sample_camera,
-    sample_light, sample_scene,
+    BackgroundStyle, ClassSubset, ObjectsPerFrame, Scene, SceneOptions, background_pixel,
+    sample_camera, sample_light, sample_scene,
 };
 
 /// Depth PNG units per metre, as in YCB-Video (`factor_depth` = 10000).
@@ -53,6 +53,8 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Objects per scene.
     pub objects_per_frame: ObjectsPerFrame,
+    /// The classes scenes are drawn from (every object by default).
+    pub classes: ClassSubset,
     /// A view is drawn again until every object shows at least this many label pixels.
     pub min_pixels: usize,
     /// A folder of `.jpg`/`.jpeg`/`.png` images used as the backgrounds of `data/` frames
@@ -78,6 +80,7 @@ impl SynthConfig {
             syn_frames: 60,
             seed: 0,
             objects_per_frame: ObjectsPerFrame { min: 3, max: 5 },
+            classes: ClassSubset::all(),
             min_pixels: 150,
             backgrounds: None,
             table_plane: true,
@@ -114,6 +117,14 @@ impl SynthConfig {
             return bad(format!(
                 "val_fraction = {} is outside (0, 1)",
                 self.val_fraction
+            ));
+        }
+        if self.objects_per_frame.min > self.classes.len() {
+            return bad(format!(
+                "every frame needs at least {} objects but the class subset {} holds only {}",
+                self.objects_per_frame.min,
+                self.classes,
+                self.classes.len()
             ));
         }
         if self.frames > 999_999 || self.syn_frames > 1_000_000 {
@@ -201,6 +212,7 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
 
     let scene_options = SceneOptions {
         objects_per_frame: cfg.objects_per_frame,
+        classes: cfg.classes,
         table_plane: cfg.table_plane,
     };
     let scenes: Vec<(Scene, BackgroundStyle, usize)> = (0..videos)

@@ -21,4 +21,4 @@ pub use generate::{FACTOR_DEPTH, Summary, SynthConfig, generate};
 pub use mesh::Mesh;
 pub use objects::{POINTS_PER_MODEL, albedo, object_mesh, object_points};
 pub use raster::{Intrinsics, Light, ObjectPose, RenderedFrame, render_frame};
-pub use scene::{ObjectsPerFrame, Scene, SceneOptions, sample_camera, sample_scene};
+pub use scene::{ClassSubset, ObjectsPerFrame, Scene, SceneOptions, sample_camera, sample_scene};

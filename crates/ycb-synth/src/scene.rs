@@ -70,11 +70,104 @@ impl fmt::Display for ObjectsPerFrame {
     }
 }
 
+/// The object classes scenes are drawn from: a non-empty subset of the 21 YCB-Video objects.
+///
+/// Parses from a comma-separated list of class ids or names, as the CLI's
+/// `--classes 2,004_sugar_box,13`; `"all"` is every object.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ClassSubset {
+    /// Bit `i` set: class id `i` is in the subset (bits 1..=21 only).
+    bits: u32,
+}
+
+impl ClassSubset {
+    /// All 21 objects.
+    pub fn all() -> Self {
+        Self {
+            bits: ((1u32 << NUM_OBJECTS) - 1) << 1,
+        }
+    }
+
+    /// The subset holding `classes`; fails when it is empty or names the background.
+    pub fn new(classes: impl IntoIterator<Item = ClassId>) -> Result<Self> {
+        let mut bits = 0u32;
+        for c in classes {
+            if ClassId::object(c.0).is_none() {
+                return Err(SynthError::Config {
+                    reason: format!("class id {} is not an object id (1..={NUM_OBJECTS})", c.0),
+                });
+            }
+            bits |= 1 << c.0;
+        }
+        if bits == 0 {
+            return Err(SynthError::Config {
+                reason: "the class subset is empty".to_string(),
+            });
+        }
+        Ok(Self { bits })
+    }
+
+    /// The classes in ascending id order.
+    pub fn classes(self) -> Vec<ClassId> {
+        ClassId::objects()
+            .filter(|c| self.bits & (1 << c.0) != 0)
+            .collect()
+    }
+
+    /// Number of classes.
+    pub fn len(self) -> usize {
+        self.bits.count_ones() as usize
+    }
+
+    /// Never true: a subset holds at least one class.
+    pub fn is_empty(self) -> bool {
+        self.bits == 0
+    }
+}
+
+impl FromStr for ClassSubset {
+    type Err = SynthError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        if s.trim() == "all" {
+            return Ok(Self::all());
+        }
+        let classes = s
+            .split(',')
+            .map(|item| {
+                let item = item.trim();
+                item.parse::<u8>()
+                    .ok()
+                    .and_then(ClassId::object)
+                    .or_else(|| ClassId::from_name(item))
+                    .ok_or_else(|| SynthError::Config {
+                        reason: format!(
+                            "`{item}` in `{s}` is neither an object id 1..={NUM_OBJECTS} nor a YCB-Video object name such as 004_sugar_box"
+                        ),
+                    })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Self::new(classes)
+    }
+}
+
+impl fmt::Display for ClassSubset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if *self == Self::all() {
+            return write!(f, "all");
+        }
+        let ids: Vec<String> = self.classes().iter().map(|c| c.0.to_string()).collect();
+        write!(f, "{}", ids.join(","))
+    }
+}
+
 /// What a scene looks like.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SceneOptions {
     /// Number of distinct objects.
     pub objects_per_frame: ObjectsPerFrame,
+    /// The classes drawn from; a scene holds at most `classes.len()` objects.
+    pub classes: ClassSubset,
     /// Objects rest on the table plane z = 0 in one of their face-down poses; otherwise they float
     /// with uniformly random orientations.
     pub table_plane: bool,
@@ -145,17 +238,18 @@ fn resting_rotation(class: ClassId, rng: &mut impl Rng) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rng.random::<f64>() * TAU) * tip
 }
 
-/// Draws a scene: distinct classes, non-overlapping where possible.
+/// Draws a scene: distinct classes of `options.classes`, non-overlapping where possible.
 pub fn sample_scene(options: &SceneOptions, rng: &mut impl Rng) -> Scene {
     let range = options.objects_per_frame;
-    let count = rng.random_range(range.min()..=range.max());
-    let ids = rand::seq::index::sample(rng, NUM_OBJECTS, count);
+    let pool = options.classes.classes();
+    let count = rng.random_range(range.min()..=range.max()).min(pool.len());
+    let ids = rand::seq::index::sample(rng, pool.len(), count);
     let mut objects = Vec::with_capacity(count);
     // Placed objects as (centre, radius) circles on the table, or spheres when floating.
     let mut placed: Vec<(Vector3<f64>, f64)> = Vec::with_capacity(count);
     let spread_m = 0.12 + 0.035 * count as f64;
     for id in ids.iter() {
-        let class = ClassId(id as u8 + 1);
+        let class = pool[id];
         let rotation = if options.table_plane {
             resting_rotation(class, rng)
         } else {
@@ -397,10 +491,39 @@ mod tests {
     }
 
     #[test]
+    fn class_subsets_parse_and_scenes_draw_only_from_them() {
+        let subset: ClassSubset = "2, 004_sugar_box,13"
+            .parse()
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(subset.classes(), vec![ClassId(2), ClassId(3), ClassId(13)]);
+        assert_eq!(subset.to_string(), "2,3,13");
+        assert_eq!("all".parse::<ClassSubset>().ok(), Some(ClassSubset::all()));
+        assert_eq!(ClassSubset::all().len(), NUM_OBJECTS);
+        for bad in ["", "0", "22", "2,nope", "2,,4"] {
+            assert!(bad.parse::<ClassSubset>().is_err(), "`{bad}` parsed");
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let options = SceneOptions {
+            objects_per_frame: ObjectsPerFrame::new(2, 5).unwrap_or_else(|e| panic!("{e}")),
+            classes: subset,
+            table_plane: true,
+        };
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..30 {
+            let scene = sample_scene(&options, &mut rng);
+            // At most the subset's size, since classes within a scene are distinct.
+            assert!((2..=3).contains(&scene.objects.len()));
+            seen.extend(scene.objects.iter().map(|(c, _)| c.0));
+        }
+        assert_eq!(seen.into_iter().collect::<Vec<_>>(), vec![2, 3, 13]);
+    }
+
+    #[test]
     fn table_scenes_rest_on_the_plane_and_cameras_look_at_them() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let options = SceneOptions {
             objects_per_frame: ObjectsPerFrame::new(3, 6).unwrap_or_else(|e| panic!("{e}")),
+            classes: ClassSubset::all(),
             table_plane: true,
         };
         for _ in 0..20 {
