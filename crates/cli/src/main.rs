@@ -210,6 +210,10 @@ struct EvalArgs {
     /// Seed of the RANSAC aggregations and the oracle noise.
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
+    /// Write -1 (BOP's "not measured") into the BOP19 CSV's `time` column instead of each image's
+    /// measured wall time, so that every file of the report depends only on the inputs and the seed.
+    #[arg(long)]
+    no_timings: bool,
 }
 
 /// Estimate the poses in one image and draw them.
@@ -383,6 +387,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         max_frames: a.max_frames,
         device: a.device,
         seed: a.seed,
+        timings: !a.no_timings,
     };
     let outcome = convposecnn::evaluate(&opts, &mut bars::Bars::default()).with_context(|| {
         format!(

@@ -1,23 +1,6 @@
 //! Missing or malformed inputs give a one-line error that names the input, a non-zero exit and no panic.
 
-use crate::common::{arg, run, small_dataset};
-
-/// Fails unless the command exits non-zero with a single `error:` line mentioning `needle` and no panic.
-fn assert_clean_failure(args: &[&str], needle: &str) {
-    let out = run(args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "convposecnn {args:?} succeeded");
-    assert!(
-        !stderr.contains("panicked"),
-        "convposecnn {args:?} panicked: {stderr}"
-    );
-    assert!(
-        stderr.contains(needle),
-        "convposecnn {args:?}: `{stderr}` does not name `{needle}`"
-    );
-    let error_lines = stderr.lines().filter(|l| l.starts_with("error")).count();
-    assert_eq!(error_lines, 1, "convposecnn {args:?}: {stderr}");
-}
+use crate::common::{arg, assert_clean_failure, run, small_dataset};
 
 #[test]
 fn missing_and_malformed_inputs_fail_cleanly() {
@@ -33,11 +16,11 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "no-such-dataset",
+        &["no-such-dataset"],
     );
     assert_clean_failure(
         &["train", "--data", arg(&missing), "--out", arg(&out)],
-        "no-such-dataset",
+        &["no-such-dataset"],
     );
     assert_clean_failure(
         &[
@@ -49,7 +32,7 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--preset",
             "huge",
         ],
-        "huge",
+        &["huge"],
     );
     let data = small_dataset();
     assert_clean_failure(
@@ -63,7 +46,7 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "bogus(1)",
+        &["bogus(1)"],
     );
     assert_clean_failure(
         &[
@@ -76,7 +59,7 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "nosuchsplit",
+        &["nosuchsplit"],
     );
     assert_clean_failure(
         &[
@@ -88,7 +71,7 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "no-run",
+        &["no-run"],
     );
     let not_png = tmp.path().join("broken.png");
     std::fs::write(&not_png, b"not a png").unwrap();
@@ -102,7 +85,7 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "no-such-dataset",
+        &["no-such-dataset"],
     );
     assert_clean_failure(
         &[
@@ -116,13 +99,13 @@ fn missing_and_malformed_inputs_fail_cleanly() {
             "--out",
             arg(&out),
         ],
-        "1,2",
+        &["1,2"],
     );
     assert_clean_failure(
         &["synth", "--out", arg(&out), "--objects-per-frame", "5..2"],
-        "5..2",
+        &["5..2"],
     );
-    assert_clean_failure(&["bench", "--width", "0", "--height", "48"], "0x48");
+    assert_clean_failure(&["bench", "--width", "0", "--height", "48"], &["0x48"]);
 }
 
 #[test]

@@ -74,3 +74,172 @@ pub(crate) fn json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+/// Fails unless `convposecnn args` exits non-zero with exactly one line starting with `error:`, that
+/// line naming every one of `needles`, and no panic; returns that line.
+pub(crate) fn assert_clean_failure(args: &[&str], needles: &[&str]) -> String {
+    let out = run(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "convposecnn {args:?} succeeded");
+    assert!(
+        !stderr.contains("panicked"),
+        "convposecnn {args:?} panicked: {stderr}"
+    );
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "convposecnn {args:?}: {stderr}");
+    for needle in needles {
+        assert!(
+            errors[0].contains(needle),
+            "convposecnn {args:?}: `{}` does not name `{needle}`",
+            errors[0]
+        );
+    }
+    errors[0].to_string()
+}
+
+/// Fails if `dir` holds a result file a later run could take for a finished one (`report.json`,
+/// `poses.json`) or the temporary file of an interrupted write.
+pub(crate) fn assert_no_results(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        assert!(
+            name != "report.json" && name != "poses.json" && !name.ends_with(".tmp"),
+            "{} holds {name}",
+            dir.display()
+        );
+    }
+}
+
+/// Copies the folder `from` with everything in it to `to`.
+pub(crate) fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
+/// A private copy of the small dataset under `dir`, free to damage; returns its root.
+pub(crate) fn dataset_copy(dir: &Path) -> PathBuf {
+    let root = dir.join("data");
+    copy_dir(small_dataset(), &root);
+    root
+}
+
+/// The id (`NNNN/NNNNNN`) of the first frame of an image set.
+pub(crate) fn first_frame(data: &Path, split: &str) -> String {
+    let list = std::fs::read_to_string(data.join(format!("image_sets/{split}.txt"))).unwrap();
+    list.lines()
+        .next()
+        .expect("a non-empty image set")
+        .to_string()
+}
+
+/// The file `<id><suffix>` of a frame (`-color.png`, `-meta.mat`, …).
+pub(crate) fn frame_file(data: &Path, id: &str, suffix: &str) -> PathBuf {
+    data.join("data").join(format!("{id}{suffix}"))
+}
+
+/// `convposecnn train` on `data` into `out` with the small preset, `iters` steps, a checkpoint every
+/// step and a validation only at the end, seed 5, plus `extra`; fails the test unless it succeeds.
+pub(crate) fn train_small(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
+    let mut args = vec![
+        "train",
+        "--data",
+        arg(data),
+        "--out",
+        arg(out),
+        "--iters",
+        iters,
+        "--val-every",
+        "0",
+        "--val-frames",
+        "1",
+        "--checkpoint-every",
+        "1",
+        "--seed",
+        "5",
+    ];
+    args.extend_from_slice(extra);
+    run_ok(&args)
+}
+
+/// Every tensor of a safetensors file: name, dtype, shape and byte range in the data section,
+/// plus the metadata, as one JSON object.
+pub(crate) struct Safetensors {
+    /// The header's JSON object.
+    pub header: serde_json::Map<String, serde_json::Value>,
+    /// The data section.
+    pub data: Vec<u8>,
+}
+
+impl Safetensors {
+    /// Parses safetensors bytes (8-byte little-endian header length, JSON header, data).
+    pub(crate) fn parse(bytes: &[u8]) -> Self {
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header = serde_json::from_slice(&bytes[8..8 + n]).expect("a JSON header");
+        Self {
+            header,
+            data: bytes[8 + n..].to_vec(),
+        }
+    }
+
+    /// Reads a safetensors file.
+    pub(crate) fn read(path: &Path) -> Self {
+        Self::parse(&std::fs::read(path).unwrap())
+    }
+
+    /// Builds a file from f32 tensors `(name, shape, values)`, without metadata.
+    pub(crate) fn from_f32(tensors: &[(&str, &[usize], Vec<f32>)]) -> Self {
+        let mut header = serde_json::Map::new();
+        let mut data = Vec::new();
+        for (name, shape, values) in tensors {
+            assert_eq!(shape.iter().product::<usize>(), values.len());
+            let start = data.len();
+            data.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+            header.insert(
+                name.to_string(),
+                serde_json::json!({"dtype": "F32", "shape": shape, "data_offsets": [start, data.len()]}),
+            );
+        }
+        Self { header, data }
+    }
+
+    /// The bytes of the file.
+    pub(crate) fn to_bytes(&self) -> Vec<u8> {
+        let mut header = serde_json::to_vec(&self.header).unwrap();
+        header.resize(header.len().next_multiple_of(8), b' ');
+        let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+        bytes.extend(header);
+        bytes.extend(&self.data);
+        bytes
+    }
+
+    /// Writes the file.
+    pub(crate) fn write(&self, path: &Path) {
+        std::fs::write(path, self.to_bytes()).unwrap();
+    }
+
+    /// The byte range of tensor `name` in the data section.
+    fn range(&self, name: &str) -> std::ops::Range<usize> {
+        let offsets = &self.header[name]["data_offsets"];
+        offsets[0].as_u64().unwrap() as usize..offsets[1].as_u64().unwrap() as usize
+    }
+
+    /// Applies `f` to every f32 value of tensor `name`.
+    pub(crate) fn map_f32(&mut self, name: &str, f: impl Fn(usize, f32) -> f32) {
+        assert_eq!(self.header[name]["dtype"], "F32", "{name}");
+        let range = self.range(name);
+        for (i, chunk) in self.data[range].chunks_exact_mut(4).enumerate() {
+            let v = f(i, f32::from_le_bytes(chunk.try_into().unwrap()));
+            chunk.copy_from_slice(&v.to_le_bytes());
+        }
+    }
+}

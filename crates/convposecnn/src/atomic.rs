@@ -47,6 +47,27 @@ pub fn write_atomic_with(
     Ok(())
 }
 
+/// Creates the output folder `dir` when missing and checks that files can be created in it, so that
+/// a command stops before its work, not after it, when its results could not be saved.
+pub fn prepare_output_dir(dir: &Path) -> Result<()> {
+    let fail = |source| Error::OutputDir {
+        path: dir.to_path_buf(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(fail)?;
+    let probe = temp_path(&dir.join("write-probe"));
+    std::fs::File::create(&probe).map_err(fail)?;
+    std::fs::remove_file(&probe).map_err(fail)
+}
+
+/// Removes `path` if it exists; a missing file is not an error.
+pub fn remove_if_present(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(path, e)),
+        _ => Ok(()),
+    }
+}
+
 /// Serialises `value` as pretty JSON into `path`, atomically.
 pub fn write_json_atomic(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let bytes = serde_json::to_vec_pretty(value).map_err(|source| Error::Json {
@@ -87,6 +108,24 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("out.txt")]);
+    }
+
+    #[test]
+    fn an_output_folder_under_a_file_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        prepare_output_dir(&dir.path().join("new/out")).unwrap();
+        assert!(dir.path().join("new/out").is_dir());
+        assert_eq!(std::fs::read_dir(dir.path().join("new/out")).unwrap().count(), 0);
+        let file = dir.path().join("file");
+        std::fs::write(&file, b"").unwrap();
+        let err = prepare_output_dir(&file.join("out")).unwrap_err();
+        assert!(
+            err.to_string().starts_with(&format!(
+                "cannot write to the output folder {}",
+                file.join("out").display()
+            )),
+            "{err}"
+        );
     }
 
     #[test]

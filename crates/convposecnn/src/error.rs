@@ -13,6 +13,14 @@ pub enum Error {
         /// The operating-system error.
         source: std::io::Error,
     },
+    /// An output folder cannot be created or written to.
+    #[error("cannot write to the output folder {path}: {source}")]
+    OutputDir {
+        /// The folder.
+        path: PathBuf,
+        /// The operating-system error.
+        source: std::io::Error,
+    },
     /// A JSON or JSONL file could not be parsed or written.
     #[error("{path}: {source}")]
     Json {

@@ -117,7 +117,8 @@ pub struct EstimateConfig {
 ///
 /// `extents_m[c]` is class c's 3D box size (row 0 is background). A detection whose samples are all
 /// unusable gets no pose under that aggregation. Invalid fields (wrong lengths, class ids beyond
-/// `num_classes`) give no detections.
+/// `num_classes`) give no detections. NaN or infinite values never reach a pose: a detection whose
+/// translation is not finite is dropped with a warning, and a non-finite confidence scores 0.
 pub fn estimate_poses(
     fields: &DenseFields,
     extents_m: &[[f32; 3]],
@@ -140,6 +141,17 @@ pub fn estimate_poses(
         }
     };
     let hough_time = start.elapsed();
+    // A NaN or infinite field value (a diverged network) can reach a detection's depth; such a
+    // detection has no usable translation and gives no pose.
+    let (detections, unusable): (Vec<Detection>, Vec<Detection>) = detections
+        .into_iter()
+        .partition(|d| d.translation_m.iter().all(|v| v.is_finite()));
+    if !unusable.is_empty() {
+        log::warn!(
+            "{} detections dropped: their translation is not finite (NaN or infinite network outputs)",
+            unusable.len()
+        );
+    }
     let selected: Vec<(u8, Vec<DenseSample>, Vector3<f32>)> = detections
         .iter()
         .map(|d| {
@@ -161,12 +173,16 @@ pub fn estimate_poses(
         let start = Instant::now();
         let mut set = Vec::new();
         for (class_id, samples, t) in &selected {
-            if let Some(rotation) = quat_agg::aggregate(spec, samples, rng) {
+            let rotation = quat_agg::aggregate(spec, samples, rng)
+                .filter(|r| r.coords.iter().all(|v| v.is_finite()));
+            if let Some(rotation) = rotation {
                 let score = if samples.is_empty() {
                     0.0
                 } else {
                     samples.iter().map(|s| s.seg_confidence).sum::<f32>() / samples.len() as f32
                 };
+                // A non-finite confidence says nothing; the pose itself is sound.
+                let score = if score.is_finite() { score } else { 0.0 };
                 set.push(PoseEstimate {
                     class_id: *class_id,
                     cam_from_obj: Isometry3::from_parts(Translation3::from(*t), rotation),
@@ -188,4 +204,76 @@ pub fn estimate_poses(
 /// The angle in degrees between `q` (raw, any norm) and `reference`; `None` for an unusable quaternion.
 pub fn angle_to_deg(q: [f32; 4], reference: &UnitQuaternion<f32>) -> Option<f32> {
     quat_agg::unit_quat_from_wxyz(q).map(|u| quat_agg::angle_between(&u, reference).to_degrees())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    /// hough-vote's 5-object frame as dense fields, every quaternion the identity.
+    fn five_objects() -> (DenseFields, hough_vote::testing::SyntheticFrame) {
+        let frame = hough_vote::testing::synthetic_frame(4);
+        let area = frame.width * frame.height;
+        let mut quaternion = vec![0f32; 4 * frame.num_classes * area];
+        for c in 0..frame.num_classes {
+            quaternion[4 * c * area..(4 * c + 1) * area].fill(1.0);
+        }
+        let fields = DenseFields {
+            width: frame.width,
+            height: frame.height,
+            num_classes: frame.num_classes,
+            labels: frame.labels.clone(),
+            confidence: vec![0.9; area],
+            vertex: frame.vertex.clone(),
+            quaternion,
+        };
+        (fields, frame)
+    }
+
+    #[test]
+    fn nan_and_infinite_fields_give_no_nan_pose() {
+        let (mut fields, frame) = five_objects();
+        let area = fields.width * fields.height;
+        let classes: Vec<usize> = frame
+            .objects
+            .iter()
+            .map(|o| usize::from(o.class_id))
+            .collect();
+        // Object 0: every ln z NaN. Object 1: every quaternion NaN. Object 2: directions infinite.
+        // Object 3: confidences NaN.
+        fields.vertex[(3 * classes[0] + 2) * area..(3 * classes[0] + 3) * area].fill(f32::NAN);
+        fields.quaternion[4 * classes[1] * area..4 * (classes[1] + 1) * area].fill(f32::NAN);
+        fields.vertex[3 * classes[2] * area..(3 * classes[2] + 2) * area].fill(f32::INFINITY);
+        for (p, label) in fields.labels.iter().enumerate() {
+            if usize::from(*label) == classes[3] {
+                fields.confidence[p] = f32::NAN;
+            }
+        }
+        let cfg = EstimateConfig {
+            hough: HoughConfig::posecnn(),
+            selection: Selection::Segmentation,
+            aggs: ["markley", "wransac(0.2)"]
+                .iter()
+                .map(|s| s.parse().unwrap())
+                .collect(),
+        };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+        let out = estimate_poses(&fields, &frame.extents_m, &frame.camera, &cfg, &mut rng);
+        for set in &out.poses {
+            for p in set {
+                let iso = p.cam_from_obj;
+                assert!(
+                    iso.translation.vector.iter().all(|v| v.is_finite())
+                        && iso.rotation.coords.iter().all(|v| v.is_finite())
+                        && p.score.is_finite(),
+                    "{p:?}"
+                );
+            }
+            let found: Vec<usize> = set.iter().map(|p| usize::from(p.class_id)).collect();
+            assert!(!found.contains(&classes[0]) && !found.contains(&classes[1]), "{found:?}");
+            // The untouched object and the one with unknown confidence keep their poses.
+            assert!(found.contains(&classes[3]) && found.contains(&classes[4]), "{found:?}");
+        }
+    }
 }

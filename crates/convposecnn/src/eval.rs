@@ -19,6 +19,9 @@ use std::path::Path;
 use std::time::Instant;
 use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES};
 
+/// The BOP19 `time` of an image whose time was not measured.
+const BOP_TIME_NOT_MEASURED: f64 = -1.0;
+
 /// Parses `all` (the paper's set) or a comma-separated list of aggregation specs.
 pub fn parse_aggs(list: &str) -> Result<Vec<AggSpec>> {
     if list.trim() == "all" {
@@ -80,7 +83,27 @@ pub fn load_run(path: &Path, kind: crate::options::DeviceKind) -> Result<LoadedR
     let folder = checkpoint.parent().unwrap_or(Path::new("."));
     let config = read_run_config(folder)?;
     let network = Network::new(&model_config(config.preset), &device(kind)?, config.seed)?;
-    let step = network.load_checkpoint(&checkpoint, None)?;
+    let step = network
+        .load_checkpoint(&checkpoint, None)
+        .map_err(|e| match e {
+            Error::Model {
+                source:
+                    convposecnn_model::Error::PresetMismatch {
+                        found,
+                        found_config,
+                        ..
+                    },
+                ..
+            } => Error::Run {
+                path: checkpoint.clone(),
+                reason: format!(
+                    "holds the `{found}` network ({found_config}), but {} says preset `{}`",
+                    folder.join(crate::train::RUN_FILE).display(),
+                    config.preset
+                ),
+            },
+            other => other,
+        })?;
     Ok(LoadedRun {
         network,
         downsample: config.downsample,
@@ -181,6 +204,8 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let mut extents = vec![[0f32; 3]];
     extents.extend(models.iter().map(|m| m.extents_m));
 
+    crate::atomic::prepare_output_dir(&opts.out)?;
+
     let mut rng = StdRng::seed_from_u64(opts.seed);
     let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); aggs.len()];
     let mut segmentation = SegmentationCounts::new();
@@ -209,9 +234,13 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         let poses: FramePoses =
             estimate_poses(&fields, &extents, &camera_of(&frame), &cfg, &mut rng);
         let (scene, image) = bop_ids(id);
-        let time_s = forward_s
-            + poses.hough_time.as_secs_f64()
-            + poses.agg_times.first().map_or(0.0, |t| t.as_secs_f64());
+        let time_s = if opts.timings {
+            forward_s
+                + poses.hough_time.as_secs_f64()
+                + poses.agg_times.first().map_or(0.0, |t| t.as_secs_f64())
+        } else {
+            BOP_TIME_NOT_MEASURED
+        };
         if let Some(first) = poses.poses.first() {
             for p in first {
                 bop_rows.push(BopRow::from_pose(

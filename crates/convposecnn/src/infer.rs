@@ -1,6 +1,6 @@
 //! `convposecnn infer`: poses of one image as JSON, and the pictures of the paper's qualitative figure.
 
-use crate::atomic::write_json_atomic;
+use crate::atomic::{remove_if_present, write_json_atomic};
 use crate::error::{Error, Result};
 use crate::estimate::{
     DenseFields, EstimateConfig, PoseEstimate, angle_to_deg, estimate_poses, hough_config_for,
@@ -150,6 +150,7 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         }
     };
     let camera = scaled_camera(full, factor);
+    crate::atomic::prepare_output_dir(&opts.out)?;
     let fields = run.network.dense_fields(&[&image])?.remove(0);
     let mut extents = vec![[0f32; 3]];
     extents.extend(EXTENTS_M.iter().skip(1).map(|e| e.map(|v| v as f32)));
@@ -170,8 +171,9 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         poses: poses.iter().map(pose_json).collect(),
     };
     let out = &opts.out;
+    // `poses.json` goes last, so its presence means the pictures beside it belong to it.
     let poses_path = out.join("poses.json");
-    write_json_atomic(&poses_path, &file)?;
+    remove_if_present(&poses_path)?;
     let mut boxes = image.clone();
     for (class, pose) in &gt {
         draw_box(&mut boxes, *class, pose, &camera, ORANGE);
@@ -185,6 +187,7 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     write_png(&error_path, &angular_error_map(&fields, &poses, &gt))?;
     let norm_path = out.join("quat_norm.png");
     write_png(&norm_path, &norm_map(&fields))?;
+    write_json_atomic(&poses_path, &file)?;
     Ok(InferOutcome {
         poses: file,
         files: vec![poses_path, boxes_path, error_path, norm_path],

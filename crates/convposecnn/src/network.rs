@@ -99,6 +99,26 @@ impl Network {
                     context: format!("reading checkpoint {}", path.display()),
                     source,
                 })?;
+        let momentum = checkpoint
+            .momentum
+            .iter()
+            .map(|(n, t)| (format!("{}{n}", convposecnn_model::checkpoint::MOMENTUM_PREFIX), t));
+        let tensors = checkpoint
+            .weights
+            .iter()
+            .map(|(n, t)| (n.clone(), t))
+            .chain(momentum);
+        if let Some(name) = first_non_finite(tensors)
+            .map_err(model_err(format!("checking checkpoint {}", path.display())))?
+        {
+            return Err(Error::Run {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "holds non-finite weights (NaN or infinity) in `{name}`; the run diverged before \
+                     this checkpoint, so use an earlier one"
+                ),
+            });
+        }
         checkpoint
             .restore(&self.varmap, optimizer)
             .map_err(|source| Error::Model {
@@ -152,6 +172,14 @@ impl Network {
             .map(|(n, t)| Ok((n, t.to_dtype(DType::F32)?.to_device(&self.device)?)))
             .collect::<candle_core::Result<Vec<_>>>()
             .map_err(model_err(context.clone()))?;
+        if let Some(name) = first_non_finite(tensors.iter().map(|(n, t)| (n.clone(), t)))
+            .map_err(model_err(context.clone()))?
+        {
+            return Err(Error::Run {
+                path: path.to_path_buf(),
+                reason: format!("holds non-finite weights (NaN or infinity) in `{name}`"),
+            });
+        }
         let loaded = convposecnn_model::load_backbone(&self.varmap, tensors)
             .map_err(|source| Error::Model { context, source })?;
         Ok(loaded.len())
@@ -217,6 +245,21 @@ impl Network {
     }
 }
 
+/// The name of the first tensor that holds a NaN or an infinity.
+fn first_non_finite<'a>(
+    tensors: impl Iterator<Item = (String, &'a Tensor)>,
+) -> candle_core::Result<Option<String>> {
+    for (name, t) in tensors {
+        // x − x is 0 for every finite x and NaN for NaN and ±∞, so the sum is NaN exactly when
+        // some value is not finite (it cannot overflow, unlike a sum of the values).
+        let zeros = (t - t)?.to_dtype(DType::F32)?.sum_all()?;
+        if !zeros.to_scalar::<f32>()?.is_finite() {
+            return Ok(Some(name));
+        }
+    }
+    Ok(None)
+}
+
 /// The next multiple of 16 (the network's total stride).
 pub fn padded(n: usize) -> usize {
     n.div_ceil(16) * 16
@@ -272,6 +315,17 @@ pub fn fields_from_output(
         }
         out
     };
+    let non_finite = [&seg, &vertex, &quat]
+        .iter()
+        .map(|v| v.iter().filter(|x| !x.is_finite()).count())
+        .sum::<usize>();
+    if non_finite > 0 {
+        log::warn!(
+            "the network's outputs hold {non_finite} NaN or infinite values (a diverged \
+             checkpoint?); they give no poses, and pixels whose class scores are not finite \
+             count as background"
+        );
+    }
     Ok((0..b)
         .map(|i| {
             let logits = crop(&seg, i, c);
@@ -290,18 +344,25 @@ pub fn fields_from_output(
 }
 
 /// Per pixel of planar `[C, area]` logits: the argmax class and its softmax probability.
+///
+/// A pixel with a NaN or infinite logit is background with confidence 0: its class is unknown.
 pub fn softmax_argmax(logits: &[f32], classes: usize, area: usize) -> (Vec<u8>, Vec<f32>) {
     let mut labels = vec![0u8; area];
     let mut confidence = vec![0f32; area];
     for p in 0..area {
         let mut best = 0;
         let mut max = f32::NEG_INFINITY;
+        let mut finite = true;
         for k in 0..classes {
             let v = logits[k * area + p];
+            finite &= v.is_finite();
             if v > max {
                 max = v;
                 best = k;
             }
+        }
+        if !finite {
+            continue;
         }
         let sum: f32 = (0..classes)
             .map(|k| (logits[k * area + p] - max).exp())
@@ -355,5 +416,28 @@ mod tests {
         assert!((conf[0] - 0.5).abs() < 1e-6);
         let (labels, _) = softmax_argmax(&[0.0, 0.0, 0.0, 1.0, 1.0, 1.0], 2, 3);
         assert_eq!(labels, vec![1, 1, 1]);
+    }
+
+    #[test]
+    fn a_pixel_with_a_non_finite_logit_is_background_with_no_confidence() {
+        // Pixel 0: NaN in class 1; pixel 1: +inf in class 1; pixel 2: finite, class 1.
+        let logits = [0.0, 0.0, 0.0, f32::NAN, f32::INFINITY, 3.0];
+        let (labels, conf) = softmax_argmax(&logits, 2, 3);
+        assert_eq!(labels, vec![0, 0, 1]);
+        assert_eq!(&conf[..2], &[0.0, 0.0]);
+        assert!(conf[2].is_finite() && conf[2] > 0.9);
+    }
+
+    #[test]
+    fn non_finite_tensors_are_found_by_name() {
+        let ok = Tensor::new(&[1.0f32, -3e38, 0.0], &Device::Cpu).unwrap();
+        let nan = Tensor::new(&[1.0f32, f32::NAN], &Device::Cpu).unwrap();
+        let inf = Tensor::new(&[f32::NEG_INFINITY], &Device::Cpu).unwrap();
+        let named = |ts: Vec<(&str, &Tensor)>| {
+            first_non_finite(ts.into_iter().map(|(n, t)| (n.to_string(), t))).unwrap()
+        };
+        assert_eq!(named(vec![("a", &ok)]), None);
+        assert_eq!(named(vec![("a", &ok), ("b", &nan)]).as_deref(), Some("b"));
+        assert_eq!(named(vec![("c", &inf), ("b", &nan)]).as_deref(), Some("c"));
     }
 }

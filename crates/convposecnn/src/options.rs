@@ -281,6 +281,9 @@ pub struct EvalOptions {
     pub device: DeviceKind,
     /// Seed of the RANSAC aggregations and the oracle noise.
     pub seed: u64,
+    /// Write each image's measured wall time into the BOP19 `time` column; when false it is −1,
+    /// BOP's "not measured", and every report file is a function of the inputs and the seed alone.
+    pub timings: bool,
 }
 
 /// `convposecnn infer`.

@@ -19,6 +19,7 @@ fn oracle_options(data: &Path, out: &Path, aggs: &str, noise_deg: f64) -> EvalOp
         max_frames: None,
         device: DeviceKind::Cpu,
         seed: 0,
+        timings: true,
     }
 }
 

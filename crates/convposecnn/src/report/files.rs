@@ -2,7 +2,7 @@
 
 use super::plot::{PlotSpec, Series, plot_curves};
 use super::{ClassReport, MethodReport, Report};
-use crate::atomic::{write_atomic, write_atomic_with, write_json_atomic};
+use crate::atomic::{remove_if_present, write_atomic, write_atomic_with, write_json_atomic};
 use crate::error::{Error, Result};
 use adds_metrics::{
     AUC_MAX_DISTANCE_M, BopRow, EvalReport, InstanceErrors, accuracy_curve, vocap_auc,
@@ -133,6 +133,9 @@ pub fn bop_file_name(dataset: &str, split: &str) -> String {
 }
 
 /// Writes every report file into `dir`; `title` heads `report.md`.
+///
+/// `report.json` is written last and an older one is removed first, so its presence means that
+/// every other file of the same evaluation is complete.
 pub fn write_report_files(
     dir: &Path,
     title: &str,
@@ -142,7 +145,7 @@ pub fn write_report_files(
     bop_name: &str,
 ) -> Result<ReportFiles> {
     let json = dir.join("report.json");
-    write_json_atomic(&json, report)?;
+    remove_if_present(&json)?;
     let markdown = dir.join("report.md");
     write_atomic(&markdown, super::markdown::render(report, title).as_bytes())?;
 
@@ -188,6 +191,7 @@ pub fn write_report_files(
     let text =
         adds_metrics::bop19_csv(bop_rows).map_err(|e| Error::invalid("BOP19 rows", bop_name, e))?;
     write_atomic(&bop_csv, text.as_bytes())?;
+    write_json_atomic(&json, report)?;
     Ok(ReportFiles {
         json,
         markdown,

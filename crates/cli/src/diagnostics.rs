@@ -1,0 +1,83 @@
+//! What the program says on stderr besides progress bars: the one `error:` line of a failed command,
+//! and the libraries' warnings as `warning:` lines.
+
+use std::io::Write;
+
+/// A failure's cause chain on one line, joined by ": ".
+///
+/// The library errors print their cause inside their own message (`path: cause`) and also hand it
+/// out as their source, so a cause whose text already ends the line is not repeated.
+pub(crate) fn one_line(error: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in error.chain() {
+        let text = cause.to_string();
+        if line.ends_with(&text) {
+            continue;
+        }
+        if !line.is_empty() {
+            line.push_str(": ");
+        }
+        line.push_str(&text);
+    }
+    // Messages are single lines; a cause that is not (a parser's excerpt) is folded into this one.
+    line.lines().map(str::trim).collect::<Vec<_>>().join(" ")
+}
+
+/// Prints log records of level warn and above as `warning: …` lines on stderr.
+///
+/// The one `error:` line is reserved for the command's failure; a library reports at most
+/// something it worked around, which is a warning whatever its log level.
+struct StderrWarnings;
+
+impl log::Log for StderrWarnings {
+    fn enabled(&self, metadata: &log::Metadata<'_>) -> bool {
+        metadata.level() <= log::Level::Warn
+    }
+
+    fn log(&self, record: &log::Record<'_>) {
+        if self.enabled(record.metadata()) {
+            // A failed write to stderr has nowhere else to go.
+            let _ = writeln!(std::io::stderr(), "warning: {}", record.args());
+        }
+    }
+
+    fn flush(&self) {}
+}
+
+/// Installs the warning printer; the first call wins.
+pub(crate) fn init_logging() {
+    static LOGGER: StderrWarnings = StderrWarnings;
+    if log::set_logger(&LOGGER).is_ok() {
+        log::set_max_level(log::LevelFilter::Warn);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An error that prints its cause in its own message and also returns it as its source.
+    #[derive(Debug)]
+    struct AtPath(std::io::Error);
+
+    impl std::fmt::Display for AtPath {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "run/out: {}", self.0)
+        }
+    }
+
+    impl std::error::Error for AtPath {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn a_cause_already_in_the_message_is_not_repeated() {
+        let e = anyhow::Error::new(AtPath(std::io::Error::other("Not a directory")))
+            .context("evaluating");
+        assert_eq!(one_line(&e), "evaluating: run/out: Not a directory");
+        let e = anyhow::Error::new(std::io::Error::other("disk\nfull")).context("writing");
+        assert_eq!(one_line(&e), "writing: disk full");
+    }
+}
