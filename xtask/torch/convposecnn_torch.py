@@ -11,7 +11,8 @@ time both side by side:
   segmentation 1x1, 64 units, ReLU, 22 ReLU'd scores; vertex 1x1, 128 units, linear, 66 outputs;
   quaternion 3x3, 64 units, ReLU embeddings, linear 88 outputs.
 - Upsampling is PoseCNN's fixed bilinear transposed convolution (kernel 2s, stride s, SAME
-  padding, channel-diagonal, not learned), so border samples are attenuated, as in the model crate.
+  padding, channel-diagonal, not learned), so border samples are attenuated, as in the model crate;
+  by default it runs as the equivalent, faster interpolation with a border attenuation.
 - Losses: mean softmax cross-entropy over all pixels, PoseCNN's weighted smooth-L1 vertex loss,
   Qloss on ground-truth object pixels; SGD with momentum 0.9 and weight decay 1e-4 over every
   parameter, as `convposecnn bench` trains.
@@ -58,6 +59,7 @@ NORM_EPSILON = 1e-12
 DENOMINATOR_EPSILON = 1e-10
 SMOOTH_L1_KNEE = 1.0
 SGD = {"lr": 1e-3, "momentum": 0.9, "weight_decay": 1e-4}
+UPSAMPLE_MODES = ("interpolate", "deconv")
 
 
 def bilinear_kernel_1d(factor):
@@ -67,20 +69,48 @@ def bilinear_kernel_1d(factor):
 
 
 class FixedBilinearUpsample(nn.Module):
-    """Channel-diagonal transposed conv with a frozen bilinear kernel, stride s, SAME padding."""
+    """PoseCNN's fixed bilinear x`factor` upsampling (transposed conv, kernel 2s, stride s, SAME).
 
-    def __init__(self, channels, factor):
+    `deconv` runs that channel-diagonal transposed conv with a frozen kernel. `interpolate`, the
+    default and the faster, gives the same result: `F.interpolate` (half-pixel, border replicated)
+    times a constant border attenuation, because along each axis an outermost output reads one
+    real input and one zero, so it is the replicated value scaled by that real tap's weight.
+    """
+
+    def __init__(self, channels, factor, mode):
         super().__init__()
         k = bilinear_kernel_1d(factor)
         kernel = torch.outer(k, k).expand(channels, 1, 2 * factor, 2 * factor).contiguous()
         self.register_buffer("kernel", kernel)
         self.factor = factor
         self.channels = channels
+        self.mode = mode
+        self.attenuation = {}
 
     def forward(self, x):
-        return F.conv_transpose2d(
-            x, self.kernel, stride=self.factor, padding=self.factor // 2, groups=self.channels
-        )
+        if self.mode == "deconv":
+            return F.conv_transpose2d(
+                x, self.kernel, stride=self.factor, padding=self.factor // 2, groups=self.channels
+            )
+        h, w = x.shape[-2:]
+        if (h, w) not in self.attenuation:
+            rows = two_tap_matrix(h, self.factor).sum(1)
+            cols = two_tap_matrix(w, self.factor).sum(1)
+            self.attenuation[(h, w)] = torch.outer(rows, cols).to(x.dtype)
+        up = F.interpolate(x, scale_factor=self.factor, mode="bilinear", align_corners=False)
+        return up * self.attenuation[(h, w)]
+
+
+def two_tap_matrix(n, factor):
+    """[n*s, n]: output o reads the input at (o + 0.5)/s - 0.5, samples outside count as zero."""
+    m = torch.zeros(n * factor, n)
+    for o in range(n * factor):
+        src = (o + 0.5) / factor - 0.5
+        i0 = math.floor(src)
+        for i, weight in ((i0, 1.0 - (src - i0)), (i0 + 1, src - i0)):
+            if 0 <= i < n:
+                m[o, i] += weight
+    return m
 
 
 def same_conv(c_in, c_out, k):
@@ -93,13 +123,13 @@ def same_conv(c_in, c_out, k):
 class DenseBranch(nn.Module):
     """conv4 embed + up2(conv5 embed), dropout, up8, score conv (the model crate's DenseBranch)."""
 
-    def __init__(self, in_channels, units, out_channels, kernel, embed_relu, score_relu):
+    def __init__(self, in_channels, units, out_channels, kernel, embed_relu, score_relu, upsample):
         super().__init__()
         self.conv4_embed = same_conv(in_channels, units, kernel)
         self.conv5_embed = same_conv(in_channels, units, kernel)
         self.score = same_conv(units, out_channels, kernel)
-        self.up2 = FixedBilinearUpsample(units, 2)
-        self.up8 = FixedBilinearUpsample(units, 8)
+        self.up2 = FixedBilinearUpsample(units, 2, upsample)
+        self.up8 = FixedBilinearUpsample(units, 8, upsample)
         self.embed_relu = embed_relu
         self.score_relu = score_relu
 
@@ -112,7 +142,7 @@ class DenseBranch(nn.Module):
 
 
 class ConvPoseCnn(nn.Module):
-    def __init__(self, preset):
+    def __init__(self, preset, upsample):
         super().__init__()
         p = PRESETS[preset]
         d = p["divisor"]
@@ -121,9 +151,10 @@ class ConvPoseCnn(nn.Module):
             c_in = c_in if index == 0 else c_in // d
             self.features[str(index)] = same_conv(c_in, c_out // d, 3)
         feat = 512 // d
-        self.segmentation = DenseBranch(feat, p["seg_units"], NUM_CLASSES, 1, True, True)
-        self.vertex = DenseBranch(feat, p["vertex_units"], 3 * NUM_CLASSES, 1, False, False)
-        self.quaternion = DenseBranch(feat, p["quat_units"], 4 * NUM_CLASSES, 3, True, False)
+        up = upsample
+        self.segmentation = DenseBranch(feat, p["seg_units"], NUM_CLASSES, 1, True, True, up)
+        self.vertex = DenseBranch(feat, p["vertex_units"], 3 * NUM_CLASSES, 1, False, False, up)
+        self.quaternion = DenseBranch(feat, p["quat_units"], 4 * NUM_CLASSES, 3, True, False, up)
         # Small N(0, 0.001) output convs and a positive segmentation bias (initialise_seeded).
         for branch in (self.segmentation, self.vertex, self.quaternion):
             nn.init.normal_(branch.score.weight, std=1e-3)
@@ -196,26 +227,15 @@ def timed(fn, repeats):
     return samples
 
 
-def two_tap_matrix(n, factor):
-    """[n*s, n]: output o reads the input at (o + 0.5)/s - 0.5, samples outside count as zero."""
-    m = torch.zeros(n * factor, n)
-    for o in range(n * factor):
-        src = (o + 0.5) / factor - 0.5
-        i0 = math.floor(src)
-        for i, weight in ((i0, 1.0 - (src - i0)), (i0 + 1, src - i0)):
-            if 0 <= i < n:
-                m[o, i] += weight
-    return m
-
-
 def check_upsampling():
     """The transposed conv must equal the half-pixel two-tap formula of the model crate."""
     for factor, h, w in ((2, 5, 6), (8, 4, 3)):
         x = torch.randn(1, 3, h, w)
         expected = two_tap_matrix(h, factor) @ x @ two_tap_matrix(w, factor).T
-        err = (FixedBilinearUpsample(3, factor)(x) - expected).abs().max().item()
-        if err > 1e-5:
-            sys.exit(f"upsampling x{factor} differs from the two-tap formula by {err}")
+        for mode in UPSAMPLE_MODES:
+            err = (FixedBilinearUpsample(3, factor, mode)(x) - expected).abs().max().item()
+            if err > 1e-5:
+                sys.exit(f"{mode} upsampling x{factor} differs from the two-tap formula by {err}")
 
 
 def main():
@@ -228,6 +248,12 @@ def main():
     ap.add_argument("--train-iters", type=int, default=3, help="timed training steps")
     ap.add_argument("--threads", type=int, default=os.cpu_count(), help="intra-op threads")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--upsample",
+        choices=UPSAMPLE_MODES,
+        default="interpolate",
+        help="how the fixed bilinear upsampling runs (both give the same values)",
+    )
     args = ap.parse_args()
     if args.width % 16 or args.height % 16:
         sys.exit(f"width and height must be multiples of 16, got {args.width}x{args.height}")
@@ -235,7 +261,7 @@ def main():
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     check_upsampling()
-    model = ConvPoseCnn(args.preset)
+    model = ConvPoseCnn(args.preset, args.upsample)
     h, w = args.height, args.width
     rgb = torch.randint(0, 256, (1, 3, h, w), dtype=torch.uint8)
 
@@ -268,6 +294,7 @@ def main():
                 "width": w,
                 "height": h,
                 "batch": args.batch,
+                "upsample": args.upsample,
                 "forward_s": statistics.median(forward_samples),
                 "train_step_s": statistics.median(train_samples),
                 "forward_samples_s": forward_samples,
