@@ -9,13 +9,16 @@ use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::{Error, Result};
 use crate::frames::{load_frame, target_tensors};
 use crate::network::{
-    BEST_FILE, CHECKPOINT_FILE, Network, device, model_config, model_err, padded,
+    BEST_FILE, CHECKPOINT_FILE, Network, device, fields_from_output, model_config, model_err,
+    padded,
 };
 use crate::options::{Preset, RotLoss, TrainOptions};
 use crate::progress::Progress;
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
-use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum, ShapeMatchObject};
+use convposecnn_model::{
+    LossConfig, ModelOutput, RotationLoss, SgdConfig, SgdMomentum, ShapeMatchObject,
+};
 use image::RgbImage;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -135,6 +138,10 @@ pub enum LogLine {
         vertex: f64,
         /// Mean rotation term.
         rot: f64,
+        /// Class-wise mean IoU of the predicted segmentation over the object classes in the
+        /// validation frames (`None` when they show no object).
+        #[serde(default)]
+        seg_iou: Option<f64>,
     },
 }
 
@@ -371,7 +378,7 @@ impl Trainer {
         &self,
         batch: &[Example],
         train: bool,
-    ) -> Result<(Losses, convposecnn_model::LossTerms)> {
+    ) -> Result<(Losses, convposecnn_model::LossTerms, ModelOutput)> {
         let images: Vec<&RgbImage> = batch.iter().map(|e| &e.color).collect();
         let out = self.net.forward(&images, train)?;
         let (pw, ph) = images.first().map_or((0, 0), |i| {
@@ -403,7 +410,7 @@ impl Trainer {
             vertex: scalar(&terms.vertex)?,
             rot: scalar(&terms.rotation)?,
         };
-        Ok((losses, terms))
+        Ok((losses, terms, out))
     }
 }
 
@@ -662,6 +669,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     let started = Instant::now();
     let mut last_loss = None;
     let mut timed_out = false;
+    let mut val_note = String::new();
     if state.step < end && !state.stopped_early {
         let batches = prefetch(sampler, state.step, end);
         progress.start("train", end);
@@ -669,7 +677,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         for batch in batches.iter() {
             let batch = batch?;
             let lr = optimizer.current_learning_rate();
-            let (losses, terms) = trainer.losses(&batch, true)?;
+            let (losses, terms, _) = trainer.losses(&batch, true)?;
             if !losses.total.is_finite() {
                 return Err(Error::invalid(
                     "training loss",
@@ -699,7 +707,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             progress.update(
                 state.step,
                 &format!(
-                    "loss {:.4} seg {:.4} vertex {:.4} rot {:.4}",
+                    "loss {:.4} seg {:.4} vertex {:.4} rot {:.4}{val_note}",
                     losses.total, losses.seg, losses.vertex, losses.rot
                 ),
             );
@@ -709,7 +717,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             let last = state.step == end || out_of_time;
             let validate_now = last || (config.val_every > 0 && state.step % config.val_every == 0);
             if validate_now && !val_batches.is_empty() {
-                let v = validate(&trainer, &val_batches)?;
+                let (v, seg_iou) = validate(&trainer, &val_batches)?;
                 append_log(
                     &log_path,
                     &LogLine::Val {
@@ -718,8 +726,14 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                         seg: v.seg,
                         vertex: v.vertex,
                         rot: v.rot,
+                        seg_iou,
                     },
                 )?;
+                val_note = format!(
+                    " | val loss {:.4} IoU {}",
+                    v.total,
+                    seg_iou.map_or("-".to_string(), |i| format!("{i:.3}"))
+                );
                 if state.best_val_loss.is_none_or(|(best, _)| v.total < best) {
                     state.best_val_loss = Some((v.total, state.step));
                     state.bad_validations = 0;
@@ -792,23 +806,32 @@ fn scaled_gradients(
     Ok((grads, norm))
 }
 
-/// Mean losses over the validation frames, one at a time, without dropout.
-fn validate(trainer: &Trainer, frames: &[Example]) -> Result<Losses> {
+/// Mean losses over the validation frames, one at a time, without dropout, and the class-wise mean
+/// IoU of their predicted segmentation.
+fn validate(trainer: &Trainer, frames: &[Example]) -> Result<(Losses, Option<f64>)> {
     let mut sum = Losses::default();
+    let mut segmentation = adds_metrics::SegmentationCounts::new();
     for e in frames {
-        let (l, _) = trainer.losses(std::slice::from_ref(e), false)?;
+        let (l, _, out) = trainer.losses(std::slice::from_ref(e), false)?;
+        let fields = fields_from_output(&out, e.targets.width, e.targets.height)?;
+        for f in &fields {
+            segmentation
+                .add_frame(&f.labels, &e.targets.label)
+                .map_err(|source| Error::invalid("validation labels", f.labels.len(), source))?;
+        }
         sum.total += l.total;
         sum.seg += l.seg;
         sum.vertex += l.vertex;
         sum.rot += l.rot;
     }
     let n = frames.len().max(1) as f64;
-    Ok(Losses {
+    let mean = Losses {
         total: sum.total / n,
         seg: sum.seg / n,
         vertex: sum.vertex / n,
         rot: sum.rot / n,
-    })
+    };
+    Ok((mean, segmentation.mean_iou()))
 }
 
 fn check_options(opts: &TrainOptions) -> Result<()> {
