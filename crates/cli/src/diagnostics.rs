@@ -1,5 +1,5 @@
-//! What the program says on stderr besides progress bars: the one `error:` line of a failed command,
-//! and the libraries' warnings as `warning:` lines.
+//! What the program says besides progress bars: the one `error:` line of a failed command,
+//! the libraries' warnings as `warning:` lines on stderr, and the results on stdout.
 
 use std::io::Write;
 
@@ -21,6 +21,19 @@ pub(crate) fn one_line(error: &anyhow::Error) -> String {
     }
     // Messages are single lines; a cause that is not (a parser's excerpt) is folded into this one.
     line.lines().map(str::trim).collect::<Vec<_>>().join(" ")
+}
+
+/// Prints a command's result on stdout.
+///
+/// A reader that has gone (`convposecnn eval … | head`) is not a failure of the command: the
+/// rest of the output is dropped.
+pub(crate) fn print(text: &dyn std::fmt::Display) -> anyhow::Result<()> {
+    match writeln!(std::io::stdout().lock(), "{text}") {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(e).context("writing to stdout"))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Prints log records of level warn and above as `warning: …` lines on stderr.

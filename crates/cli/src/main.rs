@@ -323,7 +323,7 @@ fn synth(a: SynthArgs) -> Result<()> {
     };
     let summary = convposecnn::synth(&opts, &mut bars::Bars::default())
         .with_context(|| format!("synthesizing a dataset into {}", opts.out.display()))?;
-    println!("{summary}");
+    diagnostics::print(&summary)?;
     Ok(())
 }
 
@@ -369,7 +369,7 @@ fn train(a: TrainArgs) -> Result<()> {
             opts.out.display()
         )
     })?;
-    println!("{summary}");
+    diagnostics::print(&summary)?;
     Ok(())
 }
 
@@ -396,7 +396,7 @@ fn eval(a: EvalArgs) -> Result<()> {
             opts.split
         )
     })?;
-    println!("{outcome}");
+    diagnostics::print(&outcome)?;
     Ok(())
 }
 
@@ -412,7 +412,7 @@ fn infer(a: InferArgs) -> Result<()> {
     };
     let outcome = convposecnn::infer(&opts)
         .with_context(|| format!("estimating poses in {}", opts.image.display()))?;
-    println!("{outcome}");
+    diagnostics::print(&outcome)?;
     Ok(())
 }
 
@@ -429,9 +429,9 @@ fn bench(a: BenchArgs) -> Result<()> {
     };
     let report = convposecnn::bench(&opts, &mut bars::Bars::default()).context("benchmarking")?;
     if a.json {
-        println!("{}", report.to_json());
+        diagnostics::print(&report.to_json())?;
     } else {
-        println!("{report}");
+        diagnostics::print(&report)?;
     }
     Ok(())
 }

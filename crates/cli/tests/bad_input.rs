@@ -120,3 +120,30 @@ fn every_subcommand_has_help() {
         );
     }
 }
+
+#[test]
+fn a_reader_that_goes_away_is_no_panic() {
+    let out = tempfile::tempdir().unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_convposecnn"))
+        .args([
+            "eval",
+            "--data",
+            arg(small_dataset()),
+            "--oracle",
+            "--agg",
+            "markley",
+            "--out",
+            arg(out.path()),
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the binary starts");
+    // Closed before the evaluation ends, as `convposecnn eval … | head -0` would.
+    drop(child.stdout.take());
+    let done = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(done.status.success(), "{stderr}");
+    assert!(out.path().join("report.json").is_file());
+}
