@@ -111,11 +111,48 @@ pub fn checkpoint_to_bytes(
         ("config".to_string(), config_json),
         ("step".to_string(), step.to_string()),
     ]);
-    safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata)).map_err(
-        |e| Error::InvalidCheckpoint {
-            reason: format!("serialising: {e}"),
-        },
-    )
+    let bytes =
+        safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(metadata))
+            .map_err(|e| Error::InvalidCheckpoint {
+                reason: format!("serialising: {e}"),
+            })?;
+    with_sorted_metadata(bytes)
+}
+
+/// Rewrites the header of safetensors `bytes` with its metadata keys in sorted order.
+///
+/// safetensors writes the metadata map in `HashMap` order, which differs from process to process;
+/// sorted keys make one training state give one byte sequence. The tensor entries and the data
+/// section are unchanged, and the header stays padded with spaces to a multiple of 8 bytes.
+fn with_sorted_metadata(bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let invalid = |reason: String| Error::InvalidCheckpoint { reason };
+    let header_len = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_le_bytes)
+        .ok_or_else(|| invalid("serialised checkpoint shorter than its header length".into()))?;
+    let data_start = usize::try_from(header_len)
+        .ok()
+        .and_then(|n| n.checked_add(8))
+        .filter(|end| *end <= bytes.len())
+        .ok_or_else(|| invalid(format!("header length {header_len} exceeds the bytes")))?;
+    let mut header: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&bytes[8..data_start])
+            .map_err(|e| invalid(format!("re-reading the header: {e}")))?;
+    if let Some(serde_json::Value::Object(metadata)) = header.remove("__metadata__") {
+        let sorted: BTreeMap<String, serde_json::Value> = metadata.into_iter().collect();
+        let value = serde_json::to_value(sorted)
+            .map_err(|e| invalid(format!("encoding the metadata: {e}")))?;
+        header.insert("__metadata__".to_string(), value);
+    }
+    let mut text =
+        serde_json::to_vec(&header).map_err(|e| invalid(format!("encoding the header: {e}")))?;
+    text.resize(text.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - data_start);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[data_start..]);
+    Ok(out)
 }
 
 fn metadata_field<'a>(metadata: &'a HashMap<String, String>, key: &str) -> Result<&'a str> {

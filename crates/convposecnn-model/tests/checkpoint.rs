@@ -96,3 +96,27 @@ fn checkpoint_of_another_preset_is_refused() -> Result<()> {
     ));
     Ok(())
 }
+
+#[test]
+fn one_state_serialises_to_one_byte_sequence_with_sorted_metadata() -> Result<()> {
+    let cfg = ModelConfig::small();
+    let (varmap, _) = seeded_model(&cfg, 3)?;
+    let encode = || checkpoint_to_bytes(&varmap, None, 7, &cfg).map_err(candle_core::Error::wrap);
+    let first = encode()?;
+    // Each call builds a new metadata map with its own hash seed, so a few calls would show an
+    // order that follows the hash.
+    for _ in 0..8 {
+        assert!(encode()? == first, "one state gave two byte sequences");
+    }
+    let header_len = u64::from_le_bytes(first[..8].try_into().expect("8 bytes")) as usize;
+    assert_eq!(header_len % 8, 0);
+    let header = std::str::from_utf8(&first[8..8 + header_len]).expect("a UTF-8 header");
+    let at = |key: &str| header.find(&format!("\"{key}\":")).expect(key);
+    assert!(
+        at("config") < at("format") && at("format") < at("preset") && at("preset") < at("step")
+    );
+    let ckpt =
+        checkpoint_from_bytes(&first, &cfg, &Device::Cpu).map_err(candle_core::Error::wrap)?;
+    assert_eq!(ckpt.step, 7);
+    Ok(())
+}
