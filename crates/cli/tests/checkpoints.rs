@@ -123,9 +123,16 @@ fn a_checkpoint_with_nan_weights_is_refused_by_name() {
     let tmp = tempfile::tempdir().unwrap();
     let run = untrained_run(tmp.path());
     let checkpoint = edit_checkpoint(&run, |f| {
-        f.map_f32("features.5.weight", |i, v| if i == 7 { f32::NAN } else { v })
+        f.map_f32(
+            "features.5.weight",
+            |i, v| if i == 7 { f32::NAN } else { v },
+        )
     });
-    let needles = [arg(&checkpoint), "non-finite weights", "`features.5.weight`"];
+    let needles = [
+        arg(&checkpoint),
+        "non-finite weights",
+        "`features.5.weight`",
+    ];
     let out = tmp.path().join("report");
     assert_clean_failure(&eval_args(&run, &out), &needles);
     assert_no_results(&out);
@@ -137,7 +144,9 @@ fn a_checkpoint_with_nan_weights_is_refused_by_name() {
     // An infinity is refused the same way, and so is resuming from such a checkpoint.
     edit_checkpoint(&run, |f| {
         f.map_f32("features.5.weight", |i, v| if i == 7 { 0.5 } else { v });
-        f.map_f32("conv_score.bias", |i, v| if i == 3 { f32::NEG_INFINITY } else { v });
+        f.map_f32("conv_score.bias", |i, v| {
+            if i == 3 { f32::NEG_INFINITY } else { v }
+        });
     });
     let before = std::fs::read(&checkpoint).unwrap();
     assert_clean_failure(
@@ -294,7 +303,10 @@ fn files_that_are_not_vgg16_weights_are_refused_listing_what_is_wrong() {
     for name in ["vgg16.pth", "vgg16.safetensors"] {
         let path = tmp.path().join(name);
         std::fs::write(&path, &noise).unwrap();
-        train(&path, &[&format!("reading VGG16 weights {}", path.display())]);
+        train(
+            &path,
+            &[&format!("reading VGG16 weights {}", path.display())],
+        );
     }
     // A well-formed safetensors file of the paper's VGG16 widths for conv1_1 only, and a
     // classifier tensor the backbone has no use for; the small preset is a quarter as wide.
@@ -316,5 +328,8 @@ fn files_that_are_not_vgg16_weights_are_refused_listing_what_is_wrong() {
     let path = tmp.path().join("nan.safetensors");
     Safetensors::from_f32(&[("features.0.weight", &[16, 3, 3, 3], vec![f32::NAN; 16 * 27])])
         .write(&path);
-    train(&path, &[arg(&path), "non-finite weights", "`features.0.weight`"]);
+    train(
+        &path,
+        &[arg(&path), "non-finite weights", "`features.0.weight`"],
+    );
 }

@@ -147,9 +147,14 @@ pub(crate) fn frame_file(data: &Path, id: &str, suffix: &str) -> PathBuf {
     data.join("data").join(format!("{id}{suffix}"))
 }
 
-/// `convposecnn train` on `data` into `out` with the small preset, `iters` steps, a checkpoint every
-/// step and a validation only at the end, seed 5, plus `extra`; fails the test unless it succeeds.
-pub(crate) fn train_small(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
+/// The arguments of `convposecnn train` on `data` into `out` with the small preset, `iters` steps,
+/// a checkpoint every step and a validation only at the end, seed 5, plus `extra`.
+pub(crate) fn train_small_args(
+    data: &Path,
+    out: &Path,
+    iters: &str,
+    extra: &[&str],
+) -> Vec<String> {
     let mut args = vec![
         "train",
         "--data",
@@ -168,7 +173,17 @@ pub(crate) fn train_small(data: &Path, out: &Path, iters: &str, extra: &[&str]) 
         "5",
     ];
     args.extend_from_slice(extra);
-    run_ok(&args)
+    args.into_iter().map(String::from).collect()
+}
+
+/// `&str` views of owned arguments.
+pub(crate) fn strs(args: &[String]) -> Vec<&str> {
+    args.iter().map(String::as_str).collect()
+}
+
+/// Runs [`train_small_args`]; fails the test unless it succeeds; returns stdout.
+pub(crate) fn train_small(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
+    run_ok(&strs(&train_small_args(data, out, iters, extra)))
 }
 
 /// Every tensor of a safetensors file: name, dtype, shape and byte range in the data section,

@@ -4,5 +4,7 @@ mod bad_input;
 mod checkpoints;
 mod common;
 mod damaged_data;
+mod determinism;
 mod kill;
+mod output;
 mod pipeline;

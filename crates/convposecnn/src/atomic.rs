@@ -115,7 +115,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         prepare_output_dir(&dir.path().join("new/out")).unwrap();
         assert!(dir.path().join("new/out").is_dir());
-        assert_eq!(std::fs::read_dir(dir.path().join("new/out")).unwrap().count(), 0);
+        assert_eq!(
+            std::fs::read_dir(dir.path().join("new/out"))
+                .unwrap()
+                .count(),
+            0
+        );
         let file = dir.path().join("file");
         std::fs::write(&file, b"").unwrap();
         let err = prepare_output_dir(&file.join("out")).unwrap_err();

@@ -271,9 +271,15 @@ mod tests {
                 );
             }
             let found: Vec<usize> = set.iter().map(|p| usize::from(p.class_id)).collect();
-            assert!(!found.contains(&classes[0]) && !found.contains(&classes[1]), "{found:?}");
+            assert!(
+                !found.contains(&classes[0]) && !found.contains(&classes[1]),
+                "{found:?}"
+            );
             // The untouched object and the one with unknown confidence keep their poses.
-            assert!(found.contains(&classes[3]) && found.contains(&classes[4]), "{found:?}");
+            assert!(
+                found.contains(&classes[3]) && found.contains(&classes[4]),
+                "{found:?}"
+            );
         }
     }
 }

@@ -99,10 +99,12 @@ impl Network {
                     context: format!("reading checkpoint {}", path.display()),
                     source,
                 })?;
-        let momentum = checkpoint
-            .momentum
-            .iter()
-            .map(|(n, t)| (format!("{}{n}", convposecnn_model::checkpoint::MOMENTUM_PREFIX), t));
+        let momentum = checkpoint.momentum.iter().map(|(n, t)| {
+            (
+                format!("{}{n}", convposecnn_model::checkpoint::MOMENTUM_PREFIX),
+                t,
+            )
+        });
         let tensors = checkpoint
             .weights
             .iter()

@@ -1,0 +1,190 @@
+//! Output that cannot be written: an unwritable output folder, and a disk that fills up during a
+//! checkpoint write (simulated with the file-size limit of `ulimit -f`).
+
+use crate::common::{
+    arg, assert_clean_failure, run, small_dataset, strs, train_small, train_small_args,
+};
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+
+/// Output folders that cannot be created or written: one below a regular file (refused to every
+/// user), and, where permissions are enforced (not for root), one inside a read-only folder and
+/// the read-only folder itself.
+fn unwritable_folders(dir: &Path) -> Vec<PathBuf> {
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"").unwrap();
+    let mut folders = vec![file.join("out")];
+    let read_only = dir.join("read-only");
+    std::fs::create_dir(&read_only).unwrap();
+    std::fs::set_permissions(&read_only, std::fs::Permissions::from_mode(0o555)).unwrap();
+    if std::fs::write(read_only.join("probe"), b"").is_err() {
+        folders.push(read_only.join("out"));
+        folders.push(read_only);
+    }
+    folders
+}
+
+#[test]
+fn an_unwritable_output_folder_is_named_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = small_dataset();
+    let run_dir = tmp.path().join("run");
+    train_small(data, &run_dir, "0", &[]);
+    let first = std::fs::read_to_string(data.join("image_sets/keyframe.txt")).unwrap();
+    let image = data
+        .join("data")
+        .join(format!("{}-color.png", first.lines().next().unwrap()));
+    for out in unwritable_folders(tmp.path()) {
+        let out_arg = arg(&out);
+        let eval = [
+            "eval",
+            "--data",
+            arg(data),
+            "--oracle",
+            "--agg",
+            "markley",
+            "--out",
+            out_arg,
+        ];
+        assert_clean_failure(&eval, &["cannot write to the output folder", out_arg]);
+        let infer = [
+            "infer",
+            "--checkpoint",
+            arg(&run_dir),
+            "--image",
+            arg(&image),
+            "--out",
+            out_arg,
+        ];
+        assert_clean_failure(&infer, &["cannot write to the output folder", out_arg]);
+        let train = [
+            "train",
+            "--data",
+            arg(data),
+            "--out",
+            out_arg,
+            "--iters",
+            "1",
+        ];
+        assert_clean_failure(&train, &[out_arg]);
+        let synth = ["synth", "--out", out_arg, "--frames", "2"];
+        assert_clean_failure(&synth, &[out_arg]);
+    }
+    let read_only = tmp.path().join("read-only");
+    std::fs::set_permissions(&read_only, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let leftovers: Vec<_> = std::fs::read_dir(&read_only)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .filter(|n| n != "probe")
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// 512-byte blocks a process under [`with_file_size_limit`] may write per file: room for the
+/// run's configuration, log and state, not for a small-preset checkpoint (about 4 MiB).
+const FILE_SIZE_LIMIT_BLOCKS: &str = "256";
+
+/// Runs `convposecnn args` with files limited to [`FILE_SIZE_LIMIT_BLOCKS`] and SIGXFSZ ignored,
+/// so that a write past the limit fails with EFBIG ("File too large") as on a full disk.
+fn with_file_size_limit(args: &[&str]) -> std::process::Output {
+    let script = format!("trap '' XFSZ; ulimit -f {FILE_SIZE_LIMIT_BLOCKS}; exec \"$@\"");
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(script)
+        .arg("sh")
+        .arg(env!("CARGO_BIN_EXE_convposecnn"))
+        .args(args)
+        .output()
+        .expect("sh starts")
+}
+
+/// Checks a failed checkpoint write: one error line naming the checkpoint and the cause, no panic,
+/// and no temporary file left in the run folder.
+fn assert_checkpoint_write_failed(out: &std::process::Output, run: &Path) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the write past the limit failed");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    let checkpoint = run.join("checkpoint.safetensors");
+    assert!(
+        errors[0].contains(arg(&checkpoint)) && errors[0].contains("File too large"),
+        "{stderr}"
+    );
+    for entry in std::fs::read_dir(run).unwrap().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        assert!(!name.ends_with(".tmp"), "leftover {name}");
+    }
+}
+
+/// `(step, loss)` of every logged training step.
+fn losses(run: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(run.join("train.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "train")
+        .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+        .collect()
+}
+
+#[test]
+fn a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint() {
+    let data = small_dataset();
+    let tmp = tempfile::tempdir().unwrap();
+    // A fresh run whose first checkpoint does not fit: it leaves no checkpoint, and once there
+    // is room again the same command starts the run.
+    let fresh = tmp.path().join("fresh");
+    let out = with_file_size_limit(&strs(&train_small_args(data, &fresh, "1", &[])));
+    assert_checkpoint_write_failed(&out, &fresh);
+    assert!(!fresh.join("checkpoint.safetensors").exists());
+    let rerun = run(&strs(&train_small_args(data, &fresh, "1", &[])));
+    assert!(
+        rerun.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rerun.stderr)
+    );
+
+    // A run with a complete checkpoint at step 1, continued to step 2 with no room: the step-1
+    // checkpoint is untouched and loads, and --resume with room again reproduces an
+    // uninterrupted run.
+    let straight = tmp.path().join("straight");
+    train_small(data, &straight, "2", &[]);
+    let run_dir = tmp.path().join("run");
+    train_small(data, &run_dir, "1", &[]);
+    let checkpoint = run_dir.join("checkpoint.safetensors");
+    let before = std::fs::read(&checkpoint).unwrap();
+    let out = with_file_size_limit(&strs(&train_small_args(data, &run_dir, "2", &["--resume"])));
+    assert_checkpoint_write_failed(&out, &run_dir);
+    assert!(
+        std::fs::read(&checkpoint).unwrap() == before,
+        "the previous checkpoint is untouched"
+    );
+    let report = tmp.path().join("report");
+    let eval = [
+        "eval",
+        "--data",
+        arg(data),
+        "--checkpoint",
+        arg(&checkpoint),
+        "--agg",
+        "markley",
+        "--out",
+        arg(&report),
+    ];
+    let evaluated = run(&eval);
+    assert!(
+        evaluated.status.success(),
+        "the kept checkpoint loads: {}",
+        String::from_utf8_lossy(&evaluated.stderr)
+    );
+    let resumed = run(&strs(&train_small_args(data, &run_dir, "2", &["--resume"])));
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    assert_eq!(losses(&run_dir), losses(&straight));
+    assert_eq!(losses(&run_dir).len(), 2);
+}
