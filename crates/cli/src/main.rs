@@ -68,6 +68,11 @@ struct SynthArgs {
     /// Objects per frame, an inclusive range `A..B`.
     #[arg(long, value_name = "A..B", default_value = "3..6")]
     objects_per_frame: CountRange,
+    /// The object classes to draw scenes from: comma-separated ids or names
+    /// (`2,004_sugar_box,13`), or `all`. Fewer classes make a dataset that a network learns from
+    /// scratch sooner; the models folder still holds all 21 objects.
+    #[arg(long, value_name = "LIST", default_value = "all")]
+    classes: convposecnn::ClassSubset,
     /// Folder of JPG/PNG background pictures; procedural backgrounds when omitted.
     #[arg(long, value_name = "DIR")]
     backgrounds: Option<PathBuf>,
@@ -319,6 +324,7 @@ fn synth(a: SynthArgs) -> Result<()> {
         width: a.width,
         height: a.height,
         objects_per_frame: a.objects_per_frame,
+        classes: a.classes,
         backgrounds: a.backgrounds,
     };
     let summary = convposecnn::synth(&opts, &mut bars::Bars::default())

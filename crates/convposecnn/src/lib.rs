@@ -23,3 +23,5 @@ pub use eval::evaluate;
 pub use infer::infer;
 pub use synth::synth;
 pub use train::train;
+/// The class subset `convposecnn synth --classes` takes.
+pub use ycb_synth::ClassSubset;

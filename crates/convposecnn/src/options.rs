@@ -198,6 +198,8 @@ pub struct SynthOptions {
     pub height: u32,
     /// Objects per frame.
     pub objects_per_frame: CountRange,
+    /// The object classes scenes are drawn from.
+    pub classes: ycb_synth::ClassSubset,
     /// A folder of JPG/PNG backgrounds; procedural backgrounds when `None`.
     pub backgrounds: Option<PathBuf>,
 }

@@ -51,6 +51,7 @@ pub fn synth(opts: &SynthOptions, progress: &mut dyn Progress) -> Result<SynthSu
         syn_frames: opts.frames / 2,
         seed: opts.seed,
         objects_per_frame: objects,
+        classes: opts.classes,
         backgrounds: opts.backgrounds.clone(),
         ..ycb_synth::SynthConfig::small(&opts.out)
             .with_resolution(opts.width as usize, opts.height as usize)

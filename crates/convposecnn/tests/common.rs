@@ -21,6 +21,7 @@ fn synthesize(
             width,
             height,
             objects_per_frame: CountRange { min: 2, max: 3 },
+            classes: convposecnn::ClassSubset::all(),
             backgrounds: None,
         };
         convposecnn::synth(&opts, &mut Silent).expect("synthesis of a tiny dataset");
