@@ -58,10 +58,13 @@ fn truncated_pngs_fail_naming_the_file() {
     }
 }
 
+/// Rewrites one PNG of a frame.
+type Damage = fn(&Path);
+
 #[test]
 fn pngs_of_the_wrong_size_or_bit_depth_fail_naming_the_file_and_what_was_found() {
     let tmp = tempfile::tempdir().unwrap();
-    let damage: [(&str, &str, fn(&Path)); 4] = [
+    let damage: [(&str, &str, Damage); 4] = [
         // A label image half the size of its colour image.
         ("-label.png", "image is 80x64, expected 160x128", |p| {
             image::GrayImage::new(80, 64).save(p).unwrap()

@@ -252,9 +252,9 @@ fn first_non_finite<'a>(
     tensors: impl Iterator<Item = (String, &'a Tensor)>,
 ) -> candle_core::Result<Option<String>> {
     for (name, t) in tensors {
-        // x − x is 0 for every finite x and NaN for NaN and ±∞, so the sum is NaN exactly when
+        // 0·x is 0 for every finite x and NaN for NaN and ±∞, so the sum is NaN exactly when
         // some value is not finite (it cannot overflow, unlike a sum of the values).
-        let zeros = (t - t)?.to_dtype(DType::F32)?.sum_all()?;
+        let zeros = t.affine(0.0, 0.0)?.to_dtype(DType::F32)?.sum_all()?;
         if !zeros.to_scalar::<f32>()?.is_finite() {
             return Ok(Some(name));
         }
