@@ -1,8 +1,8 @@
 //! One seed, one input, one set of files: on the CPU, two trainings give byte-identical run folders
-//! and two evaluations byte-identical reports (with `--no-timings`, which leaves the BOP19 time
+//! (with one worker thread or two) and two evaluations byte-identical reports (with `--no-timings`, which leaves the BOP19 time
 //! column at -1, BOP's "not measured").
 
-use crate::common::{arg, full_resolution_dataset, run_ok, small_dataset, train_small};
+use crate::common::{arg, full_resolution_dataset, run_ok, small_dataset, strs, train_small_args};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -50,8 +50,18 @@ fn one_seed_gives_byte_identical_checkpoints_and_reports() {
     let data = small_dataset();
     let tmp = tempfile::tempdir().unwrap();
     let runs = [tmp.path().join("a"), tmp.path().join("b")];
-    for run in &runs {
-        train_small(data, run, "3", &[]);
+    // One and two worker threads: the files do not depend on how the work is split.
+    for (run, threads) in runs.iter().zip(["1", "2"]) {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_convposecnn"))
+            .args(strs(&train_small_args(data, run, "3", &[])))
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .expect("the binary starts");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     assert_identical(
         &runs[0],
