@@ -15,17 +15,21 @@ struct Plan {
     frames: &'static str,
     iters: &'static str,
     time_limit_min: &'static str,
+    /// Whether the run must show learning; the smoke test only checks that the chain runs.
+    require_gain: bool,
 }
 
 const FULL: Plan = Plan {
     frames: "400",
     iters: "4000",
     time_limit_min: "16",
+    require_gain: true,
 };
 const QUICK: Plan = Plan {
     frames: "40",
     iters: "20",
     time_limit_min: "3",
+    require_gain: false,
 };
 
 /// Resolution of the generated frames: small enough for CPU training, divisible by 16.
@@ -36,9 +40,14 @@ const AGGS: &str = "markley-norm,pruned(0.75),wransac(0.2)";
 /// With the trainer's warm-up, 0.01 trains from random initialisation stably and lowers the
 /// validation loss about twice as fast as the paper's 0.001.
 const LEARNING_RATE: &str = "0.01";
-/// PoseCNN-PyTorch's hard-pixel mining of the segmentation loss: from random initialisation the
-/// background, most of every frame, otherwise dominates the loss.
-const SEG_HARD_THRESHOLD: &str = "0.9";
+/// The objects of the demo's scenes: a can, a box, a bottle, the symmetric bowl and the drill.
+/// From random weights, 16 CPU minutes teach the small network five classes; with all 21 each
+/// class is seen too rarely in that time to be told apart.
+const CLASSES: &str = "1,2,5,13,15";
+/// Objects per frame: at most four of the five classes, so that scenes differ.
+const OBJECTS_PER_FRAME: &str = "2..4";
+/// Trained ADD-S AUC must exceed the untrained one by this many points for every method.
+const REQUIRED_GAIN: f64 = 10.0;
 
 fn step(what: &str, args: &[&str], sub: &str) -> Result<()> {
     eprintln!("\n== {what}");
@@ -86,6 +95,10 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             WIDTH,
             "--height",
             HEIGHT,
+            "--classes",
+            CLASSES,
+            "--objects-per-frame",
+            OBJECTS_PER_FRAME,
             "--seed",
             "0",
         ],
@@ -136,8 +149,6 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             plan.iters,
             "--lr",
             LEARNING_RATE,
-            "--seg-hard-threshold",
-            SEG_HARD_THRESHOLD,
             "--val-every",
             "100",
             "--val-frames",
@@ -231,7 +242,7 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             cm(b),
             cm(a)
         );
-        improved &= number(a, "auc_adds") > number(b, "auc_adds");
+        improved &= number(a, "auc_adds") >= number(b, "auc_adds") + REQUIRED_GAIN;
     }
     println!(
         "\ntraining took {train_minutes:.1} min; the whole demo {:.1} min",
@@ -251,9 +262,13 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         first.trim(),
         p(&infer_out)
     );
+    if !plan.require_gain {
+        println!("smoke test (--quick): the chain ran; 20 steps are not expected to learn");
+        return Ok(());
+    }
     if !improved {
         bail!(
-            "the trained network is not better than the untrained one on ADD-S; see {}",
+            "the trained network's ADD-S AUC is not {REQUIRED_GAIN} points above the untrained one's for every method; see {}",
             p(&trained.join("train.jsonl"))
         );
     }

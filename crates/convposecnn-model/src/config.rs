@@ -61,7 +61,9 @@ impl ModelConfig {
         }
     }
 
-    /// A quarter of every width, for CPU training at reduced resolution (e.g. 256×192).
+    /// A quarter of every width, for CPU training at reduced resolution (e.g. 256×192), and no
+    /// dropout: the small network starts from random weights, and halving its 16-channel
+    /// embeddings kept it from segmenting within CPU-sized runs.
     pub fn small() -> Self {
         Self {
             preset: Preset::Small,
@@ -69,6 +71,7 @@ impl ModelConfig {
             seg_units: 16,
             vertex_units: 32,
             quat_units: 16,
+            dropout_keep: 1.0,
             ..Self::ycb_video()
         }
     }
