@@ -105,6 +105,22 @@ fn missing_and_malformed_inputs_fail_cleanly() {
         &["synth", "--out", arg(&out), "--objects-per-frame", "5..2"],
         &["5..2"],
     );
+    assert_clean_failure(
+        &["synth", "--out", arg(&out), "--classes", "2,nope"],
+        &["nope"],
+    );
+    assert_clean_failure(
+        &[
+            "synth",
+            "--out",
+            arg(&out),
+            "--classes",
+            "13",
+            "--objects-per-frame",
+            "2..3",
+        ],
+        &["class subset 13"],
+    );
     assert_clean_failure(&["bench", "--width", "0", "--height", "48"], &["0x48"]);
 }
 
