@@ -80,7 +80,7 @@ struct SynthArgs {
 
 /// Train ConvPoseCNN on a YCB-Video-style dataset.
 ///
-/// The run folder receives `config.json`, `train.jsonl` (one JSON object per logged iteration and
+/// The run folder receives `run.json` (the run's settings), `train.jsonl` (one JSON object per logged iteration and
 /// per validation), `checkpoint.safetensors` (the latest state: weights, optimiser and step) and
 /// `best.safetensors` (the lowest validation loss). Checkpoints are written atomically, so an
 /// interrupted run can always be continued with `--resume`, which reproduces the uninterrupted run
