@@ -45,7 +45,12 @@ fn normalisation_swaps_to_bgr_scales_and_subtracts_posecnn_means() -> candle_cor
 
 #[test]
 fn eval_forward_is_deterministic_and_dropout_changes_training_forward() -> candle_core::Result<()> {
-    let (_, model) = seeded_model(&ModelConfig::small(), 2)?;
+    // The small preset trains without dropout; PoseCNN's keep 0.5 is what this test exercises.
+    let cfg = ModelConfig {
+        dropout_keep: 0.5,
+        ..ModelConfig::small()
+    };
+    let (_, model) = seeded_model(&cfg, 2)?;
     let images = (pseudo_random(&[1, 3, 32, 32], 5, DType::F32)? * 100.0)?;
     let a = model.forward_t(&images, false)?.vertex;
     let b = model.forward_t(&images, false)?.vertex;
@@ -56,5 +61,13 @@ fn eval_forward_is_deterministic_and_dropout_changes_training_forward() -> candl
     let t = model.forward_t(&images, true)?.vertex;
     let diff = (t - a)?.abs()?.max_all()?.to_scalar::<f32>()?;
     assert!(diff > 1e-6, "dropout had no effect");
+    // Without dropout, training and evaluation forwards agree.
+    let (_, plain) = seeded_model(&ModelConfig::small(), 2)?;
+    let e = plain.forward_t(&images, false)?.vertex;
+    let t = plain.forward_t(&images, true)?.vertex;
+    assert_eq!(
+        e.flatten_all()?.to_vec1::<f32>()?,
+        t.flatten_all()?.to_vec1::<f32>()?
+    );
     Ok(())
 }
