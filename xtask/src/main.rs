@@ -10,6 +10,7 @@
 
 mod bench_torch;
 mod ci;
+mod cuda_bundle;
 mod demo;
 mod run;
 mod tidy;
@@ -30,6 +31,8 @@ tasks:
   bench [ARGS]       `convposecnn bench` in a release build
   bench-torch [ARGS] `convposecnn bench` and the PyTorch reference (xtask/torch) side by side;
                      needs python3 with torch (`pip install torch`)
+  cuda-bundle        build the `cuda` CLI and GPU tests here (no GPU needed) and pack them with
+                     xtask/cuda/device-check.sh for a GPU machine (cuda-bundle/)
 
 Any task accepts --features cuda after the task name to build the CUDA variant.";
 
@@ -47,6 +50,7 @@ fn main() -> Result<()> {
         "eval" => run::eval(rest),
         "bench" => run::bench(rest),
         "bench-torch" => bench_torch::run(rest),
+        "cuda-bundle" => cuda_bundle::run(rest),
         "-h" | "--help" | "help" => {
             println!("{HELP}");
             Ok(())

@@ -10,7 +10,8 @@
 //!   recomputed, not stored), `db = Σ g`, `dX = col2im(Wᵀ · g)`.
 //!
 //! A 1×1 convolution needs no im2col at all. On a non-CPU device, or for non-f32 tensors, the
-//! layer falls back to candle's own conv2d.
+//! layer is [`conv2d_gemm`]: the same im2col + gemm written with candle tensor ops, so that its
+//! backward is matrix products and copies rather than candle's direct conv_transpose2d kernel.
 
 use candle_core::{
     CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, bail,
@@ -494,7 +495,6 @@ impl CustomOp2 for ConvWeightGrad {
 pub struct SameConv2d {
     weight: Tensor,
     bias: Tensor,
-    kernel: usize,
 }
 
 impl SameConv2d {
@@ -511,11 +511,7 @@ impl SameConv2d {
         };
         let weight = vb.get_with_hints((c_out, c_in, kernel, kernel), "weight", init)?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self {
-            weight,
-            bias,
-            kernel,
-        })
+        Ok(Self { weight, bias })
     }
 
     /// The `[C_out, C_in, k, k]` weight.
@@ -533,11 +529,52 @@ impl SameConv2d {
         if x.device().is_cpu() && x.dtype() == DType::F32 {
             return conv2d_fused(x, &self.weight, &self.bias, relu);
         }
-        let y = x
-            .conv2d(&self.weight, self.kernel / 2, 1, 1, 1)?
-            .broadcast_add(&self.bias.reshape((1, (), 1, 1))?)?;
+        let y = conv2d_gemm(x, &self.weight, &self.bias)?;
         if relu { y.relu() } else { Ok(y) }
     }
+}
+
+/// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]`, a stride-1 "same" convolution with bias, as one
+/// matrix product of candle tensor ops, on any device and for any float type.
+///
+/// The columns `[C_in·k·k, B·H·W]` are the k² shifted views of the zero-padded input stacked
+/// channel-major, so row `c·k² + dy·k + dx` meets weight `[c, dy, dx]`; the weight
+/// `[C_out, C_in·k·k]` times the columns is the output. Autograd then runs two matrix products
+/// and k² slice gradients.
+pub fn conv2d_gemm(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    let (b, c_in, h, w) = x.dims4()?;
+    let (c_out, c_w, kh, kw) = weight.dims4()?;
+    if kh != kw || kh.is_multiple_of(2) || c_w != c_in {
+        bail!(
+            "conv2d_gemm: weight {:?} does not fit input {:?} (odd square kernel expected)",
+            weight.shape(),
+            x.shape()
+        )
+    }
+    let k = kh;
+    let channel_major = x.transpose(0, 1)?;
+    let cols = if k == 1 {
+        channel_major.contiguous()?.reshape((c_in, b * h * w))?
+    } else {
+        let pad = k / 2;
+        let padded = channel_major
+            .pad_with_zeros(2, pad, pad)?
+            .pad_with_zeros(3, pad, pad)?;
+        let mut shifted = Vec::with_capacity(k * k);
+        for dy in 0..k {
+            for dx in 0..k {
+                shifted.push(padded.narrow(2, dy, h)?.narrow(3, dx, w)?);
+            }
+        }
+        Tensor::stack(&shifted, 1)?.reshape((c_in * k * k, b * h * w))?
+    };
+    weight
+        .reshape((c_out, c_in * k * k))?
+        .matmul(&cols)?
+        .broadcast_add(&bias.reshape((c_out, 1))?)?
+        .reshape((c_out, b, h, w))?
+        .transpose(0, 1)?
+        .contiguous()
 }
 
 /// `x` `[B, C_in, H, W]` → `act([B, C_out, H, W])` through the fused [`ConvOp`] (CPU, f32).

@@ -6,8 +6,17 @@ use convposecnn_model::{ConvPoseCnn, ModelConfig, TargetTensors, initialise_seed
 
 /// A model with seeded weights on the CPU.
 pub(crate) fn seeded_model(cfg: &ModelConfig, seed: u64) -> Result<(VarMap, ConvPoseCnn)> {
+    seeded_model_on(cfg, seed, &Device::Cpu)
+}
+
+/// A model with seeded weights on `device`; the weights do not depend on the device.
+pub(crate) fn seeded_model_on(
+    cfg: &ModelConfig,
+    seed: u64,
+    device: &Device,
+) -> Result<(VarMap, ConvPoseCnn)> {
     let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
     let model = ConvPoseCnn::new(cfg, vb)?;
     initialise_seeded(&varmap, seed).map_err(candle_core::Error::wrap)?;
     Ok((varmap, model))
@@ -91,6 +100,22 @@ pub(crate) struct SynthBatch {
     /// `[2, 3, H, W]` RGB 0..255.
     pub(crate) rgb: Tensor,
     pub(crate) targets: TargetTensors,
+}
+
+impl SynthBatch {
+    /// The same batch on `device`.
+    pub(crate) fn to_device(&self, device: &Device) -> Result<Self> {
+        let t = &self.targets;
+        Ok(Self {
+            rgb: self.rgb.to_device(device)?,
+            targets: TargetTensors {
+                label: t.label.to_device(device)?,
+                vertex: t.vertex.to_device(device)?,
+                vertex_weight: t.vertex_weight.to_device(device)?,
+                quaternion: t.quaternion.to_device(device)?,
+            },
+        })
+    }
 }
 
 fn unit(q: [f32; 4]) -> [f32; 4] {

@@ -1,8 +1,9 @@
-//! The im2col + gemm convolution against candle's conv2d, its autograd, and finite differences.
+//! The im2col + gemm convolutions (the fused CPU op and the tensor-op form used on other devices)
+//! against candle's conv2d, its autograd, and finite differences.
 
 use crate::common::{max_fd_error, pseudo_random};
 use candle_core::{DType, Result, Tensor, Var};
-use convposecnn_model::conv::conv2d_im2col;
+use convposecnn_model::conv::{conv2d_gemm, conv2d_im2col};
 
 fn reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
     let k = w.dims4()?.2;
@@ -14,14 +15,30 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
     (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
 }
 
+type Conv = fn(&Tensor, &Tensor, &Tensor) -> Result<Tensor>;
+
 #[test]
-fn forward_and_gradients_match_candle_conv2d() -> Result<()> {
-    for (k, c_in, c_out, h, w) in [(3, 3, 5, 7, 9), (1, 4, 6, 5, 3), (3, 2, 3, 1, 4)] {
+fn fused_op_forward_and_gradients_match_candle_conv2d() -> Result<()> {
+    matches_candle_conv2d(conv2d_im2col)
+}
+
+#[test]
+fn tensor_op_form_forward_and_gradients_match_candle_conv2d() -> Result<()> {
+    matches_candle_conv2d(conv2d_gemm)
+}
+
+fn matches_candle_conv2d(conv: Conv) -> Result<()> {
+    for (k, c_in, c_out, h, w) in [
+        (3, 3, 5, 7, 9),
+        (1, 4, 6, 5, 3),
+        (3, 2, 3, 1, 4),
+        (5, 2, 2, 6, 6),
+    ] {
         let x = Var::from_tensor(&pseudo_random(&[2, c_in, h, w], 1, DType::F32)?)?;
         let wt = Var::from_tensor(&pseudo_random(&[c_out, c_in, k, k], 2, DType::F32)?)?;
         let b = Var::from_tensor(&pseudo_random(&[c_out], 3, DType::F32)?)?;
         let probe = pseudo_random(&[2, c_out, h, w], 4, DType::F32)?;
-        let ours = conv2d_im2col(&x, &wt, &b)?;
+        let ours = conv(&x, &wt, &b)?;
         let theirs = reference(&x, &wt, &b)?;
         assert!(max_abs_diff(&ours, &theirs)? < 1e-5, "forward k={k}");
         let g_ours = (ours * &probe)?.sum_all()?.backward()?;

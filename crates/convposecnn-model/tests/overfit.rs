@@ -1,8 +1,8 @@
 //! Training the small preset from scratch on two synthetic 64×64 frames with three textured
 //! objects each, until it segments every object class and regresses its orientation.
 
-use crate::common::{seeded_model, synth_batch, two_frame_objects};
-use candle_core::{DType, Result, Tensor};
+use crate::common::{seeded_model_on, synth_batch, two_frame_objects};
+use candle_core::{DType, Device, Result, Tensor};
 use convposecnn_model::loss::gather_class_channels;
 use convposecnn_model::{
     LossConfig, ModelConfig, RotationLoss, SgdConfig, SgdMomentum, TargetTensors, compute_losses,
@@ -63,14 +63,19 @@ fn mean_angular_error_deg(quaternion: &Tensor, targets: &TargetTensors) -> Resul
 
 #[test]
 fn small_preset_overfits_two_synthetic_frames() -> Result<()> {
+    overfits_on(&Device::Cpu)
+}
+
+/// Trains on `device` and checks the fit; the CUDA tests call it with the GPU.
+pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     // Dropout off: the property is that the network and its gradients fit the frames. From
     // scratch (He init, unit-scale inputs) lr 0.01 with momentum 0.9 converges in 200 steps.
     let cfg = ModelConfig {
         dropout_keep: 1.0,
         ..ModelConfig::small()
     };
-    let (varmap, model) = seeded_model(&cfg, 7)?;
-    let batch = synth_batch(&two_frame_objects(), 64)?;
+    let (varmap, model) = seeded_model_on(&cfg, 7, device)?;
+    let batch = synth_batch(&two_frame_objects(), 64)?.to_device(device)?;
     let images = normalise_rgb_u8(&batch.rgb)?;
     let sgd_cfg = SgdConfig {
         learning_rate: 1e-2,

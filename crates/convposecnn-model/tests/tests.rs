@@ -16,3 +16,6 @@ mod overfit;
 mod checkpoint;
 // Loading torchvision-named tensors, and the variable-name snapshot.
 mod weights;
+// The cuda build on a GPU against the CPU (`--features cuda` only).
+#[cfg(feature = "cuda")]
+mod cuda;

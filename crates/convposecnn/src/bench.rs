@@ -217,7 +217,10 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
             .map_err(model_err("computing the losses"))?;
         optimizer
             .backward_step(&terms.total)
-            .map_err(model_err("updating the weights"))
+            .map_err(model_err("updating the weights"))?;
+        // A GPU queues work asynchronously: wait for it, so the time is the step's.
+        dev.synchronize()
+            .map_err(model_err("waiting for the device"))
     };
     train_step()?;
     done += 1;
@@ -241,6 +244,8 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     for _ in 0..opts.frames {
         let started = Instant::now();
         let out = net.forward(&[&image], false)?;
+        dev.synchronize()
+            .map_err(model_err("waiting for the device"))?;
         network_times.push(started.elapsed());
         fields_from_output(&out, w, h)?;
         frame_total += started.elapsed();

@@ -31,7 +31,12 @@ pub fn device(kind: DeviceKind) -> Result<Device> {
     match kind {
         DeviceKind::Cpu => Ok(Device::Cpu),
         DeviceKind::Cuda => Device::new_cuda(0).map_err(|e| Error::Model {
-            context: "opening CUDA device 0 (build with `--features cuda`)".into(),
+            context: if cfg!(feature = "cuda") {
+                "opening CUDA device 0 (is an NVIDIA GPU and its driver present?)".into()
+            } else {
+                "opening CUDA device 0: this build has no CUDA support; rebuild with `--features cuda`"
+                    .into()
+            },
             source: e.into(),
         }),
     }

@@ -1,0 +1,77 @@
+#!/usr/bin/env bash
+# The GPU checks of the `cuda` build, in one run on a machine with an NVIDIA GPU and driver.
+#
+# Made by `cargo xtask cuda-bundle`, which puts this file beside binaries.tar.xz. Needs the CUDA 13
+# runtime libraries (cuBLAS, cuRAND, cudart): from a CUDA 13 toolkit, or from the NVIDIA wheels of
+# a CUDA 13 PyTorch, which this script finds through python3. Writes its figures to $OUT (or
+# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt.
+set -uo pipefail
+
+here=$(cd "$(dirname "$0")" && pwd)
+out=${OUT:-$PWD/device-check-out}
+mkdir -p "$out"
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+
+python3 -c 'import sys, tarfile; tarfile.open(sys.argv[1]).extractall(sys.argv[2])' \
+    "$here/binaries.tar.xz" "$work" || exit 1
+bin=$work/convposecnn
+
+# The runtime libraries: a wheel's nvidia/*/lib folders, then a system toolkit.
+libs=$(python3 - <<'EOF' 2>/dev/null
+import glob, os
+try:
+    import nvidia
+    roots = list(nvidia.__path__)
+except ImportError:
+    roots = []
+print(":".join(d for r in roots for d in sorted(glob.glob(os.path.join(r, "*", "lib")))))
+EOF
+)
+export LD_LIBRARY_PATH="${libs:+$libs:}/usr/local/cuda/lib64:${LD_LIBRARY_PATH:-}"
+unset RUST_BACKTRACE
+
+step() { echo; echo "== $* ($(date +%T))"; }
+
+step "GPU"
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv 2>&1 | tee "$out/gpu.txt"
+if ! ldd "$bin" | tee -a "$out/gpu.txt" | grep -q 'libcublas'; then
+    echo "the binary does not link cuBLAS: not a cuda build" | tee -a "$out/gpu.txt"
+    exit 1
+fi
+if ldd "$bin" | grep -q 'not found'; then
+    echo "missing libraries (LD_LIBRARY_PATH=$LD_LIBRARY_PATH):" | tee -a "$out/gpu.txt"
+    ldd "$bin" | grep 'not found' | tee -a "$out/gpu.txt"
+    exit 1
+fi
+
+status=0
+step "model tests on CUDA (GPU against CPU, overfit on the GPU)"
+timeout 300 "$work/model-tests" cuda:: --test-threads 1 2>&1 | tee "$out/tests.txt" || status=1
+
+step "bench: full preset, 640x480, training batch 2, on CUDA"
+timeout 240 "$bin" bench --device cuda --preset full --width 640 --height 480 --batch 2 \
+    --train-iters 20 --frames 20 --agg 'markley-norm,wransac(0.2)' --json \
+    >"$out/bench-full.json" || status=1
+cat "$out/bench-full.json"
+
+step "bench: small preset, 160x128, training batch 2, on CUDA"
+timeout 120 "$bin" bench --device cuda --preset small --width 160 --height 128 --batch 2 \
+    --train-iters 50 --frames 50 --agg 'markley-norm' --json \
+    >"$out/bench-small.json" || status=1
+cat "$out/bench-small.json"
+
+step "pipeline on CUDA: synth, train 200 steps, eval"
+{
+    data=$work/data
+    timeout 60 "$bin" synth --out "$data" --frames 48 --width 160 --height 128 \
+        --objects-per-frame 2..3 --seed 3 &&
+        timeout 180 "$bin" train --data "$data" --out "$work/run" --device cuda --iters 200 \
+            --val-every 100 --val-frames 4 --checkpoint-every 100 --seed 5 &&
+        timeout 120 "$bin" eval --data "$data" --split keyframe --checkpoint "$work/run" \
+            --device cuda --max-frames 8 --out "$work/eval" &&
+        cat "$work/eval/report.md"
+} 2>&1 | tee "$out/pipeline.txt" || status=1
+
+step "done: exit status $status"
+exit "$status"

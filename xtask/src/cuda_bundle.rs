@@ -1,0 +1,286 @@
+//! `cargo xtask cuda-bundle`: builds the `cuda` variant of the CLI and of the model's GPU tests on
+//! a machine that has the CUDA toolkit but maybe no GPU or driver, and packs them with
+//! `xtask/cuda/device-check.sh` into one folder to copy to a GPU machine.
+//!
+//! candle links cudarc dynamically, so the final link needs `libcuda.so` (the driver's library)
+//! and the unversioned names `libcublas.so`, `libcudart.so`, …; toolkits installed from PyPI ship
+//! only `libcublas.so.13` and no driver. The missing names are made in a link folder: symbolic
+//! links to the versioned libraries, and, where no `libcuda.so` exists, a stand-in with the
+//! driver's soname `libcuda.so.1` whose entry points all return CUDA_ERROR_NO_DEVICE. The
+//! binaries record only sonames, so on the GPU machine the real driver and libraries load.
+
+use crate::{cargo, project_root, run_checked};
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const USAGE: &str = "\
+cargo xtask cuda-bundle [--out DIR]
+
+Builds `convposecnn` and the model's test binary with `--features cuda` (target folder
+target/cuda unless CARGO_TARGET_DIR is set) and writes DIR (default cuda-bundle/):
+binaries.tar.xz and device-check.sh. On the GPU machine: `bash DIR/device-check.sh`.
+
+Needs nvcc 13.0 on PATH (CUDA_ROOT or CUDA_PATH may name the toolkit), `cc`, `strip` and
+`tar` with xz. CUDA_COMPUTE_CAP selects the GPU architecture (default 90, Hopper).";
+
+/// Libraries cudarc and candle-kernels link by their unversioned names.
+const TOOLKIT_LIBS: [&str; 5] = ["cublas", "cublasLt", "cudart", "curand", "nvrtc"];
+
+pub(crate) fn run(args: &[String]) -> Result<()> {
+    let mut out = project_root().join("cuda-bundle");
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--out" => out = PathBuf::from(it.next().context("--out needs a folder")?),
+            "-h" | "--help" => {
+                println!("{USAGE}");
+                return Ok(());
+            }
+            other => bail!("unknown argument `{other}`\n\n{USAGE}"),
+        }
+    }
+    let cuda_root = cuda_root()?;
+    let lib_dir = ["lib64", "lib"]
+        .iter()
+        .map(|d| cuda_root.join(d))
+        .find(|d| d.is_dir())
+        .with_context(|| format!("{}: no lib64/ or lib/ folder", cuda_root.display()))?;
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map_or_else(|| project_root().join("target/cuda"), PathBuf::from);
+    let link_dir = target.join("cuda-link");
+    std::fs::create_dir_all(&link_dir)
+        .with_context(|| format!("creating {}", link_dir.display()))?;
+    for name in TOOLKIT_LIBS {
+        link_unversioned(&lib_dir, &link_dir, name)?;
+    }
+    if let Some(driver) = driver_library(&cuda_root) {
+        eprintln!("linking against {}", driver.display());
+    } else {
+        driver_stand_in(&link_dir)?;
+    }
+
+    let compute_cap = std::env::var("CUDA_COMPUTE_CAP").unwrap_or_else(|_| "90".into());
+    let library_path = match std::env::var_os("LIBRARY_PATH") {
+        Some(old) => std::env::join_paths(
+            std::iter::once(link_dir.clone()).chain(std::env::split_paths(&old)),
+        )?,
+        None => link_dir.clone().into_os_string(),
+    };
+    let configure = |cmd: &mut Command| {
+        cmd.env("CARGO_TARGET_DIR", &target)
+            .env("CUDA_COMPUTE_CAP", &compute_cap)
+            .env("CUDA_ROOT", &cuda_root)
+            .env("CUDA_PATH", &cuda_root)
+            .env("LIBRARY_PATH", &library_path);
+    };
+    let mut build = cargo();
+    build.args(["build", "--release", "-p", "cli", "--features", "cuda"]);
+    configure(&mut build);
+    run_checked(build)?;
+    let mut tests = cargo();
+    tests.args([
+        "test",
+        "--release",
+        "-p",
+        "convposecnn-model",
+        "--features",
+        "cuda",
+        "--test",
+        "integration",
+        "--no-run",
+        "--message-format=json",
+    ]);
+    configure(&mut tests);
+    let test_binary = test_executable(tests)?;
+
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let staging = target.join("cuda-bundle-staging");
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging)?;
+    }
+    std::fs::create_dir_all(&staging)?;
+    strip_into(
+        &target.join("release/convposecnn"),
+        &staging.join("convposecnn"),
+    )?;
+    strip_into(&test_binary, &staging.join("model-tests"))?;
+    // Written under a temporary name and renamed, so a stopped run leaves no half archive.
+    let archive = out.join("binaries.tar.xz");
+    let partial = out.join("binaries.tar.xz.tmp");
+    let mut tar = Command::new("tar");
+    tar.arg("-cJf")
+        .arg(&partial)
+        .arg("-C")
+        .arg(&staging)
+        .args(["convposecnn", "model-tests"]);
+    run_checked(tar)?;
+    std::fs::rename(&partial, &archive)?;
+    std::fs::copy(
+        project_root().join("xtask/cuda/device-check.sh"),
+        out.join("device-check.sh"),
+    )?;
+    let size = std::fs::metadata(&archive)?.len();
+    println!(
+        "wrote {} ({:.1} MiB) and device-check.sh; on the GPU machine run `bash {}/device-check.sh`",
+        archive.display(),
+        size as f64 / (1024.0 * 1024.0),
+        out.file_name().map_or_else(
+            || out.display().to_string(),
+            |n| n.to_string_lossy().into_owned()
+        )
+    );
+    Ok(())
+}
+
+/// The toolkit root: CUDA_ROOT, CUDA_PATH, or the folder above `nvcc` on PATH.
+fn cuda_root() -> Result<PathBuf> {
+    for var in ["CUDA_ROOT", "CUDA_PATH"] {
+        if let Some(dir) = std::env::var_os(var) {
+            return Ok(PathBuf::from(dir));
+        }
+    }
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    std::env::split_paths(&path)
+        .find(|d| d.join("nvcc").is_file())
+        .and_then(|bin| bin.parent().map(Path::to_path_buf))
+        .context(
+            "no CUDA toolkit: put nvcc 13.0 on PATH or set CUDA_ROOT \
+             (without a system toolkit: `pip install \"nvidia-cuda-nvcc==13.0.*\"`, \
+             see crates/convposecnn-model/README.md)",
+        )
+}
+
+/// Makes `link_dir/lib{name}.so` point at the toolkit's versioned library when the unversioned
+/// name is missing.
+fn link_unversioned(lib_dir: &Path, link_dir: &Path, name: &str) -> Result<()> {
+    let plain = format!("lib{name}.so");
+    if lib_dir.join(&plain).exists() {
+        return Ok(());
+    }
+    let prefix = format!("{plain}.");
+    let mut versioned: Vec<PathBuf> = std::fs::read_dir(lib_dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
+        })
+        .collect();
+    // The shortest name is the soname (libcublas.so.13 before libcublas.so.13.0.2).
+    versioned.sort_by_key(|p| p.as_os_str().len());
+    let Some(target) = versioned.first() else {
+        bail!(
+            "{}: neither {plain} nor {plain}.N; install the toolkit's {name} library",
+            lib_dir.display()
+        );
+    };
+    let link = link_dir.join(&plain);
+    if link.symlink_metadata().is_ok() {
+        std::fs::remove_file(&link)?;
+    }
+    std::os::unix::fs::symlink(target, &link)
+        .with_context(|| format!("linking {} to {}", link.display(), target.display()))
+}
+
+/// A real or stub `libcuda.so` the linker can use, if the machine has one.
+fn driver_library(cuda_root: &Path) -> Option<PathBuf> {
+    [
+        cuda_root.join("lib64/stubs/libcuda.so"),
+        cuda_root.join("lib/stubs/libcuda.so"),
+        PathBuf::from("/usr/lib/x86_64-linux-gnu/libcuda.so"),
+        PathBuf::from("/usr/lib64/libcuda.so"),
+    ]
+    .into_iter()
+    .find(|p| p.exists())
+}
+
+/// Compiles `link_dir/libcuda.so`, soname `libcuda.so.1`, defining every driver entry point of
+/// cudarc's bindings as a function that returns CUDA_ERROR_NO_DEVICE (100).
+fn driver_stand_in(link_dir: &Path) -> Result<()> {
+    let bindings = cudarc_source()?.join("src/driver/sys/mod.rs");
+    let text = std::fs::read_to_string(&bindings)
+        .with_context(|| format!("reading {}", bindings.display()))?;
+    let mut symbols: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("pub unsafe fn "))
+        .filter_map(|rest| rest.split('(').next())
+        .filter(|name| name.starts_with("cu"))
+        .collect();
+    symbols.sort_unstable();
+    symbols.dedup();
+    if symbols.len() < 100 {
+        bail!(
+            "{}: found only {} driver functions; the bindings' layout changed",
+            bindings.display(),
+            symbols.len()
+        );
+    }
+    let mut c = String::from(
+        "/* Link-time stand-in for the NVIDIA driver library; the real one loads at run time. */\n",
+    );
+    for s in &symbols {
+        c.push_str(&format!("int {s}(void) {{ return 100; }}\n"));
+    }
+    let source = link_dir.join("cuda_stand_in.c");
+    std::fs::write(&source, c)?;
+    let mut cc = Command::new("cc");
+    cc.args(["-shared", "-fPIC", "-O1", "-Wl,-soname,libcuda.so.1", "-o"])
+        .arg(link_dir.join("libcuda.so"))
+        .arg(&source);
+    run_checked(cc)?;
+    eprintln!(
+        "no libcuda.so here: linking against a stand-in with {} entry points (soname libcuda.so.1)",
+        symbols.len()
+    );
+    Ok(())
+}
+
+/// The folder of the cudarc crate that the lock file selects.
+fn cudarc_source() -> Result<PathBuf> {
+    let output = cargo()
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--locked",
+            "--all-features",
+        ])
+        .output()?;
+    if !output.status.success() {
+        bail!(
+            "cargo metadata failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    let meta: serde_json::Value = serde_json::from_slice(&output.stdout)?;
+    meta["packages"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|p| p["name"] == "cudarc")
+        .and_then(|p| p["manifest_path"].as_str())
+        .and_then(|m| Path::new(m).parent().map(Path::to_path_buf))
+        .context("cargo metadata lists no cudarc package")
+}
+
+/// Runs a `--no-run --message-format=json` test build and returns the test executable.
+fn test_executable(mut cmd: Command) -> Result<PathBuf> {
+    eprintln!("$ {}", crate::describe(&cmd));
+    let output = cmd.stderr(std::process::Stdio::inherit()).output()?;
+    if !output.status.success() {
+        bail!("the cuda test build failed with {}", output.status);
+    }
+    String::from_utf8_lossy(&output.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "integration")
+        .find_map(|m| m["executable"].as_str().map(PathBuf::from))
+        .context("the cuda test build produced no `integration` executable")
+}
+
+/// Copies `from` to `to` without debug information.
+fn strip_into(from: &Path, to: &Path) -> Result<()> {
+    let mut strip = Command::new("strip");
+    strip.arg("-o").arg(to).arg(from);
+    run_checked(strip)
+}
