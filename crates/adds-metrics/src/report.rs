@@ -135,10 +135,12 @@ pub struct MethodReport {
     pub rot_auc_add: f64,
     /// Pooled ADD-S AUC without translation ("rotation only").
     pub rot_auc_adds: f64,
-    /// NonSymC: the mean of the per-class ADD AUCs over the non-symmetric classes present; 0 if none.
-    pub nonsym_auc_add: f64,
-    /// SymC: the mean of the per-class ADD-S AUCs over the symmetric classes present; 0 if none.
-    pub sym_auc_adds: f64,
+    /// NonSymC: the mean of the per-class ADD AUCs over the non-symmetric classes present;
+    /// `None` when no non-symmetric class is present.
+    pub nonsym_auc_add: Option<f64>,
+    /// SymC: the mean of the per-class ADD-S AUCs over the symmetric classes present; `None`
+    /// when no symmetric class is present (so "none present" is not read as "all missed").
+    pub sym_auc_adds: Option<f64>,
     /// Mean translation error in metres over the detected instances; 0 if none was detected.
     pub mean_translation_error_m: f64,
     /// The mean of the per-class ADD AUCs over all classes present.
@@ -273,13 +275,13 @@ fn method_report(
         auc_adds: auc_of(&all, |i| i.add_s_m),
         rot_auc_add: auc_of(&all, |i| i.rot_add_m),
         rot_auc_adds: auc_of(&all, |i| i.rot_add_s_m),
-        nonsym_auc_add: mean_or_zero(
+        nonsym_auc_add: mean(
             per_class
                 .iter()
                 .filter(|c| !is_symmetric(c))
                 .map(|c| c.auc_add),
         ),
-        sym_auc_adds: mean_or_zero(
+        sym_auc_adds: mean(
             per_class
                 .iter()
                 .filter(|c| is_symmetric(c))
@@ -293,7 +295,11 @@ fn method_report(
     }
 }
 
-fn mean_or_zero(values: impl Iterator<Item = f64>) -> f64 {
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, count) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if count == 0 { 0.0 } else { sum / count as f64 }
+    (count > 0).then(|| sum / count as f64)
+}
+
+fn mean_or_zero(values: impl Iterator<Item = f64>) -> f64 {
+    mean(values).unwrap_or(0.0)
 }

@@ -93,8 +93,8 @@ fn totals_pool_instances_and_class_means_follow_the_paper() {
     assert_eq!(m.per_class[0].instances, 4);
     assert_eq!(m.per_class[0].detected, 3);
     assert!((m.per_class[0].auc_add - class1_add).abs() < 1e-9);
-    assert!((m.nonsym_auc_add - (class1_add + class2_add) / 2.0).abs() < 1e-9);
-    assert!((m.sym_auc_adds - class3_adds).abs() < 1e-9);
+    assert!((m.nonsym_auc_add.unwrap() - (class1_add + class2_add) / 2.0).abs() < 1e-9);
+    assert!((m.sym_auc_adds.unwrap() - class3_adds).abs() < 1e-9);
     // The pooled total differs from the class-wise mean: four instances of class 1 weigh more.
     let classwise = (class1_add + class2_add + auc(&[0.06])) / 3.0;
     assert!((m.classwise_auc_add - classwise).abs() < 1e-9);
@@ -109,11 +109,31 @@ fn totals_pool_instances_and_class_means_follow_the_paper() {
         p.auc_adds,
         p.rot_auc_add,
         p.rot_auc_adds,
-        p.nonsym_auc_add,
-        p.sym_auc_adds,
+        p.nonsym_auc_add.unwrap(),
+        p.sym_auc_adds.unwrap(),
     ] {
         assert!((value - 100.0).abs() < 1e-9, "{value}");
     }
+}
+
+#[test]
+fn a_group_with_no_class_present_has_no_mean() {
+    // Only non-symmetric classes: SymC is absent, not 0 (which would read as "all missed").
+    let nonsym_only = [instance(1, 0.02), instance(2, 0.15)];
+    let sym_only = [instance(3, 0.06)];
+    let report = |instances: &[InstanceErrors]| {
+        let methods = [MethodInstances {
+            name: "markley",
+            instances,
+        }];
+        build_report(1, &segmentation(), &NAMES, &SYMMETRIC, &methods).unwrap()
+    };
+    let m = &report(&nonsym_only).methods[0];
+    assert_eq!(m.sym_auc_adds, None);
+    assert!((m.nonsym_auc_add.unwrap() - (auc(&[0.02]) + auc(&[0.15])) / 2.0).abs() < 1e-9);
+    let m = &report(&sym_only).methods[0];
+    assert_eq!(m.nonsym_auc_add, None);
+    assert!((m.sym_auc_adds.unwrap() - auc(&[0.03])).abs() < 1e-9);
 }
 
 #[test]

@@ -40,16 +40,17 @@ fn check_report_schema(report: &Value) {
                 "per_class"
             ])
         );
-        for key in [
-            "auc_add",
-            "auc_adds",
-            "rot_auc_add",
-            "rot_auc_adds",
-            "nonsym_auc_add",
-            "sym_auc_adds",
-        ] {
+        for key in ["auc_add", "auc_adds", "rot_auc_add", "rot_auc_adds"] {
             let v = m[key].as_f64().unwrap();
             assert!((0.0..=100.0).contains(&v), "{key} = {v}");
+        }
+        // NonSymC and SymC are null when no class of their group is in the split.
+        for key in ["nonsym_auc_add", "sym_auc_adds"] {
+            let v = &m[key];
+            assert!(
+                v.is_null() || v.as_f64().is_some_and(|v| (0.0..=100.0).contains(&v)),
+                "{key} = {v}"
+            );
         }
         for c in m["per_class"].as_array().unwrap() {
             assert_eq!(

@@ -62,6 +62,11 @@ fn cm(v: Option<f64>) -> String {
     v.map_or_else(|| "–".into(), |m| format!("{:.1}", m * 100.0))
 }
 
+/// An AUC in percent, or a dash for a group with no class present.
+fn percent(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".into(), |auc| format!("{auc:.1}"))
+}
+
 /// Renders the whole report as Markdown; `title` is the first heading (for example the data and split).
 pub fn render(report: &Report, title: &str) -> String {
     let mut out = String::new();
@@ -106,14 +111,14 @@ pub fn render(report: &Report, title: &str) -> String {
     for m in &report.methods {
         let _ = writeln!(
             out,
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {:.3} |",
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.3} |",
             m.name,
             m.auc_add,
             m.auc_adds,
             m.rot_auc_add,
             m.rot_auc_adds,
-            m.nonsym_auc_add,
-            m.sym_auc_adds,
+            percent(m.nonsym_auc_add),
+            percent(m.sym_auc_adds),
             cm(m.mean_translation_error_m),
             report.segmentation_iou
         );
@@ -159,8 +164,8 @@ mod tests {
             auc_adds: auc + 10.0,
             rot_auc_add: auc + 1.0,
             rot_auc_adds: auc + 11.0,
-            nonsym_auc_add: auc,
-            sym_auc_adds: auc,
+            nonsym_auc_add: Some(auc),
+            sym_auc_adds: None,
             mean_translation_error_m: Some(0.0234),
             per_class: vec![ClassReport {
                 class_id: 13,

@@ -39,10 +39,12 @@ pub struct MethodReport {
     pub rot_auc_add: f64,
     /// ADD-S AUC with the translation error removed.
     pub rot_auc_adds: f64,
-    /// Mean of the per-class ADD AUCs over the non-symmetric classes present (NonSymC).
-    pub nonsym_auc_add: f64,
-    /// Mean of the per-class ADD-S AUCs over the symmetric classes present (SymC).
-    pub sym_auc_adds: f64,
+    /// Mean of the per-class ADD AUCs over the non-symmetric classes present (NonSymC); `null`
+    /// when none is present.
+    pub nonsym_auc_add: Option<f64>,
+    /// Mean of the per-class ADD-S AUCs over the symmetric classes present (SymC); `null` when
+    /// none is present.
+    pub sym_auc_adds: Option<f64>,
     /// Mean translation error over the detected instances, in metres; `null` when nothing was detected.
     pub mean_translation_error_m: Option<f64>,
     /// Per-class figures, by class id, for the classes present.
