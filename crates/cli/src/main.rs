@@ -146,7 +146,8 @@ struct TrainArgs {
     /// Validate every N iterations (0: only at the end).
     #[arg(long, value_name = "N", default_value_t = 250)]
     val_every: u64,
-    /// Frames of the validation set used per validation.
+    /// Frames of the validation set used per validation, evenly spaced through the split so that
+    /// they span its videos.
     #[arg(long, value_name = "N", default_value_t = 16)]
     val_frames: usize,
     /// Stop after this many validations without a lower validation loss (0: never stop early).

@@ -242,7 +242,7 @@ pub struct TrainOptions {
     pub val_split: String,
     /// Validate every this many iterations (0: only at the end).
     pub val_every: u64,
-    /// Frames used per validation.
+    /// Frames used per validation, evenly spaced through the validation split.
     pub val_frames: usize,
     /// Stop after this many validations without improvement (0: never).
     pub patience: u32,

@@ -359,6 +359,15 @@ struct Losses {
     rot: f64,
 }
 
+/// At most `n` of `ids`, evenly spaced through the list, so that a small validation subset
+/// spans the split's videos instead of the first frames of the first one.
+fn evenly_spaced<T: Clone>(ids: &[T], n: usize) -> Vec<T> {
+    if n >= ids.len() {
+        return ids.to_vec();
+    }
+    (0..n).map(|i| ids[i * ids.len() / n].clone()).collect()
+}
+
 fn scalar(t: &Tensor) -> Result<f64> {
     t.to_dtype(candle_core::DType::F64)
         .and_then(|t| t.to_scalar::<f64>())
@@ -546,11 +555,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             "lists no frames and there is no data_syn/",
         ));
     }
-    let val_ids: Vec<FrameId> = dataset
-        .image_set(&config.val_split)?
-        .into_iter()
-        .take(config.val_frames)
-        .collect();
+    let val_ids = evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames);
 
     // Loaded before anything is written: a bad validation frame leaves no run folder behind.
     let val_batches: Vec<Example> = {
@@ -856,4 +861,20 @@ fn check_options(opts: &TrainOptions) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::evenly_spaced;
+
+    #[test]
+    fn evenly_spaced_spans_the_list_without_repeats() {
+        let ids: Vec<u32> = (0..100).collect();
+        assert_eq!(evenly_spaced(&ids, 4), [0, 25, 50, 75]);
+        assert_eq!(evenly_spaced(&ids, 0), Vec::<u32>::new());
+        assert_eq!(evenly_spaced(&ids[..3], 8), [0, 1, 2]);
+        let picked = evenly_spaced(&ids[..7], 6);
+        assert_eq!(picked.len(), 6);
+        assert!(picked.windows(2).all(|w| w[0] < w[1]), "{picked:?}");
+    }
 }
