@@ -7,6 +7,7 @@
 
 mod bars;
 mod diagnostics;
+mod memory;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -296,6 +297,7 @@ struct BenchArgs {
 }
 
 fn main() -> ExitCode {
+    memory::retain_freed_memory();
     let cli = Cli::parse();
     diagnostics::init_logging();
     match run(cli.command) {

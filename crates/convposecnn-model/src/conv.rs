@@ -342,7 +342,7 @@ impl CustomOp3 for ConvOp {
 }
 
 /// `dY ⊙ [y > 0]`: arguments dY and y, same shape.
-struct ReluGrad;
+pub(crate) struct ReluGrad;
 
 impl CustomOp2 for ReluGrad {
     fn name(&self) -> &'static str {
@@ -522,6 +522,25 @@ impl SameConv2d {
     /// Output channels.
     pub fn out_channels(&self) -> usize {
         self.bias.dims1().unwrap_or(0)
+    }
+
+    /// The `[C_out]` bias.
+    pub fn bias(&self) -> &Tensor {
+        &self.bias
+    }
+
+    /// Kernel size k of the k×k convolution.
+    pub fn kernel(&self) -> usize {
+        self.weight.dims().last().copied().unwrap_or(1)
+    }
+
+    /// The convolution without its bias (the bias gets no gradient from this output).
+    pub fn forward_without_bias(&self, x: &Tensor) -> Result<Tensor> {
+        let zero = self.bias.zeros_like()?;
+        if x.device().is_cpu() && x.dtype() == DType::F32 {
+            return conv2d_fused(x, &self.weight, &zero, false);
+        }
+        conv2d_gemm(x, &self.weight, &zero)
     }
 
     /// The convolution followed by `max(0, ·)` when `relu`, fused into one op on the CPU.

@@ -17,6 +17,7 @@
 //! `conv4_quat_embed`, `conv5_quat_embed`, `conv_quat_score` for the quaternion branch.
 
 pub mod backbone;
+pub mod bias_act;
 pub mod checkpoint;
 pub mod config;
 pub mod conv;

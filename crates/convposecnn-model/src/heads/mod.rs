@@ -12,6 +12,7 @@ pub use segmentation::SegmentationHead;
 pub use vertex::VertexHead;
 
 use crate::backbone::BackboneFeatures;
+use crate::bias_act::bias_act;
 use crate::conv::SameConv2d;
 use crate::seeded::{splitmix64, uniform};
 use crate::upsample::upsample_bilinear;
@@ -86,6 +87,28 @@ impl DenseBranch {
         let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
         let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
         let sum = if train { dropout.apply(&sum)? } else { sum };
+        let relu = self.score_activation.is_relu();
+        if self.score.kernel() == 1 {
+            // A 1×1 convolution's weights commute with the per-channel bilinear upsampling, its
+            // bias does not (the upsampling attenuates the border, constants included): so the
+            // weights apply before the ×8 upsampling, on 64× fewer pixels, and the bias after.
+            // The same function as score(upsample(sum)), without the wide full-size input.
+            let scores = self.score.forward_without_bias(&sum)?;
+            let full = upsample_bilinear(&scores, CONV4_TO_INPUT)?;
+            return bias_act(&full, self.score.bias(), relu);
+        }
+        let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
+        self.score.forward_act(&full, relu)
+    }
+
+    /// The branch as PoseCNN writes it, the score convolution after the ×8 upsampling; the
+    /// reference for [`DenseBranch::forward_t`]'s reordering.
+    #[cfg(test)]
+    fn forward_reference(&self, features: &BackboneFeatures) -> Result<Tensor> {
+        let relu = self.embed_activation.is_relu();
+        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
+        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
+        let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
         let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
         self.score
             .forward_act(&full, self.score_activation.is_relu())
@@ -142,5 +165,76 @@ impl SeededDropout {
             .collect();
         let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?.to_dtype(xs.dtype())?;
         xs * mask
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use candle_nn::VarMap;
+
+    fn features(seed: u64) -> Result<BackboneFeatures> {
+        let dev = Device::Cpu;
+        let conv4 = Tensor::randn(0f32, 1.0, (2, 16, 6, 4), &dev)?;
+        let conv5 = Tensor::randn(0f32, 1.0, (2, 16, 3, 2), &dev)?;
+        let shift = seed as f64 * 0.1;
+        Ok(BackboneFeatures {
+            conv4_3: (conv4 + shift)?,
+            conv5_3: (conv5 - shift)?,
+        })
+    }
+
+    #[test]
+    fn reordered_one_by_one_scores_equal_the_reference_and_its_gradients() -> Result<()> {
+        for (score_activation, kernel) in [
+            (Activation::Relu, 1),
+            (Activation::Linear, 1),
+            (Activation::Linear, 3),
+        ] {
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+            let spec = BranchSpec {
+                conv4_name: "c4",
+                conv5_name: "c5",
+                score_name: "s",
+                in_channels: 16,
+                units: 8,
+                out_channels: 5,
+                kernel,
+                embed_activation: Activation::Relu,
+                score_activation,
+            };
+            let branch = DenseBranch::new(spec, &vb)?;
+            // A non-zero bias, so that its placement after the upsampling is exercised.
+            for var in varmap.all_vars() {
+                if var.dims().len() == 1 {
+                    var.set(&Tensor::randn(0f32, 1.0, var.dims(), &Device::Cpu)?)?;
+                }
+            }
+            let f = features(1)?;
+            let dropout = SeededDropout::new(1.0, 0);
+            let ours = branch.forward_t(&f, &dropout, false)?;
+            let reference = branch.forward_reference(&f)?;
+            let scale = reference.abs()?.max_all()?.to_scalar::<f32>()?.max(1e-6);
+            let gap = (&ours - &reference)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(gap <= 1e-5 * scale, "k={kernel}: forward differs by {gap}");
+            let probe = Tensor::randn(0f32, 1.0, ours.dims(), &Device::Cpu)?;
+            let g_ours = (ours * &probe)?.sum_all()?.backward()?;
+            let g_ref = (reference * &probe)?.sum_all()?.backward()?;
+            for var in varmap.all_vars() {
+                let var: &Var = &var;
+                let a = g_ours.get(var).expect("gradient");
+                let b = g_ref.get(var).expect("gradient");
+                let scale = b.abs()?.max_all()?.to_scalar::<f32>()?.max(1e-6);
+                let gap = (a - b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                assert!(
+                    gap <= 1e-4 * scale,
+                    "k={kernel}: gradient {:?} differs by {gap}",
+                    var.dims()
+                );
+            }
+        }
+        Ok(())
     }
 }
