@@ -2,7 +2,7 @@
 //! heads, where candle's broadcast add, ReLU and their backward would be several passes over
 //! tensors of up to 66 × H × W floats per image.
 
-use crate::conv::{ReluGrad, contiguous_f32};
+use crate::conv::{activation_grad, bias_grad, contiguous_f32};
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
@@ -68,13 +68,8 @@ impl CustomOp2 for BiasAct {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let grad = if self.relu {
-            grad_res.apply_op2_no_bwd(res, &ReluGrad)?
-        } else {
-            grad_res.contiguous()?
-        };
-        let (b, c, h, w) = grad.dims4()?;
-        let db = grad.reshape((b, c, h * w))?.sum(2)?.sum(0)?;
+        let grad = activation_grad(grad_res, res, self.relu)?;
+        let db = bias_grad(&grad)?;
         Ok((Some(grad), Some(db)))
     }
 }

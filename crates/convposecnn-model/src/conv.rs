@@ -323,11 +323,7 @@ impl CustomOp3 for ConvOp {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad = if self.relu {
-            grad_res.apply_op2_no_bwd(res, &ReluGrad)?
-        } else {
-            grad_res.contiguous()?
-        };
+        let grad = activation_grad(grad_res, res, self.relu)?;
         let kernel = self.kernel;
         let dx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
@@ -335,14 +331,27 @@ impl CustomOp3 for ConvOp {
             None
         };
         let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel })?;
-        let (b, c_out, h, w) = grad.dims4()?;
-        let db = grad.reshape((b, c_out, h * w))?.sum(2)?.sum(0)?;
-        Ok((dx, Some(dw), Some(db)))
+        Ok((dx, Some(dw), Some(bias_grad(&grad)?)))
     }
 }
 
+/// The gradient before an optional ReLU whose output was `res`, contiguous.
+pub(crate) fn activation_grad(grad_res: &Tensor, res: &Tensor, relu: bool) -> Result<Tensor> {
+    if relu {
+        grad_res.apply_op2_no_bwd(res, &ReluGrad)
+    } else {
+        grad_res.contiguous()
+    }
+}
+
+/// The `[C]` gradient of a per-channel bias from the `[B, C, H, W]` output gradient.
+pub(crate) fn bias_grad(grad: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = grad.dims4()?;
+    grad.reshape((b, c, h * w))?.sum(2)?.sum(0)
+}
+
 /// `dY ⊙ [y > 0]`: arguments dY and y, same shape.
-pub(crate) struct ReluGrad;
+struct ReluGrad;
 
 impl CustomOp2 for ReluGrad {
     fn name(&self) -> &'static str {
