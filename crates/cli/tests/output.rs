@@ -88,7 +88,12 @@ const FILE_SIZE_LIMIT_BLOCKS: &str = "256";
 /// Runs `convposecnn args` with files limited to [`FILE_SIZE_LIMIT_BLOCKS`] and SIGXFSZ ignored,
 /// so that a write past the limit fails with EFBIG ("File too large") as on a full disk.
 fn with_file_size_limit(args: &[&str]) -> std::process::Output {
-    let script = format!("trap '' XFSZ; ulimit -f {FILE_SIZE_LIMIT_BLOCKS}; exec \"$@\"");
+    with_blocks_per_file(FILE_SIZE_LIMIT_BLOCKS, args)
+}
+
+/// [`with_file_size_limit`] with `blocks` 512-byte blocks per file.
+fn with_blocks_per_file(blocks: &str, args: &[&str]) -> std::process::Output {
+    let script = format!("trap '' XFSZ; ulimit -f {blocks}; exec \"$@\"");
     std::process::Command::new("sh")
         .arg("-c")
         .arg(script)
@@ -187,4 +192,91 @@ fn a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint() {
     );
     assert_eq!(losses(&run_dir), losses(&straight));
     assert_eq!(losses(&run_dir).len(), 2);
+}
+
+/// Every file below `dir`, recursively.
+fn files_below(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        for entry in std::fs::read_dir(&d).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                pending.push(path);
+            } else {
+                files.push(path);
+            }
+        }
+    }
+    files
+}
+
+/// One `error:` line naming a file below `dir` and the cause, no panic, no temporary left.
+fn assert_write_failed_below(out: &std::process::Output, dir: &Path) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the write past the limit failed");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains(&format!("{}/", arg(dir))) && errors[0].contains("File too large"),
+        "{stderr}"
+    );
+    let leftovers: Vec<_> = files_below(dir)
+        .into_iter()
+        .filter(|p| p.to_string_lossy().ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn a_full_disk_during_synth_or_a_report_leaves_nothing_that_looks_complete() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let synth = [
+        "synth",
+        "--out",
+        arg(&data),
+        "--frames",
+        "16",
+        "--width",
+        "160",
+        "--height",
+        "128",
+        "--seed",
+        "4",
+    ];
+    let lists = ["train.txt", "val.txt", "keyframe.txt", "trainval.txt"];
+    let list_paths = || lists.map(|l| data.join("image_sets").join(l));
+    // A fresh dataset that does not fit stops at its first large file and has no image sets.
+    let out = with_blocks_per_file("8", &synth);
+    assert_write_failed_below(&out, &data);
+    assert!(list_paths().iter().all(|p| !p.exists()));
+    // With room the same command completes; rewriting it without room removes its image sets
+    // first, so the mix of old and new files is not taken for a dataset.
+    assert!(run(&synth).status.success());
+    assert!(list_paths().iter().all(|p| p.is_file()));
+    let out = with_blocks_per_file("8", &synth);
+    assert_write_failed_below(&out, &data);
+    assert!(list_paths().iter().all(|p| !p.exists()));
+    assert!(run(&synth).status.success());
+
+    // A report folder holding a complete report, rewritten without room: report.json, the mark
+    // of a complete report, is gone, and the failing file is named.
+    let report = tmp.path().join("report");
+    let eval = [
+        "eval",
+        "--data",
+        arg(&data),
+        "--oracle",
+        "--agg",
+        "markley",
+        "--out",
+        arg(&report),
+    ];
+    assert!(run(&eval).status.success());
+    assert!(report.join("report.json").is_file());
+    let out = with_blocks_per_file("4", &eval);
+    assert_write_failed_below(&out, &report);
+    assert!(!report.join("report.json").exists());
 }

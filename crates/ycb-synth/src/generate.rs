@@ -184,10 +184,14 @@ fn stream_rng(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(rng.random())
 }
 
+/// The image-set lists of a dataset, written after every frame.
+const IMAGE_SET_LISTS: [&str; 4] = ["train.txt", "val.txt", "keyframe.txt", "trainval.txt"];
+
 /// Writes a whole dataset in the YCB-Video layout under `cfg.out_dir`.
 ///
 /// `progress(done, total)` is called on the calling thread after each frame (in completion order);
-/// frames are rendered and written in parallel on rayon's pool. Files already present are overwritten.
+/// frames are rendered and written in parallel on rayon's pool. Files already present are
+/// overwritten; the image-set lists come last, so a dataset without them is incomplete.
 pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Result<Summary> {
     cfg.check()?;
     let root = cfg.out_dir.as_path();
@@ -202,6 +206,17 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
     let val_videos = ((videos as f64 * cfg.val_fraction).round() as usize).clamp(1, videos - 1);
     let first_val = videos - val_videos;
 
+    // The image-set lists are written last, so they mark a complete dataset; an older dataset's
+    // lists go first, so that a run that fails midway never leaves old lists over new frames.
+    for name in IMAGE_SET_LISTS {
+        let list = root.join("image_sets").join(name);
+        match std::fs::remove_file(&list) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(SynthError::io(&list, e));
+            }
+            _ => {}
+        }
+    }
     write_static_files(root)?;
     for video in 0..videos {
         create_dir(&root.join("data").join(format!("{video:04}")))?;
@@ -284,19 +299,14 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
         }
     }
     let sets = root.join("image_sets");
-    for (name, list) in [
-        ("train.txt", &train),
-        ("val.txt", &val),
-        ("keyframe.txt", &keyframes),
-    ] {
-        write_lines(&sets.join(name), list.iter().map(String::as_str))?;
-    }
     let mut trainval = train.clone();
     trainval.extend(val.iter().cloned());
-    write_lines(
-        &sets.join("trainval.txt"),
-        trainval.iter().map(String::as_str),
-    )?;
+    for (name, list) in IMAGE_SET_LISTS
+        .into_iter()
+        .zip([&train, &val, &keyframes, &trainval])
+    {
+        write_lines(&sets.join(name), list.iter().map(String::as_str))?;
+    }
 
     Ok(Summary {
         root: root.to_path_buf(),
