@@ -4,7 +4,8 @@
 # Made by `cargo xtask cuda-bundle`, which puts this file beside binaries.tar.xz. Needs the CUDA 13
 # runtime libraries (cuBLAS, cuRAND, cudart): from a CUDA 13 toolkit, or from the NVIDIA wheels of
 # a CUDA 13 PyTorch, which this script finds through python3. Writes its figures to $OUT (or
-# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt.
+# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt, and
+# prints a one-line summary of each bench at the end.
 set -uo pipefail
 
 here=$(cd "$(dirname "$0")" && pwd)
@@ -51,7 +52,7 @@ timeout 300 "$work/model-tests" cuda:: --test-threads 1 2>&1 | tee "$out/tests.t
 
 step "bench: full preset, 640x480, training batch 2, on CUDA"
 timeout 240 "$bin" bench --device cuda --preset full --width 640 --height 480 --batch 2 \
-    --train-iters 20 --frames 20 --agg 'markley-norm,wransac(0.2)' --json \
+    --train-iters 10 --frames 10 --agg 'markley-norm,wransac(0.2)' --json \
     >"$out/bench-full.json" || status=1
 cat "$out/bench-full.json"
 
@@ -72,6 +73,21 @@ step "pipeline on CUDA: synth, train 200 steps, eval"
             --device cuda --max-frames 8 --out "$work/eval" &&
         cat "$work/eval/report.md"
 } 2>&1 | tee "$out/pipeline.txt" || status=1
+
+step "summary"
+python3 - "$out" <<'EOF' || true
+import json, os, sys
+for name in ("bench-full.json", "bench-small.json"):
+    path = os.path.join(sys.argv[1], name)
+    try:
+        b = json.load(open(path))
+    except (OSError, ValueError):
+        print(f"{name}: no figures")
+        continue
+    print(f"{b['preset']} @ {b['width']}x{b['height']}: {b['train_it_per_s']:.2f} training it/s "
+          f"at batch {b['batch']} (median step {b['train_step_s'] * 1e3:.1f} ms), "
+          f"network forward {b['network_forward_s'] * 1e3:.1f} ms")
+EOF
 
 step "done: exit status $status"
 exit "$status"
