@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use ycb_data::files::{
-    depth_png_from_m, write_atomic, write_depth_png, write_label_png, write_rgb8_png,
+    depth_png_from_m, remove_if_present, write_atomic, write_depth_png, write_label_png, write_rgb8_png,
     write_rgba8_png,
 };
 use ycb_data::meta::matrix_from_isometry;
@@ -209,13 +209,7 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
     // The image-set lists are written last, so they mark a complete dataset; an older dataset's
     // lists go first, so that a run that fails midway never leaves old lists over new frames.
     for name in IMAGE_SET_LISTS {
-        let list = root.join("image_sets").join(name);
-        match std::fs::remove_file(&list) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                return Err(SynthError::io(&list, e));
-            }
-            _ => {}
-        }
+        remove_if_present(&root.join("image_sets").join(name))?;
     }
     write_static_files(root)?;
     for video in 0..videos {
