@@ -82,10 +82,7 @@ impl DenseBranch {
         dropout: &SeededDropout,
         train: bool,
     ) -> Result<Tensor> {
-        let relu = self.embed_activation.is_relu();
-        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
-        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
-        let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
+        let sum = self.embedding_sum(features)?;
         let sum = if train { dropout.apply(&sum)? } else { sum };
         let relu = self.score_activation.is_relu();
         if self.score.kernel() == 1 {
@@ -101,15 +98,19 @@ impl DenseBranch {
         self.score.forward_act(&full, relu)
     }
 
+    /// The conv4_3 embedding plus the ×2-upsampled conv5_3 embedding, at stride 8.
+    fn embedding_sum(&self, features: &BackboneFeatures) -> Result<Tensor> {
+        let relu = self.embed_activation.is_relu();
+        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
+        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
+        upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4
+    }
+
     /// The branch as PoseCNN writes it, the score convolution after the ×8 upsampling; the
     /// reference for [`DenseBranch::forward_t`]'s reordering.
     #[cfg(test)]
     fn forward_reference(&self, features: &BackboneFeatures) -> Result<Tensor> {
-        let relu = self.embed_activation.is_relu();
-        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
-        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
-        let sum = (upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4)?;
-        let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
+        let full = upsample_bilinear(&self.embedding_sum(features)?, CONV4_TO_INPUT)?;
         self.score
             .forward_act(&full, self.score_activation.is_relu())
     }
