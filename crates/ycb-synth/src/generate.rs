@@ -8,8 +8,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use ycb_data::files::{
-    depth_png_from_m, remove_if_present, write_atomic, write_depth_png, write_label_png, write_rgb8_png,
-    write_rgba8_png,
+    depth_png_from_m, remove_if_present, write_atomic, write_depth_png, write_label_png,
+    write_rgb8_png, write_rgba8_png,
 };
 use ycb_data::meta::matrix_from_isometry;
 use ycb_data::{CLASS_NAMES, ClassId, FrameMeta, NUM_CLASSES, Vertmap};
