@@ -1,6 +1,6 @@
 //! Missing or malformed inputs give a one-line error that names the input, a non-zero exit and no panic.
 
-use crate::common::{arg, assert_clean_failure, run, small_dataset};
+use crate::common::{arg, assert_clean_failure, oracle_eval_args, run, small_dataset};
 
 #[test]
 fn missing_and_malformed_inputs_fail_cleanly() {
@@ -141,16 +141,7 @@ fn every_subcommand_has_help() {
 fn a_reader_that_goes_away_is_no_panic() {
     let out = tempfile::tempdir().unwrap();
     let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_convposecnn"))
-        .args([
-            "eval",
-            "--data",
-            arg(small_dataset()),
-            "--oracle",
-            "--agg",
-            "markley",
-            "--out",
-            arg(out.path()),
-        ])
+        .args(oracle_eval_args(small_dataset(), out.path()))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

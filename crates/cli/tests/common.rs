@@ -28,6 +28,31 @@ pub(crate) fn arg(p: &Path) -> &str {
     p.to_str().expect("temporary paths are UTF-8")
 }
 
+/// `eval --oracle --agg markley` on the keyframes of `data`, reporting into `out`.
+pub(crate) fn oracle_eval_args<'a>(data: &'a Path, out: &'a Path) -> [&'a str; 8] {
+    [
+        "eval",
+        "--data",
+        arg(data),
+        "--oracle",
+        "--agg",
+        "markley",
+        "--out",
+        arg(out),
+    ]
+}
+
+/// `(step, loss)` of every training step in the run folder's `train.jsonl`.
+pub(crate) fn train_losses(run: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(run.join("train.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["kind"] == "train")
+        .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
+        .collect()
+}
+
 fn synthesize(
     cell: &'static OnceLock<(tempfile::TempDir, PathBuf)>,
     frames: &str,

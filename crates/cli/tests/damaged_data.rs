@@ -4,25 +4,14 @@
 
 use crate::common::{
     arg, assert_clean_failure, assert_no_results, dataset_copy, first_frame, frame_file,
+    oracle_eval_args,
 };
 use std::path::Path;
 
 /// `eval --oracle` on the keyframes of `data` into `out` fails naming every one of `needles`, and
 /// leaves no report behind.
 fn oracle_fails(data: &Path, out: &Path, needles: &[&str]) -> String {
-    let line = assert_clean_failure(
-        &[
-            "eval",
-            "--data",
-            arg(data),
-            "--oracle",
-            "--agg",
-            "markley",
-            "--out",
-            arg(out),
-        ],
-        needles,
-    );
+    let line = assert_clean_failure(&oracle_eval_args(data, out), needles);
     assert_no_results(out);
     line
 }

@@ -2,7 +2,8 @@
 //! checkpoint write (simulated with the file-size limit of `ulimit -f`).
 
 use crate::common::{
-    arg, assert_clean_failure, run, small_dataset, strs, train_small, train_small_args,
+    arg, assert_clean_failure, oracle_eval_args, run, small_dataset, strs, train_losses,
+    train_small, train_small_args,
 };
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -36,16 +37,7 @@ fn an_unwritable_output_folder_is_named_before_any_work() {
         .join(format!("{}-color.png", first.lines().next().unwrap()));
     for out in unwritable_folders(tmp.path()) {
         let out_arg = arg(&out);
-        let eval = [
-            "eval",
-            "--data",
-            arg(data),
-            "--oracle",
-            "--agg",
-            "markley",
-            "--out",
-            out_arg,
-        ];
+        let eval = oracle_eval_args(data, &out);
         assert_clean_failure(&eval, &["cannot write to the output folder", out_arg]);
         let infer = [
             "infer",
@@ -123,17 +115,6 @@ fn assert_checkpoint_write_failed(out: &std::process::Output, run: &Path) {
     }
 }
 
-/// `(step, loss)` of every logged training step.
-fn losses(run: &Path) -> Vec<(u64, f64)> {
-    std::fs::read_to_string(run.join("train.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["kind"] == "train")
-        .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
-        .collect()
-}
-
 #[test]
 fn a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint() {
     let data = small_dataset();
@@ -190,8 +171,8 @@ fn a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint() {
         "{}",
         String::from_utf8_lossy(&resumed.stderr)
     );
-    assert_eq!(losses(&run_dir), losses(&straight));
-    assert_eq!(losses(&run_dir).len(), 2);
+    assert_eq!(train_losses(&run_dir), train_losses(&straight));
+    assert_eq!(train_losses(&run_dir).len(), 2);
 }
 
 /// Every file below `dir`, recursively.
@@ -264,16 +245,7 @@ fn a_full_disk_during_synth_or_a_report_leaves_nothing_that_looks_complete() {
     // A report folder holding a complete report, rewritten without room: report.json, the mark
     // of a complete report, is gone, and the failing file is named.
     let report = tmp.path().join("report");
-    let eval = [
-        "eval",
-        "--data",
-        arg(&data),
-        "--oracle",
-        "--agg",
-        "markley",
-        "--out",
-        arg(&report),
-    ];
+    let eval = oracle_eval_args(&data, &report);
     assert!(run(&eval).status.success());
     assert!(report.join("report.json").is_file());
     let out = with_blocks_per_file("4", &eval);

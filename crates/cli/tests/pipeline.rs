@@ -1,6 +1,6 @@
 //! Every subcommand on tiny data: synth, train (untrained, resumed), eval (network and oracle), infer and bench.
 
-use crate::common::{arg, full_resolution_dataset, json, run_ok, small_dataset};
+use crate::common::{arg, full_resolution_dataset, json, run_ok, small_dataset, train_losses};
 use serde_json::Value;
 use std::path::Path;
 
@@ -62,16 +62,6 @@ fn check_report_schema(report: &Value) {
     }
 }
 
-fn train_steps(log: &Path) -> Vec<(u64, f64)> {
-    std::fs::read_to_string(log)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<Value>(l).unwrap())
-        .filter(|v| v["kind"] == "train")
-        .map(|v| (v["step"].as_u64().unwrap(), v["loss"].as_f64().unwrap()))
-        .collect()
-}
-
 fn train(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
     let mut args = vec![
         "train",
@@ -105,7 +95,7 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
     train(data, &untrained, "0", &[]);
     assert!(untrained.join("checkpoint.safetensors").is_file());
     assert_eq!(json(&untrained.join("run.json"))["preset"], "small");
-    assert!(train_steps(&untrained.join("train.jsonl")).is_empty());
+    assert!(train_losses(&untrained).is_empty());
 
     // An uninterrupted run of 4 steps, and one of 2 steps resumed to 4, log the same losses.
     let straight = tmp.path().join("straight");
@@ -114,8 +104,8 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
     train(data, &resumed, "2", &[]);
     let stdout = train(data, &resumed, "4", &["--resume"]);
     assert!(stdout.contains("trained steps 2..4"), "{stdout}");
-    let a = train_steps(&straight.join("train.jsonl"));
-    let b = train_steps(&resumed.join("train.jsonl"));
+    let a = train_losses(&straight);
+    let b = train_losses(&resumed);
     assert_eq!(a.len(), 4);
     assert_eq!(a, b, "a resumed run continues the loss sequence exactly");
     assert!(straight.join("best.safetensors").is_file());
