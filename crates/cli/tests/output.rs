@@ -99,20 +99,7 @@ fn with_blocks_per_file(blocks: &str, args: &[&str]) -> std::process::Output {
 /// Checks a failed checkpoint write: one error line naming the checkpoint and the cause, no panic,
 /// and no temporary file left in the run folder.
 fn assert_checkpoint_write_failed(out: &std::process::Output, run: &Path) {
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "the write past the limit failed");
-    assert!(!stderr.contains("panicked"), "{stderr}");
-    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(errors.len(), 1, "{stderr}");
-    let checkpoint = run.join("checkpoint.safetensors");
-    assert!(
-        errors[0].contains(arg(&checkpoint)) && errors[0].contains("File too large"),
-        "{stderr}"
-    );
-    for entry in std::fs::read_dir(run).unwrap().flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        assert!(!name.ends_with(".tmp"), "leftover {name}");
-    }
+    assert_write_failed(out, run, arg(&run.join("checkpoint.safetensors")));
 }
 
 #[test]
@@ -192,15 +179,16 @@ fn files_below(dir: &Path) -> Vec<PathBuf> {
     files
 }
 
-/// One `error:` line naming a file below `dir` and the cause, no panic, no temporary left.
-fn assert_write_failed_below(out: &std::process::Output, dir: &Path) {
+/// One `error:` line containing `named` and the cause (EFBIG), no panic, and no temporary file
+/// anywhere below `dir`.
+fn assert_write_failed(out: &std::process::Output, dir: &Path, named: &str) {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the write past the limit failed");
     assert!(!stderr.contains("panicked"), "{stderr}");
     let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
     assert_eq!(errors.len(), 1, "{stderr}");
     assert!(
-        errors[0].contains(&format!("{}/", arg(dir))) && errors[0].contains("File too large"),
+        errors[0].contains(named) && errors[0].contains("File too large"),
         "{stderr}"
     );
     let leftovers: Vec<_> = files_below(dir)
@@ -208,6 +196,11 @@ fn assert_write_failed_below(out: &std::process::Output, dir: &Path) {
         .filter(|p| p.to_string_lossy().ends_with(".tmp"))
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+/// [`assert_write_failed`] for a file somewhere below `dir`.
+fn assert_write_failed_below(out: &std::process::Output, dir: &Path) {
+    assert_write_failed(out, dir, &format!("{}/", arg(dir)));
 }
 
 #[test]
