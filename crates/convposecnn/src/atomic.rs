@@ -62,10 +62,7 @@ pub fn prepare_output_dir(dir: &Path) -> Result<()> {
 
 /// Removes `path` if it exists; a missing file is not an error.
 pub fn remove_if_present(path: &Path) -> Result<()> {
-    match std::fs::remove_file(path) {
-        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::io(path, e)),
-        _ => Ok(()),
-    }
+    Ok(ycb_data::files::remove_if_present(path)?)
 }
 
 /// Serialises `value` as pretty JSON into `path`, atomically.
