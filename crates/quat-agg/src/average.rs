@@ -48,7 +48,8 @@ pub fn naive_average(
             None => f32x4::ONE,
         };
         let usable = n2.cmp_gt(f32x4::ZERO) & f32x4::splat(f32::INFINITY).cmp_gt(n2);
-        let scale = usable.blend(sign * n2.sqrt().recip(), f32x4::ZERO);
+        // A true division: `recip` would be the 12-bit `rcpps` estimate, which differs between CPUs.
+        let scale = usable.blend(sign / n2.sqrt(), f32x4::ZERO);
         for (lane, component) in lanes.iter_mut().zip(q) {
             *lane += scale * usable.blend(component, f32x4::ZERO);
         }

@@ -306,25 +306,91 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn dense_moments_agree_with_the_portable_kernel() {
-        if !available() {
-            return;
+    /// Σ fᵢ qᵢ qᵢᵀ in f64 from the same f32 squared norms and factors as both kernels (same order,
+    /// correctly rounded), with the sums of |fᵢ qᵢ qᵢᵀ| that bound every kernel's rounding error.
+    fn reference(samples: &[DenseSample], factor: DenseFactor) -> ([f64; 10], [f64; 10]) {
+        let mut sum = [0.0_f64; 10];
+        let mut magnitude = [0.0_f64; 10];
+        for s in samples {
+            let [w, x, y, z] = s.wxyz;
+            let n2 = ((w * w + x * x) + y * y) + z * z;
+            let f = match factor {
+                DenseFactor::Unit => 1.0 / n2,
+                DenseFactor::Norm => 1.0 / n2.sqrt(),
+                DenseFactor::Segmentation => s.seg_confidence / n2,
+                DenseFactor::NormAtLeast(t) if n2 >= t => 1.0 / n2.sqrt(),
+                DenseFactor::NormAtLeast(_) => 0.0,
+            };
+            let usable = |v: f32| v > 0.0 && v < f32::INFINITY;
+            if !(usable(n2) && usable(f)) {
+                continue;
+            }
+            let q = [w, x, y, z].map(f64::from);
+            let mut k = 0;
+            for a in 0..4 {
+                for b in a..4 {
+                    let term = f64::from(f) * q[a] * q[b];
+                    sum[k] += term;
+                    magnitude[k] += term.abs();
+                    k += 1;
+                }
+            }
         }
-        let samples = samples();
+        (sum, magnitude)
+    }
+
+    /// Both kernels against the f64 reference, each within its own rounding-error bound.
+    ///
+    /// They share the f32 squared norm and factor bit for bit (the same operations in the same order,
+    /// IEEE division and square root, which every x86-64 CPU rounds alike). What remains is f32
+    /// rounding of two products and of a recursive sum of at most `FLUSH_EVERY / lanes` terms per lane
+    /// before the f64 flush: |error| ≤ (terms per lane + 2)·u·Σ|fᵢ qₐ q_b| with u = 2⁻²⁴ (Higham,
+    /// "Accuracy and Stability of Numerical Algorithms", §4.2), plus f64 rounding, which is far smaller.
+    /// The bound holds on any CPU, so neither check can pass on one machine and fail on another.
+    #[test]
+    fn dense_moments_are_within_the_rounding_bound_of_an_f64_reference() {
+        // Many samples (long per-lane sums), and three samples of norms that are not powers of two
+        // (one term per lane, where the bound is a few ulps and an estimated reciprocal shows).
+        let few = [
+            DenseSample::new([1.5, 0.25, -0.5, 0.75], 0.9),
+            DenseSample::new([0.3, -0.2, 0.1, 0.05], 0.6),
+            DenseSample::new([-2.0, 3.0, 1.0, 2.5], 0.3),
+        ];
+        for samples in [samples(), few.to_vec()] {
+            check_against_reference(&samples);
+        }
+    }
+
+    fn check_against_reference(samples: &[DenseSample]) {
+        let u = f64::from(f32::EPSILON) / 2.0;
         for factor in [
             DenseFactor::Unit,
             DenseFactor::Norm,
             DenseFactor::Segmentation,
-            DenseFactor::NormAtLeast(4.0),
+            DenseFactor::NormAtLeast(0.2),
         ] {
-            // SAFETY: `available` confirmed AVX2 and FMA above.
-            let fast = unsafe { dense_moments(&samples, factor) };
-            let portable = accumulate_dense_portable(&samples, factor);
-            // Both sum in f32 per lane and in f64 per block; the orders differ, so allow f32 rounding.
-            let scale: f64 = portable.sum.iter().map(|v| v.abs()).sum();
-            for (a, b) in fast.sum.iter().zip(&portable.sum) {
-                assert!((a - b).abs() <= 1e-5 * scale, "{factor:?}: {a} against {b}");
+            let (exact, magnitude) = reference(samples, factor);
+            let mut kernels = vec![(
+                "portable",
+                accumulate_dense_portable(samples, factor),
+                crate::moments::LANES,
+            )];
+            if available() {
+                // SAFETY: `available` confirmed AVX2 and FMA just above.
+                kernels.push(("avx2", unsafe { dense_moments(samples, factor) }, LANES));
+            }
+            for (name, moments, lanes) in kernels {
+                let terms_per_lane = samples.len().div_ceil(lanes).min(FLUSH_EVERY / lanes) as f64;
+                for k in 0..10 {
+                    let bound = (terms_per_lane + 2.0) * u * magnitude[k] + 1e-12 * magnitude[k];
+                    let error = (moments.sum[k] - exact[k]).abs();
+                    assert!(
+                        error <= bound,
+                        "{name} {factor:?} entry {k}: {} against {} (error {error:e}, bound {bound:e})",
+                        moments.sum[k],
+                        exact[k]
+                    );
+                }
             }
         }
     }

@@ -107,17 +107,20 @@ pub(crate) fn accumulate_dense(samples: &[DenseSample], factor: DenseFactor) -> 
 }
 
 /// The portable kernel of [`accumulate_dense`], 4 lanes wide.
+///
+/// Every factor is a correctly rounded IEEE division and square root, never `wide`'s `recip`, which
+/// on x86-64 is the `rcpps` estimate: only 12 bits good, and different between Intel and AMD CPUs.
 pub(crate) fn accumulate_dense_portable(samples: &[DenseSample], factor: DenseFactor) -> Moments {
     match factor {
-        DenseFactor::Unit => accumulate_dense_with(samples, |n2, _| n2.recip()),
-        DenseFactor::Norm => accumulate_dense_with(samples, |n2, _| n2.sqrt().recip()),
+        DenseFactor::Unit => accumulate_dense_with(samples, |n2, _| f32x4::ONE / n2),
+        DenseFactor::Norm => accumulate_dense_with(samples, |n2, _| f32x4::ONE / n2.sqrt()),
         DenseFactor::Segmentation => {
             accumulate_dense_with(samples, |n2, confidence| confidence / n2)
         }
         DenseFactor::NormAtLeast(threshold) => {
             let threshold = f32x4::splat(threshold);
             accumulate_dense_with(samples, |n2, _| {
-                n2.cmp_ge(threshold).blend(n2.sqrt().recip(), f32x4::ZERO)
+                n2.cmp_ge(threshold).blend(f32x4::ONE / n2.sqrt(), f32x4::ZERO)
             })
         }
     }
