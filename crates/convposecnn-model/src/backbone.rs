@@ -99,6 +99,29 @@ impl Vgg16Features {
         Ok(Self { convs })
     }
 
+    /// The activation after conv `features.{index}` and its ReLU, before the pool that may follow
+    /// it, e.g. `index` 2 for conv1_2: torchvision's `features[:index + 2](images)`.
+    ///
+    /// `images` `[B, 3, H, W]`, normalised (any H and W; only the pools need even sizes); returns
+    /// `[B, c_out/d, H/s, W/s]` with s the stride of that conv's block. Fails when `index` is not a
+    /// conv of [`VGG16_CONVS`].
+    pub fn forward_through(&self, images: &Tensor, index: usize) -> Result<Tensor> {
+        if !self.convs.iter().any(|(conv, _)| conv.index == index) {
+            candle_core::bail!("features.{index} is not a VGG16 convolution")
+        }
+        let mut xs = images.clone();
+        for (conv, layer) in &self.convs {
+            xs = layer.forward_act(&xs, true)?;
+            if conv.index == index {
+                break;
+            }
+            if POOLED_AFTER.contains(&conv.index) {
+                xs = max_pool_2x2(&xs)?;
+            }
+        }
+        Ok(xs)
+    }
+
     /// `images` `[B, 3, H, W]`, normalised, with H and W multiples of 16.
     pub fn forward(&self, images: &Tensor) -> Result<BackboneFeatures> {
         let mut xs = images.clone();

@@ -3,6 +3,8 @@
 //! Layout: each variable under its own name; each momentum buffer under
 //! `optimizer.momentum.<name>`; metadata `format`, `preset`, `config` (JSON) and `step`.
 //! Tensors are stored as raw little-endian values, so a round trip is bit-identical.
+//! The config JSON holds the input normalisation the weights were trained with
+//! (`input_normalisation`); a checkpoint without it was written when PoseCNN's was the only one.
 
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
@@ -20,7 +22,9 @@ pub const MOMENTUM_PREFIX: &str = "optimizer.momentum.";
 /// A decoded checkpoint.
 #[derive(Debug, Clone)]
 pub struct Checkpoint {
-    /// The configuration the weights belong to.
+    /// The configuration the weights belong to, as recorded; its `input_normalisation` is the one
+    /// they were trained with, which the network must use with them
+    /// (`ConvPoseCnn::set_input_normalisation`).
     pub config: ModelConfig,
     /// Optimiser steps taken.
     pub step: u64,
@@ -165,7 +169,10 @@ fn metadata_field<'a>(metadata: &'a HashMap<String, String>, key: &str) -> Resul
 }
 
 /// Decodes checkpoint bytes onto `device`, refusing one written for a configuration other than
-/// `expected`.
+/// `expected` in anything but the input normalisation.
+///
+/// The normalisation changes no variable, so a network built from a preset can take the weights;
+/// it must then use [`Checkpoint::config`]'s `input_normalisation` with them.
 pub fn checkpoint_from_bytes(
     bytes: &[u8],
     expected: &ModelConfig,
@@ -192,7 +199,11 @@ pub fn checkpoint_from_bytes(
         serde_json::from_str(config_json).map_err(|e| Error::InvalidCheckpoint {
             reason: format!("decoding the config {config_json}: {e}"),
         })?;
-    if &config != expected {
+    let comparable = ModelConfig {
+        input_normalisation: expected.input_normalisation,
+        ..config.clone()
+    };
+    if &comparable != expected {
         return Err(Error::PresetMismatch {
             expected: expected.preset.name().to_string(),
             found: config.preset.name().to_string(),

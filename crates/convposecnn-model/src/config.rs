@@ -21,6 +21,45 @@ impl Preset {
     }
 }
 
+/// How RGB pixel values in 0..255 become the network's input ([`crate::normalise_rgb`]).
+///
+/// Part of [`ModelConfig`] and so of every checkpoint, because weights are only right for the
+/// normalisation they were trained with; checkpoints written before the field existed read as
+/// [`InputNormalisation::PoseCnn`], which was then the only one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum InputNormalisation {
+    /// PoseCNN-PyTorch: BGR order, `x/255 − PIXEL_MEANS/255`, no division by a standard deviation
+    /// (ycb_video.py:82, 455-459; `PIXEL_MEANS` from config.py:242; `posecnn-facts.md` §1.5). The
+    /// presets use it: the small network trains from random weights.
+    PoseCnn,
+    /// torchvision's ImageNet preprocessing, which its VGG16 weights were trained with: RGB order,
+    /// `(x/255 − μ)/σ` with μ = (0.485, 0.456, 0.406) and σ = (0.229, 0.224, 0.225)
+    /// (`transforms.ToTensor` then `transforms.Normalize`; the values are those of
+    /// `VGG16_Weights.IMAGENET1K_V1.transforms`, torchvision's `transforms/_presets.py`
+    /// `ImageClassification`). Chosen when torchvision VGG16 weights are loaded.
+    Torchvision,
+}
+
+impl InputNormalisation {
+    /// Every normalisation, in declaration order.
+    pub const ALL: [InputNormalisation; 2] =
+        [InputNormalisation::PoseCnn, InputNormalisation::Torchvision];
+
+    /// The name used in logs and error messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            InputNormalisation::PoseCnn => "posecnn",
+            InputNormalisation::Torchvision => "torchvision",
+        }
+    }
+
+    /// The normalisation of a checkpoint whose configuration has no `input_normalisation`: those
+    /// were all written while [`InputNormalisation::PoseCnn`] was the only one.
+    pub fn before_the_field() -> Self {
+        InputNormalisation::PoseCnn
+    }
+}
+
 /// The spatial size of an input image must be a multiple of this (four 2×2 poolings).
 pub const INPUT_MULTIPLE: usize = 16;
 
@@ -44,6 +83,11 @@ pub struct ModelConfig {
     pub dropout_keep: f32,
     /// Seed of the dropout masks, so that training is reproducible.
     pub dropout_seed: u64,
+    /// How images are normalised before the backbone; the presets use
+    /// [`InputNormalisation::PoseCnn`], and loading torchvision VGG16 weights switches to
+    /// [`InputNormalisation::Torchvision`] (see `ConvPoseCnn::set_input_normalisation`).
+    #[serde(default = "InputNormalisation::before_the_field")]
+    pub input_normalisation: InputNormalisation,
 }
 
 impl ModelConfig {
@@ -58,6 +102,7 @@ impl ModelConfig {
             quat_units: 64,
             dropout_keep: 0.5,
             dropout_seed: 0x5eed,
+            input_normalisation: InputNormalisation::PoseCnn,
         }
     }
 

@@ -34,11 +34,11 @@ pub mod weights;
 
 pub use backbone::{BackboneFeatures, VGG16_CONVS, Vgg16Features};
 pub use checkpoint::{Checkpoint, checkpoint_from_bytes, checkpoint_to_bytes};
-pub use config::{ModelConfig, Preset};
+pub use config::{InputNormalisation, ModelConfig, Preset};
 pub use error::{Error, Result};
 pub use loss::{
     LossConfig, LossTerms, RotationLoss, ShapeMatchObject, TargetTensors, compute_losses,
 };
-pub use model::{ConvPoseCnn, ModelOutput, normalise_rgb_u8};
+pub use model::{ConvPoseCnn, ModelOutput, normalise_rgb, normalise_rgb_u8};
 pub use optim::{SgdConfig, SgdMomentum, trainable_vars};
 pub use weights::{initialise_seeded, load_backbone, variable_listing};

@@ -1,16 +1,28 @@
-//! The whole network: backbone plus the three heads, and PoseCNN's input normalisation.
+//! The whole network: backbone plus the three heads, and its input normalisations.
 
 use crate::backbone::{BackboneFeatures, VGG16_CONVS, Vgg16Features, scaled_channels};
-use crate::config::{INPUT_MULTIPLE, ModelConfig};
+use crate::config::{INPUT_MULTIPLE, InputNormalisation, ModelConfig};
 use crate::heads::{QuaternionHead, SeededDropout, SegmentationHead, VertexHead};
 use candle_core::{DType, Result, Tensor, bail};
 use candle_nn::VarBuilder;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// PoseCNN's `PIXEL_MEANS`, in BGR order (config.py), subtracted from 0..255 pixel values.
+/// PoseCNN's `PIXEL_MEANS`, in BGR order, subtracted from 0..255 pixel values (PoseCNN
+/// config.py:242; `posecnn-facts.md` §1.5).
 pub const PIXEL_MEANS_BGR: [f32; 3] = [102.9801, 115.9465, 122.7717];
 
-/// Pixel values and means are divided by this ([`normalise_rgb_u8`]).
+/// Pixel values are divided by this: PoseCNN-PyTorch divides image and means by 255
+/// (ycb_video.py:455-459), torchvision's `ToTensor` maps u8 0..255 to 0..1 by dividing by 255.
 pub const PIXEL_SCALE: f32 = 255.0;
+
+/// torchvision's ImageNet mean, RGB, on the 0..1 scale: `transforms.Normalize(mean=…)` of
+/// `VGG16_Weights.IMAGENET1K_V1.transforms` (torchvision `transforms/_presets.py`,
+/// `ImageClassification`; pytorch.org/vision/stable/models/generated/torchvision.models.vgg16.html).
+pub const TORCHVISION_MEAN_RGB: [f32; 3] = [0.485, 0.456, 0.406];
+
+/// torchvision's ImageNet standard deviation, RGB, on the 0..1 scale (same sources as
+/// [`TORCHVISION_MEAN_RGB`]).
+pub const TORCHVISION_STD_RGB: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// Everything the network predicts for a batch.
 #[derive(Debug, Clone)]
@@ -31,7 +43,21 @@ pub struct ConvPoseCnn {
     vertex: VertexHead,
     quaternion: QuaternionHead,
     dropout: SeededDropout,
-    config: ModelConfig,
+    /// The configuration under each [`InputNormalisation`], in the order of
+    /// [`InputNormalisation::ALL`]; they differ in nothing else. Holding all of them lets
+    /// [`ConvPoseCnn::config`] hand out a reference to the current one while
+    /// [`ConvPoseCnn::set_input_normalisation`] takes `&self`.
+    configs: [ModelConfig; 2],
+    /// Index into `configs` of the current normalisation.
+    normalisation: AtomicUsize,
+}
+
+/// The position of `n` in [`InputNormalisation::ALL`].
+fn normalisation_index(n: InputNormalisation) -> usize {
+    match n {
+        InputNormalisation::PoseCnn => 0,
+        InputNormalisation::Torchvision => 1,
+    }
 }
 
 impl ConvPoseCnn {
@@ -46,13 +72,44 @@ impl ConvPoseCnn {
             vertex: VertexHead::new(cfg, feature_channels, &vb)?,
             quaternion: QuaternionHead::new(cfg, feature_channels, &vb)?,
             dropout: SeededDropout::new(cfg.dropout_keep, cfg.dropout_seed),
-            config: cfg.clone(),
+            configs: InputNormalisation::ALL.map(|input_normalisation| ModelConfig {
+                input_normalisation,
+                ..cfg.clone()
+            }),
+            normalisation: AtomicUsize::new(normalisation_index(cfg.input_normalisation)),
         })
     }
 
-    /// The configuration the network was built with.
+    /// The configuration the network was built with, with the current input normalisation
+    /// (what a checkpoint of it records).
     pub fn config(&self) -> &ModelConfig {
-        &self.config
+        let i = self.normalisation.load(Ordering::Relaxed);
+        // `normalisation` only ever holds `normalisation_index` values, all < configs.len().
+        &self.configs[i.min(self.configs.len() - 1)]
+    }
+
+    /// How [`ConvPoseCnn::normalise`] maps pixels to the network's input.
+    pub fn input_normalisation(&self) -> InputNormalisation {
+        self.config().input_normalisation
+    }
+
+    /// Switches the input normalisation, e.g. to [`InputNormalisation::Torchvision`] after loading
+    /// torchvision VGG16 weights, or to the one a checkpoint records. The layers are unchanged;
+    /// like the dropout counter it can be set through a shared reference.
+    pub fn set_input_normalisation(&self, normalisation: InputNormalisation) {
+        self.normalisation
+            .store(normalisation_index(normalisation), Ordering::Relaxed);
+    }
+
+    /// `rgb` `[B, 3, H, W]` u8 or float in 0..255, RGB order → f32 `[B, 3, H, W]`, normalised as
+    /// this network's [`ConvPoseCnn::input_normalisation`] says ([`normalise_rgb`]).
+    pub fn normalise(&self, rgb: &Tensor) -> Result<Tensor> {
+        normalise_rgb(rgb, self.input_normalisation())
+    }
+
+    /// The backbone, e.g. to run part of it ([`Vgg16Features::forward_through`]).
+    pub fn backbone(&self) -> &Vgg16Features {
+        &self.backbone
     }
 
     /// The dropout mask generator (its counter can be saved and restored with a run).
@@ -60,7 +117,8 @@ impl ConvPoseCnn {
         &self.dropout
     }
 
-    /// `images` `[B, 3, H, W]` f32, normalised by [`normalise_rgb_u8`]; H and W multiples of 16.
+    /// `images` `[B, 3, H, W]` f32, normalised by [`ConvPoseCnn::normalise`]; H and W multiples
+    /// of 16.
     /// `train` enables dropout.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<ModelOutput> {
         let (_, c, h, w) = images.dims4()?;
@@ -87,25 +145,52 @@ impl ConvPoseCnn {
     }
 }
 
-/// PoseCNN-PyTorch's input normalisation for RGB images: BGR order, divided by 255, minus
-/// [`PIXEL_MEANS_BGR`]` / 255`, with no division by a standard deviation.
+/// PoseCNN-PyTorch's input normalisation for RGB images, [`InputNormalisation::PoseCnn`]: BGR
+/// order, divided by 255, minus [`PIXEL_MEANS_BGR`]` / 255`, with no division by a standard
+/// deviation.
 ///
 /// `rgb` `[B, 3, H, W]`, u8 or float in 0..255, RGB order; returns f32 `[B, 3, H, W]` of roughly
 /// unit scale. PoseCNN-TF fed the unscaled 0..255 values minus the means instead; with
 /// He-initialised weights those make every activation ~100× larger, and from-scratch training
-/// diverges at learning rates that the unit-scale inputs train with. Unit-scale inputs are also
-/// the range torchvision's ImageNet VGG16 weights expect.
+/// diverges at learning rates that the unit-scale inputs train with. torchvision's ImageNet
+/// VGG16 weights expect [`InputNormalisation::Torchvision`] instead ([`normalise_rgb`]).
 pub fn normalise_rgb_u8(rgb: &Tensor) -> Result<Tensor> {
+    normalise_rgb(rgb, InputNormalisation::PoseCnn)
+}
+
+/// The network input for `rgb` `[B, 3, H, W]` (u8 or float in 0..255, RGB order) under
+/// `normalisation`; returns f32 `[B, 3, H, W]`.
+///
+/// - [`InputNormalisation::PoseCnn`]: channels reordered to BGR, then `(x − PIXEL_MEANS_BGR) / 255`.
+/// - [`InputNormalisation::Torchvision`]: RGB kept, `(x / 255 − TORCHVISION_MEAN_RGB) /
+///   TORCHVISION_STD_RGB`, in the order `ToTensor` and `Normalize` compute it.
+///
+/// A zero pixel of the result is the mean colour of that normalisation, so padding added after
+/// this call (zeros) is what both PoseCNN and torchvision's zero-padded convolutions see.
+pub fn normalise_rgb(rgb: &Tensor, normalisation: InputNormalisation) -> Result<Tensor> {
     let (_, c, _, _) = rgb.dims4()?;
     if c != 3 {
         bail!(
-            "normalise_rgb_u8: expected 3 channels, got {:?}",
+            "normalise_rgb ({}): expected 3 channels, got {:?}",
+            normalisation.name(),
             rgb.shape()
         )
     }
     let device = rgb.device();
-    let bgr_order = Tensor::new(&[2u32, 1, 0], device)?;
-    let bgr = rgb.to_dtype(DType::F32)?.index_select(&bgr_order, 1)?;
-    let means = Tensor::new(&PIXEL_MEANS_BGR, device)?.reshape((1, 3, 1, 1))?;
-    bgr.broadcast_sub(&means)? / f64::from(PIXEL_SCALE)
+    let per_channel = |values: &[f32; 3]| Tensor::new(values, device)?.reshape((1, 3, 1, 1));
+    let rgb = rgb.to_dtype(DType::F32)?;
+    match normalisation {
+        InputNormalisation::PoseCnn => {
+            let bgr_order = Tensor::new(&[2u32, 1, 0], device)?;
+            let bgr = rgb.index_select(&bgr_order, 1)?;
+            bgr.broadcast_sub(&per_channel(&PIXEL_MEANS_BGR)?)? / f64::from(PIXEL_SCALE)
+        }
+        InputNormalisation::Torchvision => {
+            // Divisions, not multiplications by reciprocals, as torchvision rounds.
+            let scale = Tensor::new(&[PIXEL_SCALE], device)?.reshape((1, 1, 1, 1))?;
+            rgb.broadcast_div(&scale)?
+                .broadcast_sub(&per_channel(&TORCHVISION_MEAN_RGB)?)?
+                .broadcast_div(&per_channel(&TORCHVISION_STD_RGB)?)
+        }
+    }
 }

@@ -16,6 +16,8 @@ mod overfit;
 mod checkpoint;
 // Loading torchvision-named tensors, and the variable-name snapshot.
 mod weights;
+// The input normalisations against torchvision's preprocessing and VGG16 conv1 features.
+mod torchvision_input;
 // The cuda build on a GPU against the CPU (`--features cuda` only).
 #[cfg(feature = "cuda")]
 mod cuda;

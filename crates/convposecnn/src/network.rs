@@ -6,7 +6,7 @@ use crate::estimate::DenseFields;
 use crate::options::{DeviceKind, Preset};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
-use convposecnn_model::{ConvPoseCnn, ModelConfig, ModelOutput, SgdMomentum};
+use convposecnn_model::{ConvPoseCnn, InputNormalisation, ModelConfig, ModelOutput, SgdMomentum};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
 
@@ -95,7 +95,8 @@ impl Network {
         data.values().map(|v| v.elem_count()).sum()
     }
 
-    /// Loads weights (and, when given, optimiser state) from a checkpoint file; returns its step.
+    /// Loads weights (and, when given, optimiser state) from a checkpoint file, and takes on the
+    /// input normalisation it records; returns its step.
     pub fn load_checkpoint(&self, path: &Path, optimizer: Option<&mut SgdMomentum>) -> Result<u64> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         let checkpoint =
@@ -132,6 +133,9 @@ impl Network {
                 context: format!("restoring checkpoint {}", path.display()),
                 source,
             })?;
+        // The weights are only right for the normalisation they were trained with.
+        self.model
+            .set_input_normalisation(checkpoint.config.input_normalisation);
         Ok(checkpoint.step)
     }
 
@@ -156,7 +160,9 @@ impl Network {
         Ok(bytes.len() as u64)
     }
 
-    /// Loads torchvision VGG16 weights (`.pth` pickle or `.safetensors`) into the backbone.
+    /// Loads torchvision VGG16 weights (`.pth` pickle or `.safetensors`) into the backbone and
+    /// switches the input to torchvision's normalisation, which those weights were trained with
+    /// ([`InputNormalisation::Torchvision`]); returns the number of tensors loaded.
     pub fn load_vgg16(&self, path: &Path) -> Result<usize> {
         let context = format!("reading VGG16 weights {}", path.display());
         if !path.is_file() {
@@ -189,10 +195,19 @@ impl Network {
         }
         let loaded = convposecnn_model::load_backbone(&self.varmap, tensors)
             .map_err(|source| Error::Model { context, source })?;
+        self.model
+            .set_input_normalisation(InputNormalisation::Torchvision);
+        log::info!(
+            "loaded {} VGG16 tensors from {}; the input is normalised as torchvision's ImageNet \
+             transforms do",
+            loaded.len(),
+            path.display()
+        );
         Ok(loaded.len())
     }
 
-    /// `[B, 3, H', W']` normalised input from `B` RGB8 images of one size, zero-padded to multiples of 16.
+    /// `[B, 3, H', W']` input from `B` RGB8 images of one size, normalised as the model's
+    /// [`ConvPoseCnn::input_normalisation`] says and zero-padded to multiples of 16.
     pub fn input_tensor(&self, images: &[&RgbImage]) -> Result<Tensor> {
         let Some(first) = images.first() else {
             return Err(Error::invalid(
@@ -224,9 +239,12 @@ impl Network {
         }
         let rgb = Tensor::from_vec(data, (images.len(), 3, ph, pw), &self.device)
             .map_err(model_err("building the input"))?;
-        let normalised = convposecnn_model::normalise_rgb_u8(&rgb)
+        let normalised = self
+            .model
+            .normalise(&rgb)
             .map_err(model_err("normalising the input"))?;
-        // Padding stays zero after normalisation, as PoseCNN pads the mean-subtracted image.
+        // The padding is zero after normalisation, under either normalisation: PoseCNN pads the
+        // mean-subtracted image, and torchvision's convolutions pad the normalised image with 0.
         let mask = padding_mask(w, h, &self.device)?;
         normalised
             .broadcast_mul(&mask)
@@ -446,5 +464,72 @@ mod tests {
         assert_eq!(named(vec![("a", &ok)]), None);
         assert_eq!(named(vec![("a", &ok), ("b", &nan)]).as_deref(), Some("b"));
         assert_eq!(named(vec![("c", &inf), ("b", &nan)]).as_deref(), Some("c"));
+    }
+
+    #[test]
+    fn vgg16_weights_switch_the_input_to_torchvision_normalisation_which_checkpoints_keep() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = ModelConfig::small();
+        let net = Network::new(&cfg, &Device::Cpu, 1).unwrap();
+        assert_eq!(net.model.input_normalisation(), InputNormalisation::PoseCnn);
+        // A VGG16 file with the small preset's backbone shapes under torchvision's names.
+        let backbone: std::collections::HashMap<String, Tensor> = {
+            let data = net.varmap.data().lock().unwrap();
+            data.iter()
+                .filter(|(name, _)| name.starts_with("features."))
+                .map(|(name, var)| (name.clone(), var.as_tensor().copy().unwrap()))
+                .collect()
+        };
+        let vgg16 = dir.path().join("vgg16.safetensors");
+        candle_core::safetensors::save(&backbone, &vgg16).unwrap();
+        assert_eq!(net.load_vgg16(&vgg16).unwrap(), 26);
+        assert_eq!(
+            net.model.input_normalisation(),
+            InputNormalisation::Torchvision
+        );
+
+        // 20×18 is padded to 32×32: the image normalised as torchvision does, zeros around it.
+        let image = RgbImage::from_fn(20, 18, |u, v| {
+            image::Rgb([(u * 12) as u8, (v * 14) as u8, (u * v * 3 % 256) as u8])
+        });
+        let input = net.input_tensor(&[&image]).unwrap();
+        assert_eq!(input.dims(), &[1, 3, 32, 32]);
+        let planar: Vec<f32> = (0..3)
+            .flat_map(|c| image.pixels().map(move |p| f32::from(p.0[c])))
+            .collect();
+        let rgb = Tensor::from_vec(planar, (1, 3, 18, 20), &Device::Cpu).unwrap();
+        let expected =
+            convposecnn_model::normalise_rgb(&rgb, InputNormalisation::Torchvision).unwrap();
+        let inside = input.narrow(2, 0, 18).unwrap().narrow(3, 0, 20).unwrap();
+        let diff = (inside - &expected).unwrap().abs().unwrap();
+        assert_eq!(diff.max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
+        let largest = |t: Tensor| {
+            t.abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        assert_eq!(
+            largest(input.narrow(2, 18, 14).unwrap()),
+            0.0,
+            "bottom padding"
+        );
+        assert_eq!(
+            largest(input.narrow(3, 20, 12).unwrap()),
+            0.0,
+            "right padding"
+        );
+
+        // A checkpoint records it, and a network built from the preset takes it on.
+        let checkpoint = dir.path().join(CHECKPOINT_FILE);
+        net.save_checkpoint(&checkpoint, None, 3).unwrap();
+        let fresh = Network::new(&cfg, &Device::Cpu, 2).unwrap();
+        assert_eq!(fresh.load_checkpoint(&checkpoint, None).unwrap(), 3);
+        assert_eq!(
+            fresh.model.input_normalisation(),
+            InputNormalisation::Torchvision
+        );
     }
 }
