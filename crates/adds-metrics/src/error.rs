@@ -22,6 +22,24 @@ pub enum Error {
         /// Pixels in the ground-truth map.
         gt_len: usize,
     },
+    /// A label map does not hold width·height values.
+    #[error("label map holds {len} values, not the width·height of a {width}x{height} image")]
+    LabelMapSize {
+        /// Values in the map.
+        len: usize,
+        /// Image width in pixels.
+        width: usize,
+        /// Image height in pixels.
+        height: usize,
+    },
+    /// A dense pixel lies outside its label map or on background.
+    #[error("pixel {pixel} is not an object pixel of the {len}-pixel label map")]
+    NotAnObjectPixel {
+        /// The pixel's linear index.
+        pixel: usize,
+        /// Pixels in the label map.
+        len: usize,
+    },
     /// A class id is background or has no entry in the class-name table.
     #[error("class id {class_id} is not an object class of the {known}-entry class table")]
     UnknownClass {

@@ -3,7 +3,8 @@
 //! ADD (Hinterstoisser et al., ACCV 2012), ADD-S and the area under the accuracy–threshold curve
 //! capped at 0.1 m (PoseCNN, RSS 2018; the toolbox's `VOCap`), rotation and translation errors,
 //! segmentation IoU, the multi-method [`EvalReport`] of the ConvPoseCNN tables (Capellen, Schwarz
-//! and Behnke, VISAPP 2020), and rows of the BOP19 results CSV.
+//! and Behnke, VISAPP 2020), the paper's dense quaternion diagnostics ([`DenseQuaternionStats`]:
+//! raw norm against angular error and near boundaries), and rows of the BOP19 results CSV.
 //!
 //! Lengths are metres everywhere except in BOP rows, whose translations are millimetres.
 //! Poses are `cam_from_obj` isometries: x_cam = R·x_obj + t.
@@ -29,6 +30,7 @@
 
 mod auc;
 mod bop;
+mod dense;
 mod error;
 mod kdtree;
 mod pose_error;
@@ -37,6 +39,10 @@ mod segmentation;
 
 pub use auc::{AUC_MAX_DISTANCE_M, CurvePoint, accuracy_curve, vocap_auc};
 pub use bop::{BOP19_HEADER, BopRow, bop19_csv, bop19_line};
+pub use dense::{
+    DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, DenseSummary, average_ranks,
+    boundary_mask, quaternion_angle_deg, quaternion_norm, spearman,
+};
 pub use error::{Error, Result};
 pub use pose_error::{
     ModelPoints, add, add_rotation_only, add_s, add_s_brute_force, add_s_rotation_only,

@@ -20,8 +20,15 @@ fn sorted(names: &[&str]) -> Vec<String> {
 fn check_report_schema(report: &Value) {
     assert_eq!(
         keys(report),
-        sorted(&["frames", "instances", "segmentation_iou", "methods"])
+        sorted(&[
+            "frames",
+            "instances",
+            "segmentation_iou",
+            "methods",
+            "dense"
+        ])
     );
+    check_dense_schema(&report["dense"]);
     assert!(report["frames"].as_u64().unwrap() > 0);
     assert!(report["instances"].as_u64().unwrap() > 0);
     assert!(report["segmentation_iou"].as_f64().is_some());
@@ -58,6 +65,47 @@ fn check_report_schema(report: &Value) {
                 sorted(&["class_id", "name", "instances", "auc_add", "auc_adds"])
             );
             assert!((1..=21).contains(&c["class_id"].as_u64().unwrap()));
+        }
+    }
+}
+
+/// `report.json`'s `dense` object: pixel counts that add up, a correlation in [−1, 1] or `null`,
+/// mean norms that are non-negative numbers or `null` exactly when their pixel set is empty.
+fn check_dense_schema(dense: &Value) {
+    assert_eq!(
+        keys(dense),
+        sorted(&[
+            "pixels",
+            "norm_error_spearman",
+            "spearman_pixels",
+            "norm_boundary",
+            "boundary_pixels",
+            "norm_interior",
+            "interior_pixels",
+            "boundary_radius_px"
+        ]),
+        "{dense}"
+    );
+    let count = |key: &str| {
+        dense[key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{key}: {dense}"))
+    };
+    assert_eq!(dense["boundary_radius_px"], 3);
+    assert!(count("boundary_pixels") + count("interior_pixels") <= count("pixels"));
+    assert!(count("spearman_pixels") <= count("pixels"));
+    let rho = &dense["norm_error_spearman"];
+    assert!(
+        rho.is_null() || rho.as_f64().is_some_and(|r| (-1.0..=1.0).contains(&r)),
+        "{dense}"
+    );
+    for (norm, pixels) in [
+        ("norm_boundary", "boundary_pixels"),
+        ("norm_interior", "interior_pixels"),
+    ] {
+        match dense[norm].as_f64() {
+            Some(v) => assert!(v >= 0.0 && count(pixels) > 0, "{dense}"),
+            None => assert!(dense[norm].is_null() && count(pixels) == 0, "{dense}"),
         }
     }
 }
@@ -132,6 +180,10 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
     assert_eq!(report["frames"], 2);
     assert_eq!(report["methods"].as_array().unwrap().len(), 3);
     let md = std::fs::read_to_string(report_dir.join("report.md")).unwrap();
+    assert!(
+        md.contains("dense quaternions: Spearman(norm, error) = "),
+        "{md}"
+    );
     for section in [
         "## Weighting strategies",
         "## Pruning",
@@ -150,6 +202,26 @@ fn train_resume_eval_infer_and_bench_work_end_to_end() {
     assert!(csv.lines().any(|l| l.starts_with("adds,wransac(0.2),")));
     let bop = std::fs::read_to_string(report_dir.join("convposecnn_data-keyframe.csv")).unwrap();
     assert!(bop.starts_with("scene_id,im_id,obj_id,score,R,t,time"));
+
+    // The dense diagnostics use ground-truth pixels only, so --gt-seg leaves them as they are.
+    let gt_seg_dir = tmp.path().join("report-gt-seg");
+    run_ok(&[
+        "eval",
+        "--data",
+        arg(data),
+        "--checkpoint",
+        arg(&straight),
+        "--agg",
+        "markley",
+        "--max-frames",
+        "2",
+        "--gt-seg",
+        "--out",
+        arg(&gt_seg_dir),
+    ]);
+    let gt_seg = json(&gt_seg_dir.join("report.json"));
+    assert_eq!(gt_seg["dense"], report["dense"]);
+    assert!(report["dense"]["pixels"].as_u64().unwrap() > 0);
 
     // Inference on a keyframe writes the poses and the three pictures.
     let first = std::fs::read_to_string(data.join("image_sets/keyframe.txt")).unwrap();
@@ -210,6 +282,17 @@ fn the_oracle_reaches_the_geometric_limit_through_the_cli() {
     ]);
     let report = json(&out.path().join("report.json"));
     check_report_schema(&report);
+    // The oracle's quaternions are the unit ground truth: every norm is 1 and every error 0, so
+    // the correlation is undefined and both means are 1.
+    let dense = &report["dense"];
+    assert!(dense["norm_error_spearman"].is_null(), "{dense}");
+    assert!(dense["spearman_pixels"].as_u64().unwrap() > 0, "{dense}");
+    for key in ["norm_boundary", "norm_interior"] {
+        let norm = dense[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}: {dense}"));
+        assert!((norm - 1.0).abs() < 1e-4, "{key}: {dense}");
+    }
     for m in report["methods"].as_array().unwrap() {
         assert!(m["auc_adds"].as_f64().unwrap() >= 99.0, "{m}");
         assert!(

@@ -2,7 +2,7 @@
 //! the report files follow the YCB-Video toolbox.
 
 use crate::error::{Error, Result};
-use crate::estimate::{EstimateConfig, FramePoses, estimate_poses, hough_config_for};
+use crate::estimate::{DenseFields, EstimateConfig, FramePoses, estimate_poses, hough_config_for};
 use crate::frames::{camera_of, gt_pose, load_frame, oracle_fields};
 use crate::network::{Network, device, model_config, resolve_checkpoint};
 use crate::options::EvalOptions;
@@ -10,14 +10,15 @@ use crate::progress::Progress;
 use crate::report::{MethodErrors, Report, ReportFiles, bop_file_name, write_report_files};
 use crate::train::read_run_config;
 use adds_metrics::{
-    BopRow, InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
+    BopRow, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, InstanceErrors,
+    InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
 };
 use quat_agg::AggSpec;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use std::path::Path;
 use std::time::Instant;
-use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES};
+use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES, TrainingTargets};
 
 /// The BOP19 `time` of an image whose time was not measured.
 const BOP_TIME_NOT_MEASURED: f64 = -1.0;
@@ -166,6 +167,45 @@ fn bop_ids(id: &FrameId) -> (u32, u32) {
     }
 }
 
+/// The ground-truth object pixels of one frame for the dense diagnostics: every pixel whose
+/// ground-truth label is an object with an annotated pose (vertex weight > 0), with the raw quaternion
+/// of `fields` in that ground-truth class's channels and the object's ground-truth rotation.
+///
+/// The predicted labels of `fields` play no part, so the figures are the same with `--gt-seg`.
+/// A pixel whose class has no channels in `fields` is left out.
+fn dense_pixels(fields: &DenseFields, targets: &TrainingTargets) -> Result<Vec<DensePixel>> {
+    let area = targets.num_pixels();
+    if (fields.width, fields.height) != (targets.width, targets.height)
+        || fields.quaternion.len() != 4 * fields.num_classes * area
+    {
+        return Err(Error::invalid(
+            "dense fields",
+            format!(
+                "{}x{} with {} quaternion values for {} classes",
+                fields.width,
+                fields.height,
+                fields.quaternion.len(),
+                fields.num_classes
+            ),
+            format!(
+                "the frame is {}x{}; 4 values per class per pixel are needed",
+                targets.width, targets.height
+            ),
+        ));
+    }
+    Ok((0..area)
+        .filter(|&p| {
+            let class = targets.label[p];
+            class != 0 && usize::from(class) < fields.num_classes && targets.vertex_weight[p] > 0.0
+        })
+        .map(|p| DensePixel {
+            pixel: p,
+            predicted_wxyz: fields.quaternion_at(targets.label[p], p),
+            gt_wxyz: std::array::from_fn(|j| targets.quaternion[j * area + p]),
+        })
+        .collect())
+}
+
 /// Evaluates as `opts` says and writes the report files into `opts.out`.
 pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalOutcome> {
     let aggs = parse_aggs(&opts.aggs)?;
@@ -209,19 +249,27 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let mut rng = StdRng::seed_from_u64(opts.seed);
     let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); aggs.len()];
     let mut segmentation = SegmentationCounts::new();
+    let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
     let mut bop_rows = Vec::new();
     let mut forward_total = 0.0;
     progress.start("eval", ids.len() as u64);
     for (n, id) in ids.iter().enumerate() {
         let frame = load_frame(&dataset, id, downsample)?;
+        let targets = frame.targets()?;
         let started = Instant::now();
         let mut fields = match &run {
-            None => oracle_fields(&frame.targets()?, opts.oracle_noise_deg, &mut rng)?,
+            None => oracle_fields(&targets, opts.oracle_noise_deg, &mut rng)?,
             Some(r) => r.network.dense_fields(&[&frame.color])?.remove(0),
         };
         let forward_s = started.elapsed().as_secs_f64();
         forward_total += forward_s;
         segmentation.add_frame(&fields.labels, &frame.label)?;
+        dense.add_frame(
+            &targets.label,
+            targets.width,
+            targets.height,
+            &dense_pixels(&fields, &targets)?,
+        )?;
         if opts.gt_seg {
             fields.labels = frame.label.clone();
             fields.confidence = vec![1.0; fields.labels.len()];
@@ -293,7 +341,7 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
     let eval =
         adds_metrics::build_report(ids.len(), &segmentation, &CLASS_NAMES, &symmetric, &methods)?;
-    let report = Report::from_eval(&eval);
+    let report = Report::from_eval(&eval, &dense.summary());
     let dataset_name = opts.data.file_name().map_or_else(
         || "dataset".to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -338,5 +386,49 @@ mod tests {
         assert_eq!(parse_aggs("all").unwrap(), AggSpec::paper_set());
         assert!(parse_aggs("markley,bogus").is_err());
         assert!(parse_aggs(" , ").is_err());
+    }
+
+    #[test]
+    fn dense_pixels_take_the_ground_truth_class_channels() {
+        // A 3×1 frame: background, an object of class 2 with a pose, an object of class 1 without one.
+        let (w, h, classes) = (3, 1, 4);
+        let mut quaternion = vec![0f32; 4 * classes * w * h];
+        let mut set = |class: usize, p: usize, q: [f32; 4]| {
+            for (j, v) in q.iter().enumerate() {
+                quaternion[(4 * class + j) * w * h + p] = *v;
+            }
+        };
+        set(2, 1, [0.0, 2.0, 0.0, 0.0]);
+        set(3, 1, [9.0, 9.0, 9.0, 9.0]);
+        let fields = DenseFields {
+            width: w,
+            height: h,
+            num_classes: classes,
+            // The predicted label of pixel 1 is 3; its ground truth, 2, decides the channels.
+            labels: vec![0, 3, 1],
+            confidence: vec![1.0; 3],
+            vertex: vec![0.0; 3 * classes * w * h],
+            quaternion,
+        };
+        let targets = TrainingTargets {
+            width: w,
+            height: h,
+            label: vec![0, 2, 1],
+            vertex: vec![0.0; 3 * w * h],
+            vertex_weight: vec![0.0, 10.0, 0.0],
+            quaternion: vec![0.0, 0.6, 0.0, 0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            objects: Vec::new(),
+        };
+        let pixels = dense_pixels(&fields, &targets).unwrap();
+        assert_eq!(
+            pixels,
+            [DensePixel {
+                pixel: 1,
+                predicted_wxyz: [0.0, 2.0, 0.0, 0.0],
+                gt_wxyz: [0.6, 0.8, 0.0, 0.0],
+            }]
+        );
+        let small = DenseFields { width: 2, ..fields };
+        assert!(dense_pixels(&small, &targets).is_err());
     }
 }

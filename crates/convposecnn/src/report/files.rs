@@ -1,11 +1,11 @@
 //! Writes an evaluation's files: `report.json`, `report.md`, the curve pictures and CSV, and the BOP19 CSV.
 
 use super::plot::{PlotSpec, Series, plot_curves};
-use super::{ClassReport, MethodReport, Report};
+use super::{ClassReport, DenseReport, MethodReport, Report};
 use crate::atomic::{remove_if_present, write_atomic, write_atomic_with, write_json_atomic};
 use crate::error::{Error, Result};
 use adds_metrics::{
-    AUC_MAX_DISTANCE_M, BopRow, EvalReport, InstanceErrors, accuracy_curve, vocap_auc,
+    AUC_MAX_DISTANCE_M, BopRow, DenseSummary, EvalReport, InstanceErrors, accuracy_curve, vocap_auc,
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 pub const ROTATION_CURVE_MAX_DEG: f64 = 90.0;
 
 impl Report {
-    /// The `report.json` view of an [`EvalReport`]: the schema's fields only.
-    pub fn from_eval(report: &EvalReport) -> Self {
+    /// The `report.json` view of an [`EvalReport`] and the dense diagnostics: the schema's fields only.
+    pub fn from_eval(report: &EvalReport, dense: &DenseSummary) -> Self {
         Self {
             frames: report.frames,
             instances: report.instances,
@@ -46,6 +46,23 @@ impl Report {
                         .collect(),
                 })
                 .collect(),
+            dense: DenseReport::from_summary(dense),
+        }
+    }
+}
+
+impl DenseReport {
+    /// The `report.json` view of a [`DenseSummary`].
+    pub fn from_summary(s: &DenseSummary) -> Self {
+        Self {
+            pixels: s.pixels,
+            norm_error_spearman: s.norm_error_spearman,
+            spearman_pixels: s.spearman_pixels,
+            norm_boundary: s.norm_boundary,
+            boundary_pixels: s.boundary_pixels,
+            norm_interior: s.norm_interior,
+            interior_pixels: s.interior_pixels,
+            boundary_radius_px: s.boundary_radius_px,
         }
     }
 }

@@ -1,6 +1,6 @@
 //! `report.md`: the paper's tables (weighting, pruning, clustering, the summary and class-wise AUC) from a [`Report`].
 
-use super::{MethodReport, Report};
+use super::{DenseReport, MethodReport, Report};
 use std::fmt::Write;
 
 /// The table of the paper a method belongs in, decided by its spec name.
@@ -67,6 +67,22 @@ fn percent(v: Option<f64>) -> String {
     v.map_or_else(|| "–".into(), |auc| format!("{auc:.1}"))
 }
 
+/// The one line of the dense quaternion diagnostics, with the pixel count behind each figure; a
+/// figure that is undefined (`null` in `report.json`) is a dash.
+fn dense_line(d: &DenseReport) -> String {
+    let figure = |v: Option<f64>| v.map_or_else(|| "–".into(), |v| format!("{v:.3}"));
+    format!(
+        "dense quaternions: Spearman(norm, error) = {} ({} px), mean norm boundary {} ({} px within {} px of a label change or the image edge) / interior {} ({} px); raw norms on ground-truth object pixels.",
+        figure(d.norm_error_spearman),
+        d.spearman_pixels,
+        figure(d.norm_boundary),
+        d.boundary_pixels,
+        d.boundary_radius_px,
+        figure(d.norm_interior),
+        d.interior_pixels
+    )
+}
+
 /// Renders the whole report as Markdown; `title` is the first heading (for example the data and split).
 pub fn render(report: &Report, title: &str) -> String {
     let mut out = String::new();
@@ -80,6 +96,7 @@ pub fn render(report: &Report, title: &str) -> String {
         out,
         "AUCs are in percent (VOCap, 0.1 m cap); a missed instance counts as an infinite error.\n"
     );
+    let _ = writeln!(out, "{}\n", dense_line(&report.dense));
     for (fam, title) in [
         (Family::Weighting, "Weighting strategies"),
         (Family::Pruning, "Pruning"),
@@ -188,6 +205,16 @@ mod tests {
                 method("pruned(0.75)", 51.0),
                 method("wransac(0.2)", 52.0),
             ],
+            dense: DenseReport {
+                pixels: 120,
+                norm_error_spearman: Some(-0.4121),
+                spearman_pixels: 118,
+                norm_boundary: Some(0.61),
+                boundary_pixels: 70,
+                norm_interior: None,
+                interior_pixels: 0,
+                boundary_radius_px: 3,
+            },
         };
         let md = render(&report, "test");
         let section = |name: &str| {
@@ -202,5 +229,11 @@ mod tests {
         assert!(section("## Clustering").contains("wransac(0.2)"));
         assert!(section("## Summary").contains("| 2.3 | 0.500 |"));
         assert!(md.contains("| 024_bowl | 3 | 40.0 / 80.0 | 40.0 / 80.0 | 40.0 / 80.0 |"));
+        assert!(
+            md.contains(
+                "dense quaternions: Spearman(norm, error) = -0.412 (118 px), mean norm boundary 0.610 (70 px within 3 px of a label change or the image edge) / interior – (0 px)"
+            ),
+            "{md}"
+        );
     }
 }

@@ -23,6 +23,39 @@ pub struct Report {
     pub segmentation_iou: f64,
     /// One entry per aggregation method, in the order requested.
     pub methods: Vec<MethodReport>,
+    /// The dense quaternion diagnostics of the paper's "Final Results" (raw norm against error and
+    /// near boundaries), over the ground-truth object pixels; the same for every method.
+    pub dense: DenseReport,
+}
+
+/// Raw quaternion norms against per-pixel angular errors and object boundaries, pooled over the
+/// ground-truth object pixels of all frames (see `adds_metrics::DenseQuaternionStats`).
+///
+/// A pixel is measured when its ground-truth label is an object whose pose is annotated; its raw
+/// quaternion is the network's (or the oracle's) output in the channels of that ground-truth class,
+/// before any normalisation, so `--gt-seg` does not change these figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DenseReport {
+    /// Ground-truth object pixels measured.
+    pub pixels: usize,
+    /// Spearman's rank correlation (average ranks for ties) between a pixel's raw norm and the
+    /// angle in degrees, 2·acos(|q̂·g|), between its quaternion and its object's ground-truth
+    /// rotation; `null` when fewer than two pixels count or either side is constant (the oracle).
+    pub norm_error_spearman: Option<f64>,
+    /// Pixels behind the correlation: a finite, nonzero raw norm and an annotated rotation.
+    pub spearman_pixels: usize,
+    /// Mean raw norm of the pixels within `boundary_radius_px` of a boundary; `null` when none.
+    pub norm_boundary: Option<f64>,
+    /// Pixels behind `norm_boundary`.
+    pub boundary_pixels: usize,
+    /// Mean raw norm of the other measured pixels; `null` when none.
+    pub norm_interior: Option<f64>,
+    /// Pixels behind `norm_interior`.
+    pub interior_pixels: usize,
+    /// A pixel is a boundary pixel when the square of this half-width around it (Chebyshev
+    /// distance) holds another ground-truth label (background or another object) or leaves the image.
+    pub boundary_radius_px: usize,
 }
 
 /// The figures of one aggregation method.
