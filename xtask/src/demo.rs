@@ -11,21 +11,21 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 /// The demo's sizes: the full run, and `--quick` for a smoke test of the whole chain.
-struct Plan {
-    frames: &'static str,
+pub(crate) struct Plan {
+    pub(crate) frames: &'static str,
     iters: &'static str,
     time_limit_min: &'static str,
     /// Whether the run must show learning; the smoke test only checks that the chain runs.
     require_gain: bool,
 }
 
-const FULL: Plan = Plan {
+pub(crate) const FULL: Plan = Plan {
     frames: "400",
     iters: "4000",
     time_limit_min: "16",
     require_gain: true,
 };
-const QUICK: Plan = Plan {
+pub(crate) const QUICK: Plan = Plan {
     frames: "40",
     iters: "20",
     time_limit_min: "3",
@@ -33,35 +33,41 @@ const QUICK: Plan = Plan {
 };
 
 /// Resolution of the generated frames: small enough for CPU training, divisible by 16.
-const WIDTH: &str = "160";
-const HEIGHT: &str = "128";
+pub(crate) const WIDTH: &str = "160";
+pub(crate) const HEIGHT: &str = "128";
 /// The aggregations compared in the demo's table (the paper's best of each family).
 const AGGS: &str = "markley-norm,pruned(0.75),wransac(0.2)";
-/// With the trainer's warm-up, 0.01 trains from random initialisation stably and lowers the
-/// validation loss about twice as fast as the paper's 0.001.
-const LEARNING_RATE: &str = "0.01";
+/// With a warm-up, 0.01 trains from random initialisation stably and lowers the validation loss
+/// about twice as fast as the paper's 0.001.
+pub(crate) const LEARNING_RATE: &str = "0.01";
+/// The demo's warm-up, which neither the paper nor PoseCNN has: without it the first updates from
+/// random weights at lr 0.01 are large enough to kill the segmentation score's ReLU.
+pub(crate) const WARMUP_STEPS: &str = "100";
+/// The demo's gradient clipping, which neither the paper nor PoseCNN has: a guard against rare
+/// spikes, well above the norms of ordinary steps (about 1 to 10 for the small preset).
+pub(crate) const MAX_GRAD_NORM: &str = "100";
 /// The objects of the demo's scenes: a can, a box, a bottle, the symmetric bowl and the drill.
 /// From random weights, 16 CPU minutes teach the small network five classes; with all 21 each
 /// class is seen too rarely in that time to be told apart.
-const CLASSES: &str = "1,2,5,13,15";
+pub(crate) const CLASSES: &str = "1,2,5,13,15";
 /// Objects per frame: at most four of the five classes, so that scenes differ.
-const OBJECTS_PER_FRAME: &str = "2..4";
+pub(crate) const OBJECTS_PER_FRAME: &str = "2..4";
 /// Trained ADD-S AUC must exceed the untrained one by this many points for every method.
 const REQUIRED_GAIN: f64 = 10.0;
 
-fn step(what: &str, args: &[&str], sub: &str) -> Result<()> {
+pub(crate) fn step(what: &str, args: &[&str], sub: &str) -> Result<()> {
     eprintln!("\n== {what}");
     let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
     crate::run_checked(cli(sub, &args))
 }
 
-fn read_report(path: &Path) -> Result<Value> {
+pub(crate) fn read_report(path: &Path) -> Result<Value> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
-fn number(v: &Value, key: &str) -> f64 {
+pub(crate) fn number(v: &Value, key: &str) -> f64 {
     v[key].as_f64().unwrap_or(f64::NAN)
 }
 
@@ -149,6 +155,10 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             plan.iters,
             "--lr",
             LEARNING_RATE,
+            "--warmup-steps",
+            WARMUP_STEPS,
+            "--max-grad-norm",
+            MAX_GRAD_NORM,
             "--val-every",
             "100",
             "--val-frames",

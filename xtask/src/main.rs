@@ -12,6 +12,7 @@ mod bench_torch;
 mod ci;
 mod cuda_bundle;
 mod demo;
+mod reproduce;
 mod run;
 mod tidy;
 
@@ -26,6 +27,10 @@ tasks:
   tidy               check the architecture invariants and file conventions only
   demo [--quick]     synthesize a small dataset, train the small preset on the CPU, evaluate it
                      next to the untrained model and print the AUC table (run folder: runs/demo)
+  reproduce [--quick] train the small preset once per orientation loss on the demo's data, evaluate
+                     each with the paper's aggregations and GT segmentation and write
+                     docs/reproduction.md (about 40 min on 2 cores; --quick: a smoke run that
+                     writes runs/reproduce/reproduction.md)
   train [ARGS]       `convposecnn train` in a release build; default --out runs/<name>
   eval [ARGS]        `convposecnn eval` in a release build; default --out runs/<name>/eval
   bench [ARGS]       `convposecnn bench` in a release build
@@ -46,6 +51,7 @@ fn main() -> Result<()> {
         "ci" => ci::run(),
         "tidy" => tidy::run(),
         "demo" => demo::run(rest),
+        "reproduce" => reproduce::run(rest),
         "train" => run::train(rest),
         "eval" => run::eval(rest),
         "bench" => run::bench(rest),

@@ -12,8 +12,8 @@ mod memory;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use convposecnn::options::{
-    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, RotLoss,
-    Selection, SynthOptions, TrainOptions,
+    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, Recipe,
+    RotLoss, Selection, SynthOptions, TrainOptions,
 };
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -104,9 +104,28 @@ struct TrainArgs {
     /// Images per batch (the paper uses 2).
     #[arg(long, value_name = "B", default_value_t = 2)]
     batch: usize,
-    /// Orientation loss: `l2` (pixel-wise), `qloss` (pixel-wise log loss) or `shape` (ShapeMatch on the
-    /// per-object average; weighted 100 as in the paper).
-    #[arg(long, value_name = "l2|qloss|shape", default_value = "qloss")]
+    /// The paper's training setting as one recipe: `paper` sets the full network, lr 0.001 (momentum
+    /// 0.9), batches of 2, synthetic probability 0.8, 300,000 iterations with early stopping,
+    /// augmentation on, no warm-up and no clipping (docs/training.md cites the paper for each). It
+    /// needs --vgg16 and cannot be combined with the options it sets.
+    #[arg(
+        long,
+        value_name = "paper",
+        requires = "vgg16",
+        conflicts_with_all = [
+            "preset", "iters", "batch", "lr", "lr_step", "syn_ratio", "val_every", "val_frames",
+            "patience", "downsample", "no_augment", "warmup_steps", "max_grad_norm",
+        ]
+    )]
+    recipe: Option<Recipe>,
+    /// Orientation loss: `l2` (pixel-wise on the raw output), `qloss` (pixel-wise log loss),
+    /// `shape` (the paper's ShapeMatch on the per-object naive average, in metres, weighted 100) or
+    /// `shape-posecnn` (PoseCNN's variant: rescaled points, hinge margin 0.01, weighted 1).
+    #[arg(
+        long,
+        value_name = "l2|qloss|shape|shape-posecnn",
+        default_value = "qloss"
+    )]
     rot_loss: RotLoss,
     /// Online hard-pixel mining of the segmentation loss, as PoseCNN-PyTorch: only pixels whose
     /// probability of their true class is below P count (PoseCNN-PyTorch uses 0.9). Without it every
@@ -127,10 +146,21 @@ struct TrainArgs {
     /// Seed of the weight initialisation, frame sampling, augmentation and dropout.
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
-    /// Base learning rate of momentum SGD (momentum 0.9, weight decay 1e-4). The first 100 steps warm
-    /// up linearly and the global gradient norm is clipped to 100.
+    /// Base learning rate of momentum SGD (momentum 0.9, weight decay 1e-4).
     #[arg(long, value_name = "LR", default_value_t = 0.001)]
     lr: f64,
+    /// Warm the learning rate up linearly over the first N steps (neither the paper nor PoseCNN
+    /// does; it keeps large rates stable from random weights).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    warmup_steps: u64,
+    /// Clip the global gradient norm to X before each update (neither the paper nor PoseCNN does);
+    /// never when omitted.
+    #[arg(long, value_name = "X")]
+    max_grad_norm: Option<f64>,
+    /// Train without PoseCNN's colour augmentation (HLS jitter, then noise or motion blur), which is
+    /// otherwise applied to every training image.
+    #[arg(long)]
+    no_augment: bool,
     /// Multiply the learning rate by 0.1 every N steps (PoseCNN: 80000 of 160000); never when omitted.
     #[arg(long, value_name = "N")]
     lr_step: Option<u64>,
@@ -160,7 +190,8 @@ struct TrainArgs {
     /// Probability of a synthetic `data_syn/` frame per sample, when the dataset has any.
     #[arg(long, value_name = "P", default_value_t = 0.8)]
     syn_ratio: f64,
-    /// Folder of JPG/PNG pictures composited behind synthetic frames.
+    /// Folder of JPG/PNG pictures composited behind synthetic frames (the paper used SUN2012 and
+    /// ObjectNet3D photographs); without it, varied procedural textures. Saved in run.json.
     #[arg(long, value_name = "DIR")]
     backgrounds: Option<PathBuf>,
     /// Stop after this many minutes of training (after a validation and a checkpoint, so that
@@ -337,7 +368,7 @@ fn synth(a: SynthArgs) -> Result<()> {
 }
 
 fn train(a: TrainArgs) -> Result<()> {
-    let opts = TrainOptions {
+    let mut opts = TrainOptions {
         data: a.data,
         out: a.out,
         preset: a.preset,
@@ -360,6 +391,9 @@ fn train(a: TrainArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         syn_ratio: a.syn_ratio,
         backgrounds: a.backgrounds,
+        augment: !a.no_augment,
+        warmup_steps: a.warmup_steps,
+        max_grad_norm: a.max_grad_norm,
         time_limit: a
             .time_limit_min
             .map(|m| {
@@ -371,6 +405,9 @@ fn train(a: TrainArgs) -> Result<()> {
             })
             .transpose()?,
     };
+    if let Some(recipe) = a.recipe {
+        recipe.apply(&mut opts)?;
+    }
     let summary = convposecnn::train(&opts, &mut bars::Bars::default()).with_context(|| {
         format!(
             "training on {} into {}",

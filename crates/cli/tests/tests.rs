@@ -8,3 +8,4 @@ mod determinism;
 mod kill;
 mod output;
 mod pipeline;
+mod run_folder;

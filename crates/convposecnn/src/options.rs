@@ -42,8 +42,12 @@ pub enum RotLoss {
     L2,
     /// Pixel-wise log(ε + 1 − |q̄·q|).
     Qloss,
-    /// ShapeMatch (PLoss, SLoss for symmetric classes) on the naive per-object average.
+    /// ShapeMatch (PLoss, SLoss for symmetric classes) on the naive per-object average, in the
+    /// paper's form: metres, no margin, α_rot = 100.
     Shape,
+    /// PoseCNN's ShapeMatch variant: rescaled points, a 0.01 hinge margin and α_rot = 1.
+    #[serde(rename = "shape-posecnn")]
+    ShapePosecnn,
 }
 
 impl FromStr for RotLoss {
@@ -53,10 +57,11 @@ impl FromStr for RotLoss {
             "l2" => Ok(Self::L2),
             "qloss" => Ok(Self::Qloss),
             "shape" => Ok(Self::Shape),
+            "shape-posecnn" => Ok(Self::ShapePosecnn),
             _ => Err(Error::invalid(
                 "rotation loss",
                 s,
-                "expected `l2`, `qloss` or `shape`",
+                "expected `l2`, `qloss`, `shape` or `shape-posecnn`",
             )),
         }
     }
@@ -68,6 +73,7 @@ impl std::fmt::Display for RotLoss {
             Self::L2 => "l2",
             Self::Qloss => "qloss",
             Self::Shape => "shape",
+            Self::ShapePosecnn => "shape-posecnn",
         })
     }
 }
@@ -250,8 +256,14 @@ pub struct TrainOptions {
     pub checkpoint_every: u64,
     /// Probability of drawing a synthetic (`data_syn/`) frame when the dataset has them.
     pub syn_ratio: f64,
-    /// Background images for synthetic frames.
+    /// Background images for synthetic frames; varied procedural textures when `None`.
     pub backgrounds: Option<PathBuf>,
+    /// PoseCNN's colour augmentation (HLS jitter, then noise or motion blur) of every training image.
+    pub augment: bool,
+    /// Steps of linear learning-rate warm-up; 0 for none (the paper and PoseCNN have none).
+    pub warmup_steps: u64,
+    /// Clip the global gradient norm to this before each update; never when `None` (the paper).
+    pub max_grad_norm: Option<f64>,
     /// Stop (with a checkpoint and a validation) once this invocation has trained this long.
     pub time_limit: Option<std::time::Duration>,
 }
@@ -352,5 +364,75 @@ mod tests {
         for bad in ["6..3", "0..2", "3", "a..b"] {
             assert!(bad.parse::<CountRange>().is_err(), "{bad}");
         }
+    }
+}
+
+/// A named set of training settings, applied over the command line's defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Recipe {
+    /// The paper's setting ("Training"): the full network from ImageNet VGG16 weights, SGD with
+    /// learning rate 0.001 and momentum 0.9, batches of 2, synthetic frames with probability 0.8,
+    /// about 300,000 iterations with early stopping, no warm-up and no clipping. The table with the
+    /// paper's line for each value is in `docs/training.md`.
+    Paper,
+}
+
+/// The paper's settings ("Training"), one constant per value; `docs/training.md` cites each line.
+pub mod paper {
+    /// "We use SGD with learning rate 0.001 and momentum 0.9."
+    pub const LEARNING_RATE: f64 = 0.001;
+    /// "We trained our network with a batch size of 2 …"
+    pub const BATCH: usize = 2;
+    /// "… for approximately 300,000 iterations utilizing the early stopping technique."
+    pub const ITERATIONS: u64 = 300_000;
+    /// "… we choose a synthetic image with a probability of 80%."
+    pub const SYNTHETIC_PROBABILITY: f64 = 0.8;
+    /// The paper names early stopping without its schedule; this project validates every 5,000
+    /// steps on 100 frames and stops after 6 validations (30,000 steps) without improvement.
+    pub const VALIDATE_EVERY: u64 = 5_000;
+    /// Validation frames of the paper recipe (the project's choice, see [`VALIDATE_EVERY`]).
+    pub const VALIDATION_FRAMES: usize = 100;
+    /// Validations without improvement before stopping (the project's choice, see [`VALIDATE_EVERY`]).
+    pub const PATIENCE: u32 = 6;
+}
+
+impl FromStr for Recipe {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "paper" => Ok(Self::Paper),
+            _ => Err(Error::invalid("recipe", s, "expected `paper`")),
+        }
+    }
+}
+
+impl Recipe {
+    /// Sets every value the recipe fixes; the caller has kept the user from also giving them.
+    pub fn apply(self, opts: &mut TrainOptions) -> Result<()> {
+        match self {
+            Self::Paper => {
+                if opts.vgg16.is_none() {
+                    return Err(Error::invalid(
+                        "recipe",
+                        "paper",
+                        "starts from ImageNet weights: pass torchvision's VGG16 with --vgg16",
+                    ));
+                }
+                opts.preset = Preset::Full;
+                opts.lr = paper::LEARNING_RATE;
+                opts.lr_step = None;
+                opts.batch = paper::BATCH;
+                opts.iters = paper::ITERATIONS;
+                opts.syn_ratio = paper::SYNTHETIC_PROBABILITY;
+                opts.val_every = paper::VALIDATE_EVERY;
+                opts.val_frames = paper::VALIDATION_FRAMES;
+                opts.patience = paper::PATIENCE;
+                opts.downsample = 1;
+                opts.augment = true;
+                opts.warmup_steps = 0;
+                opts.max_grad_norm = None;
+            }
+        }
+        Ok(())
     }
 }

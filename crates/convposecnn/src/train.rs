@@ -1,9 +1,13 @@
 //! `convposecnn train`: the training loop with a JSONL log, periodic validation, early stopping and
 //! atomic checkpoints that resume exactly.
 //!
+//! Batches come from `ycb_data`'s seeded prefetching [`Loader`]: frame sampling (synthetic with
+//! probability `syn_ratio`), background compositing of synthetic frames, downsampling and PoseCNN's
+//! colour augmentation all happen there, in one place.
+//!
 //! Resuming is exact because every source of randomness is a function of the seed and the step:
-//! the frames of step s are drawn from a generator seeded by (seed, s), the dropout masks are counted
-//! and restored, and the optimiser's momentum is part of the checkpoint.
+//! the batch of step s + 1 is the loader's batch s, which depends only on (seed, s) and the files,
+//! the dropout masks are counted and restored, and the optimiser's momentum is part of the checkpoint.
 
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::{Error, Result};
@@ -20,13 +24,13 @@ use convposecnn_model::{
     LossConfig, ModelOutput, RotationLoss, SgdConfig, SgdMomentum, ShapeMatchObject,
 };
 use image::RgbImage;
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use ycb_data::{Dataset, FrameId, TrainingTargets};
+use ycb_data::augment::{AugmentConfig, BackgroundSource};
+use ycb_data::{BadFramePolicy, BatchSampler, Loader, LoaderConfig, Sample};
+use ycb_data::{Dataset, TrainingTargets};
 
 /// The run's configuration, `run.json`; a resumed run takes everything but `iters` from here.
 pub const RUN_FILE: &str = "run.json";
@@ -41,14 +45,13 @@ pub const LOG_FILE: &str = "train.jsonl";
 const MOMENTUM: f64 = 0.9;
 /// L2 weight decay (PoseCNN `WEIGHT_REG`: 1e-4).
 const WEIGHT_DECAY: f64 = 1e-4;
-/// The learning rate falls by this factor every `lr_step` steps (PoseCNN: 0.1 every 80k of 160k).
+/// The learning rate falls by this factor every `lr_step` steps (PoseCNN-TF: 0.1 every 80,000 of its
+/// 160,000 steps; the paper trains about 300,000 iterations and names no schedule).
 const LR_GAMMA: f64 = 0.1;
-/// Steps over which the gradient scale rises linearly to 1: a learning-rate warm-up, without which the
-/// first updates from random initialisation are large enough to kill the segmentation score's ReLU.
-const WARMUP_STEPS: u64 = 100;
-/// The global gradient norm is clipped to this before each update: a guard against rare spikes, well
-/// above the norms of ordinary steps (about 1 to 10 for the small preset from random initialisation).
-const MAX_GRAD_NORM: f64 = 100.0;
+/// The warm-up of runs whose `run.json` predates `warmup_steps`: they all warmed up over 100 steps.
+const LEGACY_WARMUP_STEPS: u64 = 100;
+/// The clipping of runs whose `run.json` predates `max_grad_norm`: they all clipped at 100.
+const LEGACY_MAX_GRAD_NORM: f64 = 100.0;
 /// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
 const SHAPE_MATCH_POINTS: usize = 500;
 
@@ -88,6 +91,26 @@ pub struct RunConfig {
     pub patience: u32,
     /// Checkpoint period in steps.
     pub checkpoint_every: u64,
+    /// Folder of background pictures for synthetic frames; procedural textures when `None`.
+    #[serde(default)]
+    pub backgrounds: Option<PathBuf>,
+    /// PoseCNN's colour augmentation of every training image (runs from before it existed had none).
+    #[serde(default)]
+    pub augment: bool,
+    /// Steps of linear learning-rate warm-up (0: none, as in the paper and PoseCNN).
+    #[serde(default = "legacy_warmup_steps")]
+    pub warmup_steps: u64,
+    /// The global gradient norm is clipped to this before each update (`None`: never, as in the paper).
+    #[serde(default = "legacy_max_grad_norm")]
+    pub max_grad_norm: Option<f64>,
+}
+
+fn legacy_warmup_steps() -> u64 {
+    LEGACY_WARMUP_STEPS
+}
+
+fn legacy_max_grad_norm() -> Option<f64> {
+    Some(LEGACY_MAX_GRAD_NORM)
 }
 
 /// `train_state.json`: everything besides weights and optimiser that an exact resume needs.
@@ -218,136 +241,44 @@ fn rotation_loss(r: RotLoss) -> RotationLoss {
         RotLoss::L2 => RotationLoss::L2,
         RotLoss::Qloss => RotationLoss::Qloss,
         RotLoss::Shape => RotationLoss::ShapeMatch,
+        RotLoss::ShapePosecnn => RotationLoss::ShapeMatchPosecnn,
     }
 }
 
-/// The generator of step `step`: independent of every other step, so that a resumed run draws the same frames.
-fn step_rng(seed: u64, step: u64) -> StdRng {
-    StdRng::seed_from_u64(seed ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(17))
-}
-
-/// One loaded training example.
+/// One training or validation example: the network's input image and its targets.
 struct Example {
     color: RgbImage,
     targets: TrainingTargets,
 }
 
-/// The frame ids a run samples from.
-#[derive(Clone)]
-struct Sampler {
-    dataset: Dataset,
-    train: Vec<FrameId>,
-    synthetic: Vec<FrameId>,
-    syn_ratio: f64,
-    batch: usize,
-    seed: u64,
-    downsample: u32,
-    /// Pictures composited behind synthetic frames; a random solid colour when empty.
-    backgrounds: std::sync::Arc<Vec<RgbImage>>,
-}
-
-/// Decodes every JPG/PNG picture of a folder, in name order.
-fn load_backgrounds(dir: &Path) -> Result<Vec<RgbImage>> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| Error::io(dir, e))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.extension()
-                .and_then(|e| e.to_str())
-                .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
-        })
-        .collect();
-    paths.sort();
-    if paths.is_empty() {
-        return Err(Error::Run {
-            path: dir.to_path_buf(),
-            reason: "holds no .png, .jpg or .jpeg background pictures".into(),
-        });
-    }
-    paths
-        .iter()
-        .map(|p| {
-            image::open(p)
-                .map(|i| i.to_rgb8())
-                .map_err(|source| Error::Image {
-                    path: p.clone(),
-                    source,
-                })
-        })
-        .collect()
-}
-
-impl Sampler {
-    /// The frames of step `step`: each is synthetic with probability `syn_ratio` (when there are any).
-    fn ids(&self, step: u64) -> Vec<FrameId> {
-        let mut rng = step_rng(self.seed, step);
-        (0..self.batch)
-            .map(|_| {
-                let synthetic = !self.synthetic.is_empty() && rng.random::<f64>() < self.syn_ratio;
-                let pool = if synthetic || self.train.is_empty() {
-                    &self.synthetic
-                } else {
-                    &self.train
-                };
-                pool[rng.random_range(0..pool.len())]
-            })
-            .collect()
-    }
-
-    /// Loads the batch of `step`; synthetic frames get a random background picture (or a random solid
-    /// colour) where their alpha is 0.
-    fn load(&self, step: u64) -> Result<Vec<Example>> {
-        let mut rng = step_rng(self.seed ^ 0x5bd1_e995, step);
-        self.ids(step)
-            .iter()
-            .map(|id| {
-                let frame = load_frame(&self.dataset, id, self.downsample)?;
-                let targets = frame.targets()?;
-                let mut color = frame.color.clone();
-                if let Some(alpha) = &frame.alpha {
-                    let background = if self.backgrounds.is_empty() {
-                        let fill = image::Rgb([
-                            rng.random::<u8>(),
-                            rng.random::<u8>(),
-                            rng.random::<u8>(),
-                        ]);
-                        RgbImage::from_pixel(color.width(), color.height(), fill)
-                    } else {
-                        let pick = &self.backgrounds[rng.random_range(0..self.backgrounds.len())];
-                        image::imageops::resize(
-                            pick,
-                            color.width(),
-                            color.height(),
-                            image::imageops::FilterType::Triangle,
-                        )
-                    };
-                    for ((p, a), b) in color.pixels_mut().zip(alpha).zip(background.pixels()) {
-                        if *a == 0 {
-                            *p = *b;
-                        }
-                    }
-                }
-                Ok(Example { color, targets })
-            })
-            .collect()
-    }
-}
-
-/// Loads batches `start..end` on a background thread, two ahead, so that steps do not wait on PNG decoding.
-fn prefetch(
-    sampler: Sampler,
-    start: u64,
-    end: u64,
-) -> std::sync::mpsc::Receiver<Result<Vec<Example>>> {
-    let (tx, rx) = std::sync::mpsc::sync_channel(2);
-    std::thread::spawn(move || {
-        for step in start..end {
-            if tx.send(sampler.load(step)).is_err() {
-                break;
-            }
+impl From<Sample> for Example {
+    fn from(sample: Sample) -> Self {
+        Self {
+            color: sample.image,
+            targets: sample.targets,
         }
-    });
-    rx
+    }
+}
+
+/// The loader settings of a run: its sampling, backgrounds and augmentation; one worker thread,
+/// two batches ahead, so that steps do not wait on PNG decoding and the other core stays with the step.
+fn loader_config(config: &RunConfig) -> Result<LoaderConfig> {
+    Ok(LoaderConfig {
+        batch_size: config.batch,
+        synthetic_probability: config.syn_ratio,
+        real_image_set: config.train_split.clone(),
+        background: match &config.backgrounds {
+            Some(dir) => BackgroundSource::from_folder(dir)?,
+            None => BackgroundSource::Procedural,
+        },
+        augment: config.augment.then(AugmentConfig::posecnn),
+        downsample: config.downsample,
+        workers: 1,
+        prefetch_per_worker: 2,
+        seed: config.seed,
+        on_bad_frame: BadFramePolicy::Fail,
+        max_draws_per_sample: 1,
+    })
 }
 
 /// Loss terms as numbers.
@@ -396,7 +327,10 @@ impl Trainer {
         let targets: Vec<&TrainingTargets> = batch.iter().map(|e| &e.targets).collect();
         let tt = target_tensors(&targets, pw, ph, &self.net.device)?;
         let mut objects = Vec::new();
-        if self.loss.rotation == RotationLoss::ShapeMatch {
+        if matches!(
+            self.loss.rotation,
+            RotationLoss::ShapeMatch | RotationLoss::ShapeMatchPosecnn
+        ) {
             for (i, e) in batch.iter().enumerate() {
                 for o in &e.targets.objects {
                     if let Some(Some(points)) = self.shape_points.get(o.class_id.index()) {
@@ -405,6 +339,12 @@ impl Trainer {
                             class_id: u32::from(o.class_id.0),
                             gt_wxyz: o.wxyz,
                             points: points.clone(),
+                            // YCB-Video's extents.txt; `None` (not a model class) gives 0, which
+                            // the PoseCNN variant refuses and the paper's ignores.
+                            max_extent_m: o
+                                .class_id
+                                .extents_m()
+                                .map_or(0.0, |e| e.into_iter().fold(0.0f64, f64::max) as f32),
                             symmetric: o.class_id.is_symmetric(),
                         });
                     }
@@ -423,19 +363,17 @@ impl Trainer {
     }
 }
 
-/// The ShapeMatch point tensors of every class: up to [`SHAPE_MATCH_POINTS`] evenly spaced model points, scaled as PoseCNN does.
+/// The ShapeMatch point tensors of every class: up to [`SHAPE_MATCH_POINTS`] evenly spaced model
+/// points, in metres (the PoseCNN variant of the loss rescales them itself).
 fn shape_points(dataset: &Dataset, net: &Network) -> Result<Vec<Option<Tensor>>> {
     let mut out = vec![None];
     for model in dataset.models()? {
         let stride = model.points.len().div_ceil(SHAPE_MATCH_POINTS).max(1);
-        let max_extent = model.extents_m.iter().copied().fold(0.0f32, f32::max);
-        let scale =
-            convposecnn_model::loss::posecnn_point_scale(max_extent, model.class_id.is_symmetric());
         let flat: Vec<f32> = model
             .points
             .iter()
             .step_by(stride)
-            .flat_map(|p| [p.x * scale, p.y * scale, p.z * scale])
+            .flat_map(|p| [p.x, p.y, p.z])
             .collect();
         let n = flat.len() / 3;
         out.push(Some(
@@ -480,49 +418,216 @@ pub fn read_log(path: &Path) -> Result<Vec<LogLine>> {
         .collect()
 }
 
-/// Drops log lines written after the checkpoint's step (an interrupted run logs ahead of its last checkpoint).
+/// Drops log lines written after the checkpoint's step (an interrupted run logs ahead of its last
+/// checkpoint). The kept lines are written back byte for byte, never re-serialised, so a resume
+/// leaves the log's history exactly as it was.
 fn truncate_log(path: &Path, step: u64) -> Result<()> {
-    let kept: Vec<LogLine> = read_log(path)?
-        .into_iter()
-        .filter(|l| match l {
-            LogLine::Train { step: s, .. } | LogLine::Val { step: s, .. } => *s <= step,
-        })
-        .collect();
-    let mut text = String::new();
-    for l in &kept {
-        text.push_str(&serde_json::to_string(l).map_err(|source| Error::Json {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(Error::io(path, e)),
+    };
+    let mut kept = String::with_capacity(text.len());
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let parsed: LogLine = serde_json::from_str(line).map_err(|source| Error::Json {
             path: path.to_path_buf(),
             source,
-        })?);
-        text.push('\n');
+        })?;
+        let (LogLine::Train { step: s, .. } | LogLine::Val { step: s, .. }) = parsed;
+        if s <= step {
+            kept.push_str(line);
+            kept.push('\n');
+        }
     }
-    write_atomic(path, text.as_bytes())
+    if kept.len() == text.len() {
+        return Ok(());
+    }
+    write_atomic(path, kept.as_bytes())
+}
+
+/// The exclusive lock on a run folder, held for the whole run, so that two processes can never
+/// train into one folder; the OS releases it when the process ends, however it ends.
+struct RunLock {
+    file: std::fs::File,
+}
+
+/// The lock file of a run folder; while a run holds it, it names the holder's process, for the error
+/// message of a second one.
+pub const LOCK_FILE: &str = "run.lock";
+
+impl RunLock {
+    /// Takes the lock of `run` (which must exist), or fails naming the process that holds it.
+    fn acquire(run: &Path) -> Result<Self> {
+        let path = run.join(LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| Error::io(&path, e))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                return Err(Error::Run {
+                    path: run.to_path_buf(),
+                    reason: format!(
+                        "is in use by another training process ({}); wait for it to end or choose another --out",
+                        holder.trim()
+                    ),
+                });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(&path, e)),
+        }
+        use std::io::{Seek, Write as _};
+        let holder = format!("process {}", std::process::id());
+        file.set_len(0)
+            .and_then(|()| file.rewind())
+            .and_then(|()| file.write_all(holder.as_bytes()))
+            .map_err(|e| Error::io(&path, e))?;
+        Ok(Self { file })
+    }
+}
+
+impl Drop for RunLock {
+    /// Empties the holder's name before the OS releases the lock, so that a finished run's folder
+    /// names no process and two runs with one seed leave identical folders.
+    fn drop(&mut self) {
+        if let Err(e) = self.file.set_len(0) {
+            log::warn!("could not clear the run's lock file: {e}");
+        }
+    }
+}
+
+/// The options of a resumed run's command line that differ from its saved settings, which win.
+fn ignored_on_resume(opts: &TrainOptions, config: &RunConfig) -> Vec<String> {
+    let mut ignored = Vec::new();
+    let mut check = |flag: &str, given: String, saved: String| {
+        if given != saved {
+            ignored.push(format!("{flag} {given} (the run has {saved})"));
+        }
+    };
+    let debug = |v: &dyn std::fmt::Debug| format!("{v:?}");
+    check(
+        "--preset",
+        opts.preset.to_string(),
+        config.preset.to_string(),
+    );
+    check(
+        "--rot-loss",
+        opts.rot_loss.to_string(),
+        config.rot_loss.to_string(),
+    );
+    check("--lr", opts.lr.to_string(), config.lr.to_string());
+    check("--batch", opts.batch.to_string(), config.batch.to_string());
+    check("--seed", opts.seed.to_string(), config.seed.to_string());
+    check(
+        "--downsample",
+        opts.downsample.to_string(),
+        config.downsample.to_string(),
+    );
+    check(
+        "--syn-ratio",
+        opts.syn_ratio.to_string(),
+        config.syn_ratio.to_string(),
+    );
+    check(
+        "--train-split",
+        opts.train_split.clone(),
+        config.train_split.clone(),
+    );
+    check(
+        "--val-split",
+        opts.val_split.clone(),
+        config.val_split.clone(),
+    );
+    check(
+        "--val-every",
+        opts.val_every.to_string(),
+        config.val_every.to_string(),
+    );
+    check(
+        "--val-frames",
+        opts.val_frames.to_string(),
+        config.val_frames.to_string(),
+    );
+    check(
+        "--patience",
+        opts.patience.to_string(),
+        config.patience.to_string(),
+    );
+    check(
+        "--checkpoint-every",
+        opts.checkpoint_every.to_string(),
+        config.checkpoint_every.to_string(),
+    );
+    check(
+        "--warmup-steps",
+        opts.warmup_steps.to_string(),
+        config.warmup_steps.to_string(),
+    );
+    check(
+        "--max-grad-norm",
+        debug(&opts.max_grad_norm),
+        debug(&config.max_grad_norm),
+    );
+    check(
+        "--lr-step",
+        debug(&opts.lr_step.unwrap_or(u64::MAX)),
+        debug(&config.lr_step),
+    );
+    check(
+        "--seg-hard-threshold",
+        debug(&opts.seg_hard_threshold),
+        debug(&config.seg_hard_threshold),
+    );
+    check(
+        "--backgrounds",
+        debug(&opts.backgrounds),
+        debug(&config.backgrounds),
+    );
+    check(
+        "--no-augment",
+        (!opts.augment).to_string(),
+        (!config.augment).to_string(),
+    );
+    ignored
 }
 
 /// Trains as `opts` says; see the module docs for the run folder's files.
 pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSummary> {
     let run = opts.out.as_path();
     let checkpoint_path = run.join(CHECKPOINT_FILE);
+    // A resumed run is locked before anything is read; a fresh one once its folder exists.
+    let mut lock = None;
     let config = if opts.resume {
-        let mut c = read_run_config(run)?;
         if !checkpoint_path.is_file() {
             return Err(Error::Run {
                 path: run.to_path_buf(),
                 reason: format!("--resume needs {CHECKPOINT_FILE} here"),
             });
         }
+        lock = Some(RunLock::acquire(run)?);
+        let mut c = read_run_config(run)?;
+        // An edited run.json gets the checks of a fresh run.
+        check_config(&c).map_err(|e| Error::Run {
+            path: run.join(RUN_FILE),
+            reason: e.to_string(),
+        })?;
+        let ignored = ignored_on_resume(opts, &c);
+        if !ignored.is_empty() {
+            log::warn!(
+                "--resume keeps the settings saved in {}; ignoring {}",
+                run.join(RUN_FILE).display(),
+                ignored.join(", ")
+            );
+        }
         c.data = opts.data.clone();
         c
     } else {
-        if checkpoint_path.exists() {
-            return Err(Error::Run {
-                path: run.to_path_buf(),
-                reason: "already holds a run; pass --resume to continue it or choose another --out"
-                    .into(),
-            });
-        }
-        check_options(opts)?;
-        RunConfig {
+        refuse_existing_run(run)?;
+        let c = RunConfig {
             data: opts.data.clone(),
             preset: opts.preset,
             downsample: opts.downsample,
@@ -539,7 +644,13 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             val_frames: opts.val_frames,
             patience: opts.patience,
             checkpoint_every: opts.checkpoint_every,
-        }
+            backgrounds: opts.backgrounds.clone(),
+            augment: opts.augment,
+            warmup_steps: opts.warmup_steps,
+            max_grad_norm: opts.max_grad_norm,
+        };
+        check_config(&c)?;
+        c
     };
     let dataset = Dataset::open(&config.data)?;
     let train_ids = dataset.image_set(&config.train_split)?;
@@ -558,28 +669,18 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     let val_ids = evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames);
 
     // Loaded before anything is written: a bad validation frame leaves no run folder behind.
-    let val_batches: Vec<Example> = {
-        let sampler_val = Sampler {
-            dataset: dataset.clone(),
-            train: Vec::new(),
-            synthetic: Vec::new(),
-            syn_ratio: 0.0,
-            batch: 1,
-            seed: config.seed,
-            downsample: config.downsample,
-            backgrounds: std::sync::Arc::new(Vec::new()),
-        };
-        val_ids
-            .iter()
-            .map(|id| {
-                let frame = load_frame(&sampler_val.dataset, id, config.downsample)?;
-                Ok(Example {
-                    targets: frame.targets()?,
-                    color: frame.color,
-                })
+    let val_batches: Vec<Example> = val_ids
+        .iter()
+        .map(|id| {
+            let frame = load_frame(&dataset, id, config.downsample)?;
+            Ok(Example {
+                targets: frame.targets()?,
+                color: frame.color,
             })
-            .collect::<Result<_>>()?
-    };
+        })
+        .collect::<Result<_>>()?;
+    // The background folder is listed before anything is written, too.
+    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config)?)?;
 
     let dev = device(opts.device)?;
     let net = Network::new(&model_config(config.preset), &dev, config.seed)?;
@@ -619,6 +720,9 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             net.load_vgg16(path)?;
         }
         std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+        lock = Some(RunLock::acquire(run)?);
+        // Another process may have started a run here between the first check and the lock.
+        refuse_existing_run(run)?;
         write_json_atomic(&run.join(RUN_FILE), &config)?;
         write_atomic(&log_path, b"")?;
         TrainState {
@@ -631,7 +735,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     };
     let start_step = state.step;
     let trainer = Trainer {
-        shape_points: if config.rot_loss == RotLoss::Shape {
+        shape_points: if matches!(config.rot_loss, RotLoss::Shape | RotLoss::ShapePosecnn) {
             shape_points(&dataset, &net)?
         } else {
             Vec::new()
@@ -658,29 +762,24 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         };
     let mut checkpoint_bytes = save(&mut state, &trainer, &optimizer)?;
     let end = opts.iters;
-    let sampler = Sampler {
-        dataset,
-        train: train_ids,
-        synthetic,
-        syn_ratio: config.syn_ratio,
-        batch: config.batch,
-        seed: config.seed,
-        downsample: config.downsample,
-        backgrounds: std::sync::Arc::new(match &opts.backgrounds {
-            Some(dir) => load_backgrounds(dir)?,
-            None => Vec::new(),
-        }),
-    };
     let started = Instant::now();
     let mut last_loss = None;
     let mut timed_out = false;
     let mut val_note = String::new();
     if state.step < end && !state.stopped_early {
-        let batches = prefetch(sampler, state.step, end);
+        let batches = Loader::start_at(sampler, state.step)?;
         progress.start("train", end);
         progress.update(state.step, "");
-        for batch in batches.iter() {
-            let batch = batch?;
+        for batch in batches {
+            let batch = batch.map_err(|e| Error::Run {
+                path: run.to_path_buf(),
+                reason: format!(
+                    "training stopped after step {}: {e}; its last checkpoint is kept, so fix the frame \
+                     and pass --resume to continue, or remove the folder to start over",
+                    state.step
+                ),
+            })?;
+            let batch: Vec<Example> = batch.samples.into_iter().map(Example::from).collect();
             let lr = optimizer.current_learning_rate();
             let (losses, terms, _) = trainer.losses(&batch, true)?;
             if !losses.total.is_finite() {
@@ -690,7 +789,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     format!("diverged at step {}; lower --lr", state.step + 1),
                 ));
             }
-            let (grads, grad_norm) = scaled_gradients(&terms.total, &vars, state.step)
+            let (grads, grad_norm) = scaled_gradients(&terms.total, &vars, state.step, &config)
                 .map_err(model_err("computing the gradients"))?;
             optimizer
                 .step(&grads)
@@ -762,6 +861,8 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         }
         progress.finish();
     }
+    // The folder stays locked until everything of this run is written.
+    drop(lock);
     Ok(TrainSummary {
         out: run.to_path_buf(),
         start_step,
@@ -775,12 +876,13 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     })
 }
 
-/// The gradients of `loss`, scaled by the warm-up factor of `step` and clipped to [`MAX_GRAD_NORM`];
-/// also returns the unscaled global norm.
+/// The gradients of `loss`, scaled by the run's warm-up factor at `step` and clipped to its
+/// `max_grad_norm`, when it has them; also returns the unscaled global norm.
 fn scaled_gradients(
     loss: &Tensor,
     vars: &[(String, Var)],
     step: u64,
+    config: &RunConfig,
 ) -> candle_core::Result<(GradStore, f64)> {
     let mut grads = loss.backward()?;
     let mut squares = 0.0;
@@ -794,11 +896,14 @@ fn scaled_gradients(
         }
     }
     let norm = squares.sqrt();
-    let warm_up = ((step + 1) as f64 / WARMUP_STEPS as f64).min(1.0);
-    let clip = if norm > MAX_GRAD_NORM {
-        MAX_GRAD_NORM / norm
+    let warm_up = if config.warmup_steps > 0 {
+        ((step + 1) as f64 / config.warmup_steps as f64).min(1.0)
     } else {
         1.0
+    };
+    let clip = match config.max_grad_norm {
+        Some(max) if norm > max => max / norm,
+        _ => 1.0,
     };
     let factor = warm_up * clip;
     if factor < 1.0 {
@@ -839,7 +944,24 @@ fn validate(trainer: &Trainer, frames: &[Example]) -> Result<(Losses, Option<f64
     Ok((mean, segmentation.mean_iou()))
 }
 
-fn check_options(opts: &TrainOptions) -> Result<()> {
+/// Fails when `run` already holds a run, saying how far it got and how to go on.
+fn refuse_existing_run(run: &Path) -> Result<()> {
+    if !run.join(CHECKPOINT_FILE).exists() {
+        return Ok(());
+    }
+    let step = read_json::<TrainState>(&run.join(STATE_FILE))
+        .map(|s| format!(" (it reached step {})", s.step))
+        .unwrap_or_default();
+    Err(Error::Run {
+        path: run.to_path_buf(),
+        reason: format!(
+            "already holds a run{step}; pass --resume to continue it, or remove the folder or choose another --out to start over"
+        ),
+    })
+}
+
+/// The checks every run's settings pass, fresh or read back from `run.json`.
+fn check_config(opts: &RunConfig) -> Result<()> {
     if opts.batch == 0 {
         return Err(Error::invalid("batch", opts.batch, "must be at least 1"));
     }
@@ -859,6 +981,27 @@ fn check_options(opts: &TrainOptions) -> Result<()> {
             opts.syn_ratio,
             "must lie in [0, 1]",
         ));
+    }
+    if let Some(max) = opts.max_grad_norm
+        && !(max.is_finite() && max > 0.0)
+    {
+        return Err(Error::invalid(
+            "max-grad-norm",
+            max,
+            "must be a positive number",
+        ));
+    }
+    if let Some(p) = opts.seg_hard_threshold
+        && !(p > 0.0 && p <= 1.0)
+    {
+        return Err(Error::invalid(
+            "seg-hard-threshold",
+            p,
+            "must lie in (0, 1]: a probability below which a pixel counts as hard",
+        ));
+    }
+    if opts.lr_step == 0 {
+        return Err(Error::invalid("lr-step", 0, "must be at least 1"));
     }
     Ok(())
 }

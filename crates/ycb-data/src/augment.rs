@@ -169,7 +169,7 @@ pub fn motion_blur(image: &mut RgbImage, size: usize, horizontal: bool) {
 pub enum BackgroundSource {
     /// Random images from a folder (the paper used SUN2012 and ObjectNet3D), resized bilinearly.
     Images(Vec<PathBuf>),
-    /// Random gradients with rectangles, drawn on the fly.
+    /// Random textures of every [`ProceduralKind`], drawn on the fly.
     Procedural,
 }
 
@@ -219,34 +219,127 @@ impl BackgroundSource {
     }
 }
 
-/// A linear gradient between two random colours in a random direction, with 3 to 8 random
-/// rectangles on top.
+/// The kinds of procedural background, drawn with equal probability. The paper composites synthetic
+/// frames onto SUN2012 and ObjectNet3D photographs ("Training"); without `--backgrounds` these varied
+/// textures stand in, so that the network does not learn that "background" means "one flat colour".
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProceduralKind {
+    /// A linear gradient between two colours with 3 to 8 solid rectangles on top (clutter).
+    GradientAndRectangles,
+    /// Smooth value noise of two to four octaves between two colours (stone, wood, fabric).
+    ValueNoise,
+    /// Sinusoidal stripes at a random angle and period (wallpaper, blinds).
+    Stripes,
+    /// Rotated checkerboard tiles of a random size (floors, tablecloths).
+    Checkerboard,
+}
+
+impl ProceduralKind {
+    /// Every kind, in draw order.
+    pub const ALL: [ProceduralKind; 4] = [
+        ProceduralKind::GradientAndRectangles,
+        ProceduralKind::ValueNoise,
+        ProceduralKind::Stripes,
+        ProceduralKind::Checkerboard,
+    ];
+}
+
+/// A random procedural background of a random [`ProceduralKind`].
 pub fn procedural_background(width: u32, height: u32, rng: &mut impl Rng) -> RgbImage {
+    let kind = ProceduralKind::ALL[rng.random_range(0..ProceduralKind::ALL.len())];
+    procedural_background_of(kind, width, height, rng)
+}
+
+/// A random background of the given kind; every colour, angle and scale is drawn from `rng`.
+pub fn procedural_background_of(
+    kind: ProceduralKind,
+    width: u32,
+    height: u32,
+    rng: &mut impl Rng,
+) -> RgbImage {
     let a: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.0..255.0));
     let b: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.0..255.0));
+    let mix = |t: f32| {
+        image::Rgb(std::array::from_fn(|c| {
+            (a[c] + (b[c] - a[c]) * t.clamp(0.0, 1.0)) as u8
+        }))
+    };
     let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
     let (dx, dy) = (angle.cos(), angle.sin());
-    let span = (width as f32 * dx.abs() + height as f32 * dy.abs()).max(1.0);
-    let offset = if dx < 0.0 { -dx * width as f32 } else { 0.0 }
-        + if dy < 0.0 { -dy * height as f32 } else { 0.0 };
-    let mut img = RgbImage::from_fn(width, height, |u, v| {
-        let t = ((u as f32 * dx + v as f32 * dy + offset) / span).clamp(0.0, 1.0);
-        image::Rgb(std::array::from_fn(|c| (a[c] + (b[c] - a[c]) * t) as u8))
-    });
-    let rectangles = rng.random_range(3..=8);
-    for _ in 0..rectangles {
-        let colour = image::Rgb(std::array::from_fn(|_| rng.random_range(0..=255u8)));
-        let x0 = rng.random_range(0..width.max(1));
-        let y0 = rng.random_range(0..height.max(1));
-        let x1 = (x0 + rng.random_range(1..=width.max(1) / 2 + 1)).min(width);
-        let y1 = (y0 + rng.random_range(1..=height.max(1) / 2 + 1)).min(height);
-        for v in y0..y1 {
-            for u in x0..x1 {
-                img.put_pixel(u, v, colour);
+    match kind {
+        ProceduralKind::GradientAndRectangles => {
+            let span = (width as f32 * dx.abs() + height as f32 * dy.abs()).max(1.0);
+            let offset = if dx < 0.0 { -dx * width as f32 } else { 0.0 }
+                + if dy < 0.0 { -dy * height as f32 } else { 0.0 };
+            let mut img = RgbImage::from_fn(width, height, |u, v| {
+                mix((u as f32 * dx + v as f32 * dy + offset) / span)
+            });
+            let rectangles = rng.random_range(3..=8);
+            for _ in 0..rectangles {
+                let colour = image::Rgb(std::array::from_fn(|_| rng.random_range(0..=255u8)));
+                let x0 = rng.random_range(0..width.max(1));
+                let y0 = rng.random_range(0..height.max(1));
+                let x1 = (x0 + rng.random_range(1..=width.max(1) / 2 + 1)).min(width);
+                let y1 = (y0 + rng.random_range(1..=height.max(1) / 2 + 1)).min(height);
+                for v in y0..y1 {
+                    for u in x0..x1 {
+                        img.put_pixel(u, v, colour);
+                    }
+                }
             }
+            img
+        }
+        ProceduralKind::ValueNoise => {
+            let octaves = rng.random_range(2..=4);
+            let base_cell = rng.random_range(8.0..48.0_f32);
+            let layers: Vec<(f32, Vec<f32>, usize)> = (0..octaves)
+                .map(|o| {
+                    let cell = (base_cell / (1 << o) as f32).max(2.0);
+                    let cols = (width as f32 / cell).ceil() as usize + 2;
+                    let rows = (height as f32 / cell).ceil() as usize + 2;
+                    let grid = (0..cols * rows).map(|_| rng.random::<f32>()).collect();
+                    (cell, grid, cols)
+                })
+                .collect();
+            let total: f32 = (0..octaves).map(|o| 0.5_f32.powi(o)).sum();
+            RgbImage::from_fn(width, height, |u, v| {
+                let mut t = 0.0;
+                for (o, (cell, grid, cols)) in layers.iter().enumerate() {
+                    let (x, y) = (u as f32 / cell, v as f32 / cell);
+                    let (i, j) = (x as usize, y as usize);
+                    let (fx, fy) = (smooth(x.fract()), smooth(y.fract()));
+                    let g = |i: usize, j: usize| grid[j * cols + i];
+                    let top = g(i, j) + (g(i + 1, j) - g(i, j)) * fx;
+                    let bottom = g(i, j + 1) + (g(i + 1, j + 1) - g(i, j + 1)) * fx;
+                    t += (top + (bottom - top) * fy) * 0.5_f32.powi(o as i32);
+                }
+                // The octaves' sum clusters around 0.5; stretching it spans the two colours.
+                mix(0.5 + 2.5 * (t / total - 0.5))
+            })
+        }
+        ProceduralKind::Stripes => {
+            let period = rng.random_range(4.0..40.0_f32);
+            let phase = rng.random_range(0.0..std::f32::consts::TAU);
+            RgbImage::from_fn(width, height, |u, v| {
+                let s = (u as f32 * dx + v as f32 * dy) * std::f32::consts::TAU / period + phase;
+                mix(0.5 + 0.5 * s.sin())
+            })
+        }
+        ProceduralKind::Checkerboard => {
+            let tile = rng.random_range(4.0..32.0_f32);
+            RgbImage::from_fn(width, height, |u, v| {
+                let (x, y) = (u as f32, v as f32);
+                let (s, t) = ((x * dx + y * dy) / tile, (y * dx - x * dy) / tile);
+                let odd = (s.floor() as i64 + t.floor() as i64).rem_euclid(2) == 1;
+                mix(if odd { 1.0 } else { 0.0 })
+            })
         }
     }
-    img
+}
+
+/// The smoothstep 3t² − 2t³, which hides the value-noise grid's cells.
+fn smooth(t: f32) -> f32 {
+    t * t * (3.0 - 2.0 * t)
 }
 
 /// Replaces the pixels whose mask is true by the background's; sizes must match.

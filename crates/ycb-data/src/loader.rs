@@ -1,8 +1,8 @@
 //! Training sampling and the prefetching, deterministic batch `Loader`.
 //!
-//! Batch `i` is drawn from its own generator, seeded from the loader seed and `i`, so the batch
-//! sequence depends only on the seed and the files, never on thread timing. Worker `w` of `W`
-//! builds batches `w, w + W, …` into its own bounded queue, and the consumer reads the queues in
+//! Sample k of batch i is drawn from generators of its own, seeded from the loader seed, i and k,
+//! so the batch sequence depends only on the seed and the files, never on thread timing. Worker `w`
+//! of `W` builds batches `w, w + W, …` into its own bounded queue, and the consumer reads the queues in
 //! turn; PNG decoding, compositing, augmentation and target building all happen on the workers.
 
 use std::sync::Arc;
@@ -161,16 +161,31 @@ impl BatchSampler {
 
     /// Batch `index` of the sequence for this sampler's seed.
     pub fn batch(&self, index: u64) -> Result<Batch> {
-        let mut rng =
-            StdRng::seed_from_u64(self.config.seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let samples = (0..self.config.batch_size)
-            .map(|_| self.sample(&mut rng))
+            .map(|position| self.sample_at(index, position))
             .collect::<Result<_>>()?;
         Ok(Batch { index, samples })
     }
 
-    /// Draws one sample, retrying bad frames as the policy says.
-    pub fn sample(&self, rng: &mut impl Rng) -> Result<Sample> {
+    /// Sample `position` of batch `index`. Each has two generators of its own, seeded from
+    /// (seed, index, position): one picks the frame, the other draws its background and its
+    /// augmentation. So the frames do not depend on the augmentation settings, nor a sample on
+    /// the others of its batch.
+    pub fn sample_at(&self, index: u64, position: usize) -> Result<Sample> {
+        let stream = |purpose: u64| {
+            let key = index
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add((position as u64).wrapping_mul(0xBF58_476D_1CE4_E5B9))
+                .wrapping_add(purpose.wrapping_mul(0x94D0_49BB_1331_11EB));
+            StdRng::seed_from_u64(self.config.seed ^ key)
+        };
+        self.sample(&mut stream(0), &mut stream(1))
+    }
+
+    /// Draws one sample with `pick` choosing frames and `look` their background and augmentation,
+    /// retrying bad frames as the policy says.
+    pub fn sample(&self, pick: &mut impl Rng, look: &mut impl Rng) -> Result<Sample> {
+        let rng = pick;
         let mut last_error = None;
         for _ in 0..self.config.max_draws_per_sample.max(1) {
             let synthetic = if self.real.is_empty() {
@@ -186,7 +201,7 @@ impl BatchSampler {
                 &self.real
             };
             let id = pool[rng.random_range(0..pool.len())];
-            match self.build_sample(&id, synthetic, rng) {
+            match self.build_sample(&id, synthetic, look) {
                 Ok(sample) => return Ok(sample),
                 Err(e) if self.config.on_bad_frame == BadFramePolicy::SkipWithWarning => {
                     log::warn!("skipping frame {id}: {e}");
@@ -238,8 +253,14 @@ pub struct Loader {
 }
 
 impl Loader {
-    /// Starts `config.workers` threads, each running a copy of the sampler.
+    /// Starts `config.workers` threads, each running a copy of the sampler, from batch 0.
     pub fn start(sampler: BatchSampler) -> Result<Loader> {
+        Self::start_at(sampler, 0)
+    }
+
+    /// Starts the sequence at batch `first`: a resumed run gets exactly the batches an uninterrupted
+    /// one would have had, because batch `i` depends only on the seed, `i` and the files.
+    pub fn start_at(sampler: BatchSampler, first: u64) -> Result<Loader> {
         let workers = sampler.config.workers;
         let depth = sampler.config.prefetch_per_worker.max(1);
         let stop = Arc::new(AtomicBool::new(false));
@@ -251,7 +272,7 @@ impl Loader {
             let stop = Arc::clone(&stop);
             let handle = std::thread::Builder::new()
                 .name(format!("ycb-loader-{w}"))
-                .spawn(move || worker(sampler, w as u64, workers as u64, tx, stop))
+                .spawn(move || worker(sampler, first + w as u64, workers as u64, tx, stop))
                 .map_err(|e| Error::LoaderStopped {
                     reason: format!("cannot spawn worker {w}: {e}"),
                 })?;

@@ -179,3 +179,104 @@ fn augmentation_is_bounded_and_seeded() {
     motion_blur(&mut blurred, 5, false);
     assert_eq!(blurred, flat);
 }
+
+#[test]
+fn a_loader_started_at_a_batch_continues_the_sequence_exactly() {
+    let mut config = LoaderConfig::posecnn(21);
+    config.workers = 2;
+    let (_dir, sampler) = tiny_sampler(3, 3, config);
+    let from_zero: Vec<_> = Loader::start(sampler.clone())
+        .expect("start")
+        .take(7)
+        .map(|b| fingerprint(&b.expect("batch")))
+        .collect();
+    let resumed: Vec<_> = Loader::start_at(sampler, 4)
+        .expect("start")
+        .take(3)
+        .map(|b| {
+            let b = b.expect("batch");
+            (b.index, fingerprint(&b))
+        })
+        .collect();
+    assert_eq!(
+        resumed.iter().map(|(i, _)| *i).collect::<Vec<_>>(),
+        [4, 5, 6]
+    );
+    for (k, (_, f)) in resumed.iter().enumerate() {
+        assert_eq!(f, &from_zero[4 + k], "batch {}", 4 + k);
+    }
+}
+
+#[test]
+fn augmentation_changes_the_pixels_but_not_the_frames_or_their_targets() {
+    let mut plain = LoaderConfig::posecnn(33);
+    plain.augment = None;
+    let mut augmented = plain.clone();
+    augmented.augment = Some(AugmentConfig::posecnn());
+    let (dir, plain) = tiny_sampler(3, 3, plain);
+    let augmented =
+        BatchSampler::new(Dataset::open(dir.path()).expect("open"), augmented).expect("sampler");
+    let mut changed_pixels = 0;
+    for i in 0..6 {
+        let (a, b) = (
+            plain.batch(i).expect("batch"),
+            augmented.batch(i).expect("batch"),
+        );
+        for (p, q) in a.samples.iter().zip(&b.samples) {
+            assert_eq!(p.id, q.id, "batch {i} drew another frame");
+            assert_eq!(p.targets, q.targets, "batch {i}: targets changed");
+            assert_eq!(p.intrinsic_matrix, q.intrinsic_matrix);
+            changed_pixels += p
+                .image
+                .pixels()
+                .zip(q.image.pixels())
+                .filter(|(x, y)| x != y)
+                .count();
+        }
+        // Seeded: the same batch twice is the same batch.
+        assert_eq!(
+            fingerprint(&b),
+            fingerprint(&augmented.batch(i).expect("batch"))
+        );
+    }
+    let total: usize = (0..6)
+        .map(|i| {
+            plain
+                .batch(i)
+                .expect("batch")
+                .samples
+                .iter()
+                .map(|s| s.image.len() / 3)
+                .sum::<usize>()
+        })
+        .sum();
+    assert!(
+        changed_pixels > total / 4,
+        "augmentation changed only {changed_pixels} of {total} pixels"
+    );
+}
+
+#[test]
+fn every_procedural_background_kind_is_textured_and_seeded() {
+    use ycb_data::augment::{ProceduralKind, procedural_background_of};
+    for kind in ProceduralKind::ALL {
+        let draw = |seed| procedural_background_of(kind, 64, 48, &mut StdRng::seed_from_u64(seed));
+        let img = draw(3);
+        assert_eq!(img.dimensions(), (64, 48));
+        assert_eq!(img, draw(3), "{kind:?} is not seeded");
+        assert_ne!(img, draw(4), "{kind:?} ignores its seed");
+        // Not a flat colour: over many seeds, the mean per-pixel spread of luminance is well above 0.
+        let spread: f64 = (0..8)
+            .map(|seed| {
+                let l: Vec<f64> = draw(seed)
+                    .pixels()
+                    .map(|p| p.0.iter().map(|&c| f64::from(c)).sum::<f64>() / 3.0)
+                    .collect();
+                let mean = l.iter().sum::<f64>() / l.len() as f64;
+                (l.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / l.len() as f64).sqrt()
+            })
+            .sum::<f64>()
+            / 8.0;
+        assert!(spread > 10.0, "{kind:?}: luminance spread {spread}");
+    }
+}
