@@ -14,8 +14,11 @@ pub const DENOMINATOR_EPSILON: f64 = 1e-10;
 pub const NORM_EPSILON: f64 = 1e-12;
 /// ε of Qloss `log(ε + 1 − |q̄·q|)` (Billings and Johnson-Roberson, SilhoNet 2019).
 pub const QLOSS_EPSILON: f64 = 1e-4;
-/// PLoss/SLoss hinge margin in scaled model units (PoseCNN's average-distance op).
-pub const SHAPE_MATCH_MARGIN: f64 = 0.01;
+/// Hinge margin of [`RotationLoss::ShapeMatchPosecnn`], in PoseCNN's rescaled point units: a point
+/// whose squared distance is below it costs nothing (PoseCNN-TF
+/// `lib/average_distance_loss/average_distance_loss_op_gpu.cu.cc:177-181`, margin 0.01).
+/// The paper's PLoss/SLoss have no margin.
+pub const POSECNN_SHAPE_MATCH_MARGIN: f64 = 0.01;
 /// Smooth-L1 transition point (PoseCNN's σ = 1).
 const SMOOTH_L1_KNEE: f64 = 1.0;
 
@@ -35,15 +38,31 @@ pub struct TargetTensors {
 /// The orientation loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RotationLoss {
-    /// Pixel-wise squared distance between the normalised prediction and the target, on object
-    /// pixels. As in the paper, the sign ambiguity is not folded out: the targets lie in the
-    /// w ≥ 0 hemisphere, and the network learns to predict that representative.
+    /// The paper's pixel-wise L2 ("Losses and Training"): the mean over ground-truth object pixels
+    /// of `|q − g|²`, with q the **raw** network output (not normalised) and g the unit target.
+    ///
+    /// Because q is not normalised, the loss also sees its norm: the per-pixel optimum is the mean
+    /// E[g] of the targets the network cannot tell apart at that pixel, whose norm falls below 1
+    /// where they conflict. That norm is what the paper's norm weighting of the aggregation reads
+    /// ("Aggregation of Dense Orientation Predictions").
+    /// As in the paper, the sign ambiguity is not folded out: the targets lie in the w ≥ 0
+    /// hemisphere, and the network learns to predict that representative.
     L2,
-    /// Pixel-wise `log(ε + 1 − |q̄·q|)` on object pixels; invariant to q → −q.
+    /// Qloss (Billings and Johnson-Roberson, SilhoNet 2019; the paper's Qloss equation): the mean
+    /// over object pixels of `log(ε + 1 − |q̄·g|)`, with q̄ the normalised prediction (the log needs
+    /// `|q̄·g| ≤ 1`); invariant to q → −q.
     Qloss,
-    /// PLoss, or SLoss for symmetric objects, on the naive per-object average of the dense
-    /// quaternions (the normalised sum of the normalised pixel quaternions).
+    /// The paper's SMLoss ("Losses and Training", PLoss and SLoss equations): PLoss, or SLoss for
+    /// symmetric objects, `(1/2m) Σ_x ‖R(q̃)x − R(q)x‖²` (SLoss: min over the GT-rotated x₂), on the
+    /// model points in metres, with no margin, on the naive per-object average q̃ of the dense raw
+    /// outputs ("the normalized sum of all quaternions": summed raw, normalised once).
+    /// [`LossConfig::paper`] weights it by α_rot = 100 (paper, "Training").
     ShapeMatch,
+    /// PoseCNN-TF's PLoss/SLoss on the same naive per-object average: the points are first
+    /// rescaled by [`posecnn_point_scale`] (`lib/gt_synthesize_layer/minibatch.py:48-58`), and each
+    /// point costs `max(0, d² − 0.01) / (2m)` (`average_distance_loss_op_gpu.cu.cc:177-181`).
+    /// [`LossConfig::paper`] weights it by α_rot = 1 (PoseCNN `POSE_W`, `fcn/train.py:489-517`).
+    ShapeMatchPosecnn,
 }
 
 /// Loss weights and options.
@@ -55,7 +74,7 @@ pub struct LossConfig {
     pub alpha_seg: f64,
     /// α_trans (paper: 1).
     pub alpha_trans: f64,
-    /// α_rot (paper: 1 for L2 and Qloss, 100 for ShapeMatch).
+    /// α_rot (paper: 1 for L2 and Qloss, 100 for ShapeMatch; PoseCNN: 1 for its own ShapeMatch).
     pub alpha_rot: f64,
     /// Factor on the log-depth channel's difference inside the vertex smooth-L1.
     ///
@@ -71,10 +90,13 @@ pub struct LossConfig {
 }
 
 impl LossConfig {
-    /// The paper's weights: α = 1, 1, 1, and α_rot = 100 for ShapeMatch; depth scale 1.
+    /// The paper's weights ("Training"): α_seg = α_trans = 1, α_rot = 1 for L2 and Qloss and 100
+    /// for ShapeMatch; depth scale 1.
+    /// [`RotationLoss::ShapeMatchPosecnn`] gets PoseCNN's α_rot = 1 (`POSE_W`, `fcn/train.py:489-517`),
+    /// since its point rescale already brings the loss to PoseCNN's range.
     pub fn paper(rotation: RotationLoss) -> Self {
         let alpha_rot = match rotation {
-            RotationLoss::L2 | RotationLoss::Qloss => 1.0,
+            RotationLoss::L2 | RotationLoss::Qloss | RotationLoss::ShapeMatchPosecnn => 1.0,
             RotationLoss::ShapeMatch => 100.0,
         };
         Self {
@@ -97,13 +119,20 @@ pub struct ShapeMatchObject {
     pub class_id: u32,
     /// Ground-truth rotation (w, x, y, z).
     pub gt_wxyz: [f32; 4],
-    /// `[N, 3]` f32 model points, rescaled by [`posecnn_point_scale`].
+    /// `[N, 3]` f32 model points in metres, in the model frame (unscaled, for both ShapeMatch
+    /// variants).
     pub points: Tensor,
+    /// The largest of the model's three extents in metres (YCB-Video `extents.txt`), from which
+    /// [`RotationLoss::ShapeMatchPosecnn`] rescales the points; must be positive and finite for
+    /// that variant, unused by the paper's.
+    pub max_extent_m: f32,
     /// Use SLoss (nearest-neighbour matching) instead of PLoss.
     pub symmetric: bool,
 }
 
-/// PoseCNN's training rescale of model points: `max(10, 2/max_extent)`, ×4 for symmetric objects.
+/// PoseCNN's training rescale of model points: `max(10, 2/max_extent)`, ×4 for symmetric objects
+/// (PoseCNN-TF `lib/gt_synthesize_layer/minibatch.py:48-58`); [`RotationLoss::ShapeMatchPosecnn`]
+/// applies it inside the loss.
 pub fn posecnn_point_scale(max_extent_m: f32, symmetric: bool) -> f32 {
     let base = (2.0 / max_extent_m).max(10.0);
     if symmetric { 4.0 * base } else { base }
@@ -216,9 +245,12 @@ fn masked_mean(per_pixel: &Tensor, mask: &Tensor) -> Result<Tensor> {
     (per_pixel * mask)?.sum_all()?.div(&denom)
 }
 
-/// Pixel-wise L2 on object pixels: mean of `|q̂ − g|²`, with q̂ the normalised prediction.
+/// The paper's pixel-wise L2 on object pixels: mean of `|q − g|²` (summed over w, x, y, z), with q
+/// the raw, un-normalised prediction; see [`RotationLoss::L2`].
+///
+/// `quaternion` `[B, 4C, H, W]`; targets as in [`TargetTensors`]; 0 when there is no object pixel.
 pub fn l2_rotation_loss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
-    let q = normalise_dim1(&gather_class_channels(quaternion, &targets.label, 4)?)?;
+    let q = gather_class_channels(quaternion, &targets.label, 4)?;
     let per_pixel = (q - &targets.quaternion)?.sqr()?.sum_keepdim(1)?;
     masked_mean(
         &per_pixel,
@@ -226,7 +258,7 @@ pub fn l2_rotation_loss(quaternion: &Tensor, targets: &TargetTensors) -> Result<
     )
 }
 
-/// Qloss on object pixels: mean of `log(ε + 1 − |q̂·g|)`.
+/// Qloss on object pixels: mean of `log(ε + 1 − |q̄·g|)`, with q̄ the normalised prediction.
 pub fn qloss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
     let q = normalise_dim1(&gather_class_channels(quaternion, &targets.label, 4)?)?;
     let dot = (q * &targets.quaternion)?.sum_keepdim(1)?.abs()?;
@@ -259,8 +291,29 @@ pub fn rotation_from_wxyz(q: &Tensor) -> Result<Tensor> {
     Tensor::stack(&entries, 0)?.reshape((3, 3))
 }
 
-/// PLoss or SLoss between rotations `r_pred` and `r_gt` (`[3, 3]`) over `points` `[N, 3]`:
-/// `Σ_p max(0, d_p² − margin) / (2N)`.
+/// Per-point squared distances `[N]` between `points` `[N, 3]` rotated by `r_pred` and by `r_gt`
+/// (`[3, 3]`): `‖R̂x − Rx‖²`, or for `symmetric` the SLoss matching `min_x₂ ‖R̂x − Rx₂‖²`.
+fn shape_match_sq_distances(
+    r_pred: &Tensor,
+    r_gt: &Tensor,
+    points: &Tensor,
+    symmetric: bool,
+) -> Result<Tensor> {
+    let pred = points.matmul(&r_pred.t()?)?;
+    let gt = points.matmul(&r_gt.t()?)?;
+    if symmetric {
+        let pred_sq = pred.sqr()?.sum_keepdim(1)?;
+        let gt_sq = gt.sqr()?.sum_keepdim(1)?.t()?;
+        let cross = pred.matmul(&gt.t()?)?;
+        (pred_sq.broadcast_add(&gt_sq)? - (cross * 2.0)?)?.min(D::Minus1)
+    } else {
+        (pred - gt)?.sqr()?.sum(D::Minus1)
+    }
+}
+
+/// The paper's PLoss, or SLoss when `symmetric`, between rotations `r_pred` and `r_gt` (`[3, 3]`)
+/// over `points` `[N, 3]` in metres: `(1/2N) Σ_x ‖R̂x − Rx‖²`, SLoss with the min over x₂
+/// ("Losses and Training", PLoss and SLoss equations); no margin.
 pub fn shape_match_distance(
     r_pred: &Tensor,
     r_gt: &Tensor,
@@ -268,25 +321,72 @@ pub fn shape_match_distance(
     symmetric: bool,
 ) -> Result<Tensor> {
     let (n, _) = points.dims2()?;
-    let pred = points.matmul(&r_pred.t()?)?;
-    let gt = points.matmul(&r_gt.t()?)?;
-    let d2 = if symmetric {
-        let pred_sq = pred.sqr()?.sum_keepdim(1)?;
-        let gt_sq = gt.sqr()?.sum_keepdim(1)?.t()?;
-        let cross = pred.matmul(&gt.t()?)?;
-        (pred_sq.broadcast_add(&gt_sq)? - (cross * 2.0)?)?.min(D::Minus1)?
-    } else {
-        (pred - gt)?.sqr()?.sum(D::Minus1)?
-    };
-    (d2 - SHAPE_MATCH_MARGIN)?.relu()?.sum_all()? / (2.0 * n as f64)
+    shape_match_sq_distances(r_pred, r_gt, points, symmetric)?.sum_all()? / (2.0 * n as f64)
 }
 
-/// ShapeMatch on the naive per-object average, averaged over the objects that have at least one
-/// GT pixel; 0 when there is none.
+/// PoseCNN-TF's PLoss/SLoss between rotations `r_pred` and `r_gt` (`[3, 3]`) over `points` `[N, 3]`
+/// as given (already rescaled): `Σ_x max(0, d² − margin) / (2N)`, margin
+/// [`POSECNN_SHAPE_MATCH_MARGIN`] (`average_distance_loss_op_gpu.cu.cc:152-181`).
+pub fn posecnn_shape_match_distance(
+    r_pred: &Tensor,
+    r_gt: &Tensor,
+    points: &Tensor,
+    symmetric: bool,
+) -> Result<Tensor> {
+    let (n, _) = points.dims2()?;
+    let d2 = shape_match_sq_distances(r_pred, r_gt, points, symmetric)?;
+    (d2 - POSECNN_SHAPE_MATCH_MARGIN)?.relu()?.sum_all()? / (2.0 * n as f64)
+}
+
+/// The paper's naive average of one object's dense predictions, "the normalized sum of all
+/// quaternions": the raw outputs `class_q` `[4, H, W]` are summed over the pixels where `mask`
+/// `[1, H, W]` is 1 and the sum is normalised once → `[4]`.
+///
+/// Summing before normalising lets longer predictions count more and gives the norms a gradient;
+/// normalising every pixel first would not.
+fn naive_object_average(class_q: &Tensor, mask: &Tensor) -> Result<Tensor> {
+    let sum = class_q.broadcast_mul(mask)?.sum((1, 2))?;
+    sum.broadcast_div(&(sum.sqr()?.sum_all()? + NORM_EPSILON)?.sqrt()?)
+}
+
+/// Which ShapeMatch form [`shape_match_objects`] computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ShapeMatchForm {
+    Paper,
+    Posecnn,
+}
+
+/// The paper's ShapeMatch ([`RotationLoss::ShapeMatch`]) on the naive per-object average, averaged
+/// over the objects that have at least one GT pixel; 0 when there is none.
+///
+/// `quaternion` `[B, 4C, H, W]` raw outputs, `label` `[B, H, W]` u32.
 pub fn shape_match_loss(
     quaternion: &Tensor,
     label: &Tensor,
     objects: &[ShapeMatchObject],
+) -> Result<Tensor> {
+    shape_match_objects(quaternion, label, objects, ShapeMatchForm::Paper)
+}
+
+/// PoseCNN's ShapeMatch ([`RotationLoss::ShapeMatchPosecnn`]): each object's points rescaled by
+/// [`posecnn_point_scale`] of its `max_extent_m`, the hinge margin
+/// [`POSECNN_SHAPE_MATCH_MARGIN`], on the same naive per-object average as [`shape_match_loss`],
+/// averaged over the objects that have at least one GT pixel; 0 when there is none.
+///
+/// Fails when an object with pixels has a `max_extent_m` that is not positive and finite.
+pub fn posecnn_shape_match_loss(
+    quaternion: &Tensor,
+    label: &Tensor,
+    objects: &[ShapeMatchObject],
+) -> Result<Tensor> {
+    shape_match_objects(quaternion, label, objects, ShapeMatchForm::Posecnn)
+}
+
+fn shape_match_objects(
+    quaternion: &Tensor,
+    label: &Tensor,
+    objects: &[ShapeMatchObject],
+    form: ShapeMatchForm,
 ) -> Result<Tensor> {
     let (b, channels, _, _) = quaternion.dims4()?;
     let device = quaternion.device();
@@ -316,9 +416,7 @@ pub fn shape_match_loss(
         let class_q = quaternion
             .get(object.batch_index)?
             .narrow(0, first_channel, 4)?;
-        let q = normalise_dim1(&class_q.unsqueeze(0)?)?.squeeze(0)?;
-        let sum = q.broadcast_mul(&mask)?.sum((1, 2))?;
-        let mean = sum.broadcast_div(&(sum.sqr()?.sum_all()? + NORM_EPSILON)?.sqrt()?)?;
+        let mean = naive_object_average(&class_q, &mask)?;
         let gt_norm = object
             .gt_wxyz
             .iter()
@@ -329,12 +427,23 @@ pub fn shape_match_loss(
         let gt = Tensor::new(&object.gt_wxyz.map(|v| v / gt_norm), device)?
             .to_dtype(quaternion.dtype())?;
         let points = object.points.to_dtype(quaternion.dtype())?;
-        per_object.push(shape_match_distance(
-            &rotation_from_wxyz(&mean)?,
-            &rotation_from_wxyz(&gt)?,
-            &points,
-            object.symmetric,
-        )?);
+        let (r_pred, r_gt) = (rotation_from_wxyz(&mean)?, rotation_from_wxyz(&gt)?);
+        per_object.push(match form {
+            ShapeMatchForm::Paper => {
+                shape_match_distance(&r_pred, &r_gt, &points, object.symmetric)?
+            }
+            ShapeMatchForm::Posecnn => {
+                let extent = object.max_extent_m;
+                if !(extent.is_finite() && extent > 0.0) {
+                    bail!(
+                        "shape_match_loss: class {} has max extent {extent} m, not positive",
+                        object.class_id
+                    )
+                }
+                let scale = f64::from(posecnn_point_scale(extent, object.symmetric));
+                posecnn_shape_match_distance(&r_pred, &r_gt, &(points * scale)?, object.symmetric)?
+            }
+        });
     }
     if per_object.is_empty() {
         return Tensor::new(0f32, device)?.to_dtype(quaternion.dtype());
@@ -360,6 +469,9 @@ pub fn compute_losses(
         RotationLoss::L2 => l2_rotation_loss(&output.quaternion, targets)?,
         RotationLoss::Qloss => qloss(&output.quaternion, targets)?,
         RotationLoss::ShapeMatch => shape_match_loss(&output.quaternion, &targets.label, objects)?,
+        RotationLoss::ShapeMatchPosecnn => {
+            posecnn_shape_match_loss(&output.quaternion, &targets.label, objects)?
+        }
     };
     let total = (((&segmentation * cfg.alpha_seg)? + (&vertex * cfg.alpha_trans)?)?
         + (&rotation * cfg.alpha_rot)?)?;
@@ -369,4 +481,63 @@ pub fn compute_losses(
         vertex,
         rotation,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// Two pixels: q_a = 3·(1, 0, 0, 0), the identity, and q_b = (cos 45°, 0, 0, sin 45°), a
+    /// quarter turn about z; a third pixel, outside the mask, is far off.
+    fn two_pixels() -> Result<(Tensor, Tensor)> {
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        // [4, 1, 3]: channel-major, pixels (a, b, outside).
+        let q = Tensor::from_vec(
+            vec![3.0, h, 5.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0, h, 5.0],
+            (4, 1, 3),
+            &Device::Cpu,
+        )?;
+        let mask = Tensor::from_vec(vec![1.0f64, 1.0, 0.0], (1, 1, 3), &Device::Cpu)?;
+        Ok((q, mask))
+    }
+
+    #[test]
+    fn naive_average_sums_raw_outputs_then_normalises_once() -> Result<()> {
+        let (q, mask) = two_pixels()?;
+        let got: Vec<f64> = naive_object_average(&q, &mask)?.to_vec1()?;
+        // By hand: the raw sum is (3 + 1/√2, 0, 0, 1/√2), normalised once.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let n = ((3.0 + h) * (3.0 + h) + h * h).sqrt();
+        let expected = [(3.0 + h) / n, 0.0, 0.0, h / n];
+        for (g, e) in got.iter().zip(expected) {
+            assert!((g - e).abs() < 1e-9, "{got:?} vs {expected:?}");
+        }
+        // It leans to the longer sample: a rotation of 2·atan(h / (3 + h)) ≈ 21.6° about z, less than
+        // half of the 45° that normalising every pixel first would give.
+        let angle_deg = 2.0 * got[3].atan2(got[0]).to_degrees();
+        assert!(
+            (angle_deg - 21.598).abs() < 1e-3 && angle_deg < 22.5,
+            "{angle_deg}°"
+        );
+        Ok(())
+    }
+
+    #[test]
+    fn naive_average_passes_a_gradient_to_the_norms() -> Result<()> {
+        let (q, mask) = two_pixels()?;
+        let q = Var::from_tensor(&q)?;
+        // The z component of the average falls as the identity sample grows: d/d(w_a) < 0.
+        let z = naive_object_average(q.as_tensor(), &mask)?.get(3)?;
+        let grad = z.backward()?;
+        let g: Vec<f64> = grad
+            .get(q.as_tensor())
+            .expect("the average depends on q")
+            .flatten_all()?
+            .to_vec1()?;
+        assert!(g[0] < -1e-3, "d z / d w_a = {}", g[0]);
+        // The masked-out pixel gets no gradient.
+        assert!(g[2] == 0.0 && g[11] == 0.0, "{g:?}");
+        Ok(())
+    }
 }

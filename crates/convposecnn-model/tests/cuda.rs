@@ -7,7 +7,6 @@
 use crate::common::{pseudo_random, seeded_model_on, synth_batch, two_frame_objects};
 use crate::overfit::overfits_on;
 use candle_core::{DType, Device, Result, Tensor};
-use convposecnn_model::loss::posecnn_point_scale;
 use convposecnn_model::{
     LossConfig, LossTerms, ModelConfig, RotationLoss, SgdConfig, SgdMomentum, ShapeMatchObject,
     checkpoint_from_bytes, checkpoint_to_bytes, compute_losses, normalise_rgb_u8, trainable_vars,
@@ -38,7 +37,8 @@ fn scalar(t: &Tensor) -> Result<f64> {
 }
 
 fn shape_objects(device: &Device) -> Result<Vec<ShapeMatchObject>> {
-    let scale = 0.05 * f64::from(posecnn_point_scale(0.1, false));
+    // Model points in metres, within ±5 cm of a 10 cm object.
+    let scale = 0.05;
     let points = |seed| -> Result<Tensor> {
         (pseudo_random(&[64, 3], seed, DType::F32)? * scale)?.to_device(device)
     };
@@ -48,6 +48,7 @@ fn shape_objects(device: &Device) -> Result<Vec<ShapeMatchObject>> {
             class_id: 1,
             gt_wxyz: [0.9, 0.1, -0.3, 0.2],
             points: points(3)?,
+            max_extent_m: 0.1,
             symmetric: false,
         },
         ShapeMatchObject {
@@ -55,6 +56,7 @@ fn shape_objects(device: &Device) -> Result<Vec<ShapeMatchObject>> {
             class_id: 21,
             gt_wxyz: [0.5, 0.5, 0.5, -0.5],
             points: points(4)?,
+            max_extent_m: 0.1,
             symmetric: true,
         },
     ])
@@ -74,6 +76,7 @@ fn forward_losses_and_gradients_match_the_cpu() -> Result<()> {
             RotationLoss::L2,
             RotationLoss::Qloss,
             RotationLoss::ShapeMatch,
+            RotationLoss::ShapeMatchPosecnn,
         ]
         .into_iter()
         .map(|r| compute_losses(&out, &b.targets, &objects, &LossConfig::paper(r)))

@@ -1,10 +1,12 @@
-//! Loss gradients against central finite differences (in f64), and sign invariances.
+//! Loss gradients against central finite differences (in f64), sign invariances, and the
+//! orientation losses against values computed by hand.
 
 use crate::common::{max_fd_error, pseudo_random};
 use candle_core::{DType, Device, Result, Tensor, Var};
 use convposecnn_model::loss::{
-    ShapeMatchObject, TargetTensors, hard_pixel_segmentation_loss, l2_rotation_loss,
-    posecnn_point_scale, qloss, segmentation_loss, shape_match_loss, vertex_loss,
+    LossConfig, RotationLoss, ShapeMatchObject, TargetTensors, hard_pixel_segmentation_loss,
+    l2_rotation_loss, posecnn_shape_match_loss, qloss, segmentation_loss, shape_match_loss,
+    vertex_loss,
 };
 
 const CLASSES: usize = 3;
@@ -76,23 +78,26 @@ fn rotation_loss_gradients_match_finite_differences() -> Result<()> {
     assert_fd("l2", &quat, &|x| l2_rotation_loss(x, &targets))?;
     assert_fd("qloss", &quat, &|x| qloss(x, &targets))?;
     let objects = shape_objects()?;
-    assert_fd("shape match", &quat, &|x| {
+    assert_fd("shape match (paper)", &quat, &|x| {
         shape_match_loss(x, &label, &objects)
+    })?;
+    assert_fd("shape match (PoseCNN)", &quat, &|x| {
+        posecnn_shape_match_loss(x, &label, &objects)
     })?;
     Ok(())
 }
 
+/// Two objects with model points in metres (within ±5 cm) and a 10 cm max extent.
 fn shape_objects() -> Result<Vec<ShapeMatchObject>> {
-    let points = (pseudo_random(&[24, 3], 9, DType::F64)?
-        * (0.05 * f64::from(posecnn_point_scale(0.1, false))))?;
-    let sym_points = (pseudo_random(&[24, 3], 10, DType::F64)?
-        * (0.05 * f64::from(posecnn_point_scale(0.1, true))))?;
+    let points = (pseudo_random(&[24, 3], 9, DType::F64)? * 0.05)?;
+    let sym_points = (pseudo_random(&[24, 3], 10, DType::F64)? * 0.05)?;
     Ok(vec![
         ShapeMatchObject {
             batch_index: 0,
             class_id: 1,
             gt_wxyz: [0.9, 0.1, -0.3, 0.2],
             points,
+            max_extent_m: 0.1,
             symmetric: false,
         },
         ShapeMatchObject {
@@ -100,6 +105,7 @@ fn shape_objects() -> Result<Vec<ShapeMatchObject>> {
             class_id: 2,
             gt_wxyz: [0.5, 0.5, 0.5, -0.5],
             points: sym_points,
+            max_extent_m: 0.1,
             symmetric: true,
         },
     ])
@@ -118,12 +124,14 @@ fn qloss_and_shape_match_are_invariant_to_quaternion_sign() -> Result<()> {
     let q_pos = scalar(qloss(&quat, &targets)?)?;
     let q_neg = scalar(qloss(&quat.neg()?, &targets)?)?;
     assert!((q_pos - q_neg).abs() < 1e-12, "qloss {q_pos} vs {q_neg}");
-    let s_pos = scalar(shape_match_loss(&quat, &label, &objects)?)?;
-    let s_neg = scalar(shape_match_loss(&quat.neg()?, &label, &objects)?)?;
-    assert!(
-        s_pos > 0.0 && (s_pos - s_neg).abs() < 1e-12,
-        "shape match {s_pos} vs {s_neg}"
-    );
+    for loss in [shape_match_loss, posecnn_shape_match_loss] {
+        let s_pos = scalar(loss(&quat, &label, &objects)?)?;
+        let s_neg = scalar(loss(&quat.neg()?, &label, &objects)?)?;
+        assert!(
+            s_pos > 0.0 && (s_pos - s_neg).abs() < 1e-12 * s_pos.max(1.0),
+            "shape match {s_pos} vs {s_neg}"
+        );
+    }
     // L2 is not sign-invariant; it relies on the w ≥ 0 targets.
     let l_pos = scalar(l2_rotation_loss(
         &targets.quaternion.repeat((1, CLASSES, 1, 1))?,
@@ -157,14 +165,13 @@ fn shape_match_vanishes_at_the_target_and_sloss_ignores_symmetries() -> Result<(
         class_id: 1,
         gt_wxyz,
         points: points.clone(),
+        max_extent_m: 2.0,
         symmetric,
     };
-    let at_target = scalar(shape_match_loss(
-        &quat,
-        &label,
-        &[object(gt.map(|v| v as f32), false)],
-    )?)?;
-    assert!(at_target.abs() < 1e-9, "PLoss at the target is {at_target}");
+    for loss in [shape_match_loss, posecnn_shape_match_loss] {
+        let at_target = scalar(loss(&quat, &label, &[object(gt.map(|v| v as f32), false)])?)?;
+        assert!(at_target.abs() < 1e-9, "PLoss at the target is {at_target}");
+    }
     // A point set symmetric under a half turn about z: SLoss sees no error, PLoss does.
     let half_turn = [0f32, 0.0, 0.0, 1.0];
     let sym = with_half_turn_images(&points)?;
@@ -173,6 +180,7 @@ fn shape_match_vanishes_at_the_target_and_sloss_ignores_symmetries() -> Result<(
         class_id: 1,
         gt_wxyz: half_turn,
         points: sym.clone(),
+        max_extent_m: 2.0,
         symmetric,
     };
     let identity = Tensor::from_vec(
@@ -182,12 +190,14 @@ fn shape_match_vanishes_at_the_target_and_sloss_ignores_symmetries() -> Result<(
         (1, 8, 1, 2),
         &Device::Cpu,
     )?;
-    let sloss = scalar(shape_match_loss(&identity, &label, &[obj(true)])?)?;
-    let ploss = scalar(shape_match_loss(&identity, &label, &[obj(false)])?)?;
-    assert!(
-        sloss.abs() < 1e-9 && ploss > 0.1,
-        "SLoss {sloss}, PLoss {ploss}"
-    );
+    for loss in [shape_match_loss, posecnn_shape_match_loss] {
+        let sloss = scalar(loss(&identity, &label, &[obj(true)])?)?;
+        let ploss = scalar(loss(&identity, &label, &[obj(false)])?)?;
+        assert!(
+            sloss.abs() < 1e-9 && ploss > 0.1,
+            "SLoss {sloss}, PLoss {ploss}"
+        );
+    }
     Ok(())
 }
 
@@ -230,4 +240,244 @@ fn hard_pixel_loss_averages_only_the_pixels_below_the_threshold() -> Result<()> 
     let got = hard_pixel_segmentation_loss(&logits, &label, threshold)?.to_scalar::<f64>()?;
     assert!((got - expected).abs() < 1e-9, "{got} vs {expected}");
     Ok(())
+}
+
+#[test]
+fn raw_l2_penalises_the_norm_of_the_prediction() -> Result<()> {
+    let label = labels()?;
+    let targets = unit_targets(&label)?;
+    let object = label.ne(0u32)?.to_dtype(DType::F64)?.unsqueeze(1)?;
+    let background = object.affine(-1.0, 1.0)?;
+    // Every class's channels predict `factor·g` on object pixels and 7 on background pixels, which
+    // the loss must ignore.
+    let predict = |factor: f64| -> Result<Tensor> {
+        let q = (targets.quaternion.broadcast_mul(&object)? * factor)?
+            .broadcast_add(&(background.clone() * 7.0)?)?;
+        q.repeat((1, CLASSES, 1, 1))
+    };
+    // |0.5·g − g|² = 0.25·|g|² = 0.25 on every object pixel; a normalised loss would give 0.
+    let short = scalar(l2_rotation_loss(&predict(0.5)?, &targets)?)?;
+    assert!((short - 0.25).abs() < 1e-9, "L2 of 0.5·g is {short}");
+    // |2g − g|² = 1.
+    let long = scalar(l2_rotation_loss(&predict(2.0)?, &targets)?)?;
+    assert!((long - 1.0).abs() < 1e-9, "L2 of 2·g is {long}");
+    let exact = scalar(l2_rotation_loss(&predict(1.0)?, &targets)?)?;
+    assert!(exact.abs() < 1e-12, "L2 of g is {exact}");
+    Ok(())
+}
+
+/// `p` rotated by `angle_rad` about z, written out with cos and sin (no quaternion).
+fn rot_z(angle_rad: f64, p: [f64; 3]) -> [f64; 3] {
+    let (s, c) = angle_rad.sin_cos();
+    [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]
+}
+
+fn sq_dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
+}
+
+/// ShapeMatch by hand for rotations about z: points scaled by `scale`, then
+/// `Σ max(0, d² − margin) / (2m)`, with d² the PLoss distance or the SLoss minimum over all GT points.
+fn hand_shape_match(
+    pred_rad: f64,
+    gt_rad: f64,
+    points: &[[f64; 3]],
+    scale: f64,
+    margin: f64,
+    symmetric: bool,
+) -> f64 {
+    let scaled: Vec<[f64; 3]> = points.iter().map(|p| p.map(|v| v * scale)).collect();
+    let sum: f64 = scaled
+        .iter()
+        .map(|&p| {
+            let moved = rot_z(pred_rad, p);
+            let d2 = if symmetric {
+                scaled
+                    .iter()
+                    .map(|&x2| sq_dist(moved, rot_z(gt_rad, x2)))
+                    .fold(f64::INFINITY, f64::min)
+            } else {
+                sq_dist(moved, rot_z(gt_rad, p))
+            };
+            (d2 - margin).max(0.0)
+        })
+        .sum();
+    sum / (2.0 * points.len() as f64)
+}
+
+/// The unit quaternion (w, x, y, z) of a rotation by `angle_rad` about z.
+fn wxyz_about_z(angle_rad: f64) -> [f64; 4] {
+    let (s, c) = (0.5 * angle_rad).sin_cos();
+    [c, 0.0, 0.0, s]
+}
+
+/// A `[1, 8, 1, n]` output (two classes) whose class-1 channels hold `pixels` raw, and a
+/// `[1, 1, n]` label of class 1.
+fn class_one_pixels(pixels: &[[f64; 4]]) -> Result<(Tensor, Tensor)> {
+    let n = pixels.len();
+    let mut q = vec![0f64; 8 * n];
+    for (p, wxyz) in pixels.iter().enumerate() {
+        for k in 0..4 {
+            // Class 0's channels get a decoy that must not be read.
+            q[k * n + p] = 0.3;
+            q[(4 + k) * n + p] = wxyz[k];
+        }
+    }
+    Ok((
+        Tensor::from_vec(q, (1, 8, 1, n), &Device::Cpu)?,
+        Tensor::from_vec(vec![1u32; n], (1, 1, n), &Device::Cpu)?,
+    ))
+}
+
+fn points_tensor(points: &[[f64; 3]]) -> Result<Tensor> {
+    let flat: Vec<f64> = points.iter().flatten().copied().collect();
+    Tensor::from_vec(flat, (points.len(), 3), &Device::Cpu)
+}
+
+/// A few points of a 20 cm object, in metres.
+const METRE_POINTS: [[f64; 3]; 5] = [
+    [0.05, 0.0, 0.01],
+    [0.0, 0.1, -0.02],
+    [0.03, -0.04, 0.1],
+    [-0.07, 0.02, 0.0],
+    [0.01, 0.0, 0.0],
+];
+
+fn object(
+    gt_rad: f64,
+    points: &[[f64; 3]],
+    max_extent_m: f32,
+    symmetric: bool,
+) -> Result<ShapeMatchObject> {
+    Ok(ShapeMatchObject {
+        batch_index: 0,
+        class_id: 1,
+        gt_wxyz: wxyz_about_z(gt_rad).map(|v| v as f32),
+        points: points_tensor(points)?,
+        max_extent_m,
+        symmetric,
+    })
+}
+
+#[test]
+fn paper_shape_match_is_the_metre_scale_formula_without_margin() -> Result<()> {
+    let (gt_rad, theta) = (0.4, 0.3);
+    // One pixel predicting a rotation by gt + θ about z, with a raw norm of 2.5.
+    let pred = wxyz_about_z(gt_rad + theta).map(|v| 2.5 * v);
+    let (quat, label) = class_one_pixels(&[pred])?;
+    // The gt quaternion is f32; rounding it moves the rotation by ~1e-8 rad, hence 1e-6 relative.
+    for symmetric in [false, true] {
+        let got = scalar(shape_match_loss(
+            &quat,
+            &label,
+            &[object(gt_rad, &METRE_POINTS, 0.2, symmetric)?],
+        )?)?;
+        let expected = hand_shape_match(gt_rad + theta, gt_rad, &METRE_POINTS, 1.0, 0.0, symmetric);
+        assert!(
+            expected > 1e-5 && (got - expected).abs() < 1e-6 * expected,
+            "symmetric {symmetric}: {got} vs {expected} by hand"
+        );
+    }
+    // Every d² here is below PoseCNN's 0.01 margin: a hinge on metre-scale points would give 0.
+    assert!(
+        hand_shape_match(gt_rad + theta, gt_rad, &METRE_POINTS, 1.0, 0.01, false) == 0.0,
+        "the test points are meant to sit under the margin"
+    );
+    // A quarter turn with SLoss: the nearest GT point is another point, not the same one.
+    let quarter = std::f64::consts::FRAC_PI_2;
+    let (quat, label) = class_one_pixels(&[wxyz_about_z(quarter)])?;
+    let got = scalar(shape_match_loss(
+        &quat,
+        &label,
+        &[object(0.0, &METRE_POINTS, 0.2, true)?],
+    )?)?;
+    let expected = hand_shape_match(quarter, 0.0, &METRE_POINTS, 1.0, 0.0, true);
+    let ploss = hand_shape_match(quarter, 0.0, &METRE_POINTS, 1.0, 0.0, false);
+    assert!(
+        (got - expected).abs() < 1e-6 * expected && expected < 0.9 * ploss,
+        "SLoss {got} vs {expected} by hand (PLoss {ploss})"
+    );
+    Ok(())
+}
+
+#[test]
+fn posecnn_shape_match_rescales_the_points_and_applies_the_margin() -> Result<()> {
+    let theta = 0.25;
+    let (quat, label) = class_one_pixels(&[wxyz_about_z(theta)])?;
+    // PoseCNN's scale for a 10 cm object: max(10, 2/0.1) = 20; ×4 = 80 when symmetric.
+    for (symmetric, scale) in [(false, 20.0), (true, 80.0)] {
+        let got = scalar(posecnn_shape_match_loss(
+            &quat,
+            &label,
+            &[object(0.0, &METRE_POINTS, 0.1, symmetric)?],
+        )?)?;
+        let expected = hand_shape_match(theta, 0.0, &METRE_POINTS, scale, 0.01, symmetric);
+        let no_margin = hand_shape_match(theta, 0.0, &METRE_POINTS, scale, 0.0, symmetric);
+        assert!(
+            (got - expected).abs() < 1e-6 * expected && expected < no_margin,
+            "symmetric {symmetric}: {got} vs {expected} by hand (no margin {no_margin})"
+        );
+    }
+    // For a 50 cm object 2/0.5 = 4 < 10, so the floor of 10 applies.
+    let got = scalar(posecnn_shape_match_loss(
+        &quat,
+        &label,
+        &[object(0.0, &METRE_POINTS, 0.5, false)?],
+    )?)?;
+    let expected = hand_shape_match(theta, 0.0, &METRE_POINTS, 10.0, 0.01, false);
+    assert!(
+        (got - expected).abs() < 1e-6 * expected,
+        "{got} vs {expected} by hand"
+    );
+    // A non-positive extent is refused rather than scaling by infinity.
+    assert!(
+        posecnn_shape_match_loss(&quat, &label, &[object(0.0, &METRE_POINTS, 0.0, false)?])
+            .is_err()
+    );
+    Ok(())
+}
+
+#[test]
+fn shape_match_averages_the_raw_outputs_toward_the_longer_one() -> Result<()> {
+    // Pixel a: 3 × the identity; pixel b: a unit quarter turn about z. GT: the identity.
+    let quarter = std::f64::consts::FRAC_PI_2;
+    let (quat, label) = class_one_pixels(&[[3.0, 0.0, 0.0, 0.0], wxyz_about_z(quarter)])?;
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    // The normalised raw sum (3 + h, 0, 0, h) is a rotation by 2·atan(h / (3 + h)) ≈ 21.6°;
+    // normalising each pixel first gives (1 + h, 0, 0, h), the half-way 45°.
+    let raw_sum_rad = 2.0 * h.atan2(3.0 + h);
+    let per_pixel_rad = 2.0 * h.atan2(1.0 + h);
+    assert!((per_pixel_rad - quarter / 2.0).abs() < 1e-12);
+    let paper = scalar(shape_match_loss(
+        &quat,
+        &label,
+        &[object(0.0, &METRE_POINTS, 0.1, false)?],
+    )?)?;
+    let expected = hand_shape_match(raw_sum_rad, 0.0, &METRE_POINTS, 1.0, 0.0, false);
+    let per_pixel = hand_shape_match(per_pixel_rad, 0.0, &METRE_POINTS, 1.0, 0.0, false);
+    assert!(
+        (paper - expected).abs() < 1e-6 * expected && paper < 0.5 * per_pixel,
+        "paper {paper} vs {expected} by hand (per-pixel normalisation: {per_pixel})"
+    );
+    let posecnn = scalar(posecnn_shape_match_loss(
+        &quat,
+        &label,
+        &[object(0.0, &METRE_POINTS, 0.1, false)?],
+    )?)?;
+    let expected = hand_shape_match(raw_sum_rad, 0.0, &METRE_POINTS, 20.0, 0.01, false);
+    let per_pixel = hand_shape_match(per_pixel_rad, 0.0, &METRE_POINTS, 20.0, 0.01, false);
+    assert!(
+        (posecnn - expected).abs() < 1e-6 * expected && posecnn < 0.5 * per_pixel,
+        "PoseCNN {posecnn} vs {expected} by hand (per-pixel normalisation: {per_pixel})"
+    );
+    Ok(())
+}
+
+#[test]
+fn paper_weights_follow_the_paper_and_posecnn() {
+    let alpha = |r| LossConfig::paper(r).alpha_rot;
+    assert_eq!(alpha(RotationLoss::L2), 1.0);
+    assert_eq!(alpha(RotationLoss::Qloss), 1.0);
+    assert_eq!(alpha(RotationLoss::ShapeMatch), 100.0);
+    assert_eq!(alpha(RotationLoss::ShapeMatchPosecnn), 1.0);
 }

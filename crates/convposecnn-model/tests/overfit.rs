@@ -11,7 +11,7 @@ use convposecnn_model::{
 use std::collections::BTreeMap;
 
 /// Training steps; bounded so that the test runs in well under a minute.
-const STEPS: usize = 200;
+const STEPS: usize = 250;
 
 /// Intersection over union of prediction and ground truth, per class present in the ground truth.
 fn iou_per_class(pred: &[u32], truth: &[u32]) -> BTreeMap<u32, f64> {
@@ -69,7 +69,10 @@ fn small_preset_overfits_two_synthetic_frames() -> Result<()> {
 /// Trains on `device` and checks the fit; the CUDA tests call it with the GPU.
 pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     // Dropout off: the property is that the network and its gradients fit the frames. From
-    // scratch (He init, unit-scale inputs) lr 0.01 with momentum 0.9 converges in 200 steps.
+    // scratch (He init, unit-scale inputs) lr 0.005 with momentum 0.9 converges in 250 steps.
+    // The raw L2 on the quaternions is not scale-invariant, so its gradients into the shared
+    // backbone do not fade as the norms grow: at lr 0.01 its loss oscillates and segmentation
+    // lags (0.02 diverges), at 0.004 to 0.006 every class passes with the smallest IoU 0.90-0.92.
     let cfg = ModelConfig {
         dropout_keep: 1.0,
         ..ModelConfig::small()
@@ -78,7 +81,7 @@ pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     let batch = synth_batch(&two_frame_objects(), 64)?.to_device(device)?;
     let images = normalise_rgb_u8(&batch.rgb)?;
     let sgd_cfg = SgdConfig {
-        learning_rate: 1e-2,
+        learning_rate: 5e-3,
         momentum: 0.9,
         weight_decay: 1e-4,
         lr_step: 1000,
