@@ -273,9 +273,14 @@ impl Safetensors {
         offsets[0].as_u64().unwrap() as usize..offsets[1].as_u64().unwrap() as usize
     }
 
-    /// Applies `f` to every f32 value of tensor `name`.
+    /// Applies `f` to every f32 value of tensor `name`. The edited data no longer matches the
+    /// file's checksum, so the checksum is dropped, as in a checkpoint written before there were
+    /// checksums: the checks that come after it are what the edits test.
     pub(crate) fn map_f32(&mut self, name: &str, f: impl Fn(usize, f32) -> f32) {
         assert_eq!(self.header[name]["dtype"], "F32", "{name}");
+        if let Some(serde_json::Value::Object(metadata)) = self.header.get_mut("__metadata__") {
+            metadata.remove("data_checksum");
+        }
         let range = self.range(name);
         for (i, chunk) in self.data[range].chunks_exact_mut(4).enumerate() {
             let v = f(i, f32::from_le_bytes(chunk.try_into().unwrap()));

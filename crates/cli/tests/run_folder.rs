@@ -111,3 +111,18 @@ fn a_fresh_run_into_a_used_folder_says_how_far_it_got_and_how_to_go_on() {
         &[arg(&out), "step 1", "--resume", "remove the folder"],
     );
 }
+
+#[test]
+fn a_checkpoint_with_a_flipped_byte_is_refused_by_eval_and_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    train_small(small_dataset(), &out, "1", &[]);
+    let checkpoint = out.join("checkpoint.safetensors");
+    let mut bytes = std::fs::read(&checkpoint).unwrap();
+    let last = bytes.len() - 3;
+    bytes[last] ^= 0x01;
+    std::fs::write(&checkpoint, &bytes).unwrap();
+    let resume = train_small_args(small_dataset(), &out, "2", &["--resume"]);
+    assert_clean_failure(&strs(&resume), &[arg(&checkpoint), "damaged", "checksum"]);
+    assert_eq!(std::fs::read(&checkpoint).unwrap(), bytes);
+}

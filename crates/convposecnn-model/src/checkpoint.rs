@@ -5,6 +5,8 @@
 //! Tensors are stored as raw little-endian values, so a round trip is bit-identical.
 //! The config JSON holds the input normalisation the weights were trained with
 //! (`input_normalisation`); a checkpoint without it was written when PoseCNN's was the only one.
+//! Metadata `data_checksum` ([`data_checksum`] of the data section) is checked on load, so a
+//! damaged file is refused instead of trained on; checkpoints written before it load unchecked.
 
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
@@ -123,7 +125,31 @@ pub fn checkpoint_to_bytes(
     with_sorted_metadata(bytes)
 }
 
-/// Rewrites the header of safetensors `bytes` with its metadata keys in sorted order.
+/// The metadata key of the data section's checksum.
+pub const CHECKSUM_KEY: &str = "data_checksum";
+
+/// A 64-bit FNV-1a hash over the little-endian 8-byte words of `data` (the last word zero-padded),
+/// then over its length, as `fnv1a64w:<16 hex digits>`. Word-wise so that hashing a checkpoint of
+/// the full network (about 150 MB) costs a fraction of writing it; it detects damage, not attacks.
+pub fn data_checksum(data: &[u8]) -> String {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let (words, tail) = data.as_chunks::<8>();
+    let mut hash = OFFSET;
+    for word in words {
+        hash = (hash ^ u64::from_le_bytes(*word)).wrapping_mul(PRIME);
+    }
+    if !tail.is_empty() {
+        let mut last = [0u8; 8];
+        last[..tail.len()].copy_from_slice(tail);
+        hash = (hash ^ u64::from_le_bytes(last)).wrapping_mul(PRIME);
+    }
+    hash = (hash ^ data.len() as u64).wrapping_mul(PRIME);
+    format!("fnv1a64w:{hash:016x}")
+}
+
+/// Rewrites the header of safetensors `bytes` with its metadata keys in sorted order and the
+/// checksum of its data section added.
 ///
 /// safetensors writes the metadata map in `HashMap` order, which differs from process to process;
 /// sorted keys make one training state give one byte sequence. The tensor entries and the data
@@ -144,7 +170,11 @@ fn with_sorted_metadata(bytes: Vec<u8>) -> Result<Vec<u8>> {
         serde_json::from_slice(&bytes[8..data_start])
             .map_err(|e| invalid(format!("re-reading the header: {e}")))?;
     if let Some(serde_json::Value::Object(metadata)) = header.remove("__metadata__") {
-        let sorted: BTreeMap<String, serde_json::Value> = metadata.into_iter().collect();
+        let mut sorted: BTreeMap<String, serde_json::Value> = metadata.into_iter().collect();
+        sorted.insert(
+            CHECKSUM_KEY.to_string(),
+            serde_json::Value::String(data_checksum(&bytes[data_start..])),
+        );
         let value = serde_json::to_value(sorted)
             .map_err(|e| invalid(format!("encoding the metadata: {e}")))?;
         header.insert("__metadata__".to_string(), value);
@@ -178,7 +208,7 @@ pub fn checkpoint_from_bytes(
     expected: &ModelConfig,
     device: &Device,
 ) -> Result<Checkpoint> {
-    let (_, header) =
+    let (header_len, header) =
         safetensors::SafeTensors::read_metadata(bytes).map_err(|e| Error::InvalidCheckpoint {
             reason: format!("reading the header: {e}"),
         })?;
@@ -188,6 +218,17 @@ pub fn checkpoint_from_bytes(
         .ok_or_else(|| Error::InvalidCheckpoint {
             reason: "no metadata".to_string(),
         })?;
+    if let Some(recorded) = metadata.get(CHECKSUM_KEY) {
+        let data = bytes.get(8 + header_len..).unwrap_or_default();
+        let actual = data_checksum(data);
+        if &actual != recorded {
+            return Err(Error::InvalidCheckpoint {
+                reason: format!(
+                    "the tensor data is damaged: its checksum is {actual}, the file records {recorded}"
+                ),
+            });
+        }
+    }
     let format = metadata_field(metadata, "format")?;
     if format != CHECKPOINT_FORMAT {
         return Err(Error::InvalidCheckpoint {

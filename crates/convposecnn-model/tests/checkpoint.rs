@@ -120,3 +120,29 @@ fn one_state_serialises_to_one_byte_sequence_with_sorted_metadata() -> Result<()
     assert_eq!(ckpt.step, 7);
     Ok(())
 }
+
+#[test]
+fn a_checkpoint_with_a_flipped_data_byte_is_refused_as_damaged() -> Result<()> {
+    let cfg = ModelConfig::small();
+    let (varmap, _) = seeded_model(&cfg, 3)?;
+    let bytes = checkpoint_to_bytes(&varmap, None, 7, &cfg).map_err(candle_core::Error::wrap)?;
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let data_len = bytes.len() - 8 - header_len;
+    // One bit in the first, a middle and the last byte of the data section, each on its own.
+    for offset in [0, data_len / 2, data_len - 1] {
+        let mut damaged = bytes.clone();
+        damaged[8 + header_len + offset] ^= 0x10;
+        match checkpoint_from_bytes(&damaged, &cfg, &Device::Cpu) {
+            Err(e @ Error::InvalidCheckpoint { .. }) => {
+                assert!(e.to_string().contains("damaged"), "{e}");
+            }
+            other => panic!("byte {offset} flipped: expected a damaged checkpoint, got {other:?}"),
+        }
+    }
+    // The checksum is over the bytes, so it tells every single-word change apart.
+    use convposecnn_model::checkpoint::data_checksum;
+    assert_ne!(data_checksum(&[1, 0, 0]), data_checksum(&[1, 0]));
+    assert_ne!(data_checksum(&[0; 9]), data_checksum(&[0; 8]));
+    assert!(checkpoint_from_bytes(&bytes, &cfg, &Device::Cpu).is_ok());
+    Ok(())
+}

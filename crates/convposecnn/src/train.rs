@@ -309,7 +309,7 @@ fn scalar(t: &Tensor) -> Result<f64> {
 struct Trainer {
     net: Network,
     loss: LossConfig,
-    /// Per class id: ShapeMatch points `[N, 3]`, scaled; empty unless ShapeMatch is used.
+    /// Per class id: ShapeMatch points `[N, 3]` in metres; empty unless a ShapeMatch loss is used.
     shape_points: Vec<Option<Tensor>>,
 }
 
