@@ -253,6 +253,9 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         (&demo::FULL, ITERS, MINUTES_PER_LOSS)
     };
     let root = project_root().join("runs/reproduce");
+    if args.iter().any(|a| a == "--report-only") {
+        return write_document(&root, quick, minutes, None);
+    }
     if root.exists() {
         std::fs::remove_dir_all(&root)
             .with_context(|| format!("removing the previous {}", root.display()))?;
@@ -289,7 +292,6 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         ],
         "synth",
     )?;
-    let mut models = Vec::new();
     for loss in LOSSES {
         let run = root.join(loss);
         step(
@@ -350,6 +352,26 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             };
             step(&header(&what), &eval_args, "eval")?;
         }
+    }
+    write_document(
+        &root,
+        quick,
+        minutes,
+        Some(started.elapsed().as_secs_f64() / 60.0),
+    )
+}
+
+/// Reads the reports of a finished run below `root` and writes the document; `minutes_total` is
+/// the run's duration when it has just finished (`--report-only` rewrites it from the reports).
+fn write_document(
+    root: &Path,
+    quick: bool,
+    minutes: &str,
+    minutes_total: Option<f64>,
+) -> Result<()> {
+    let mut models = Vec::new();
+    for loss in LOSSES {
+        let run = root.join(loss);
         models.push(Model {
             loss,
             steps: steps_trained(&run)?,
@@ -357,7 +379,6 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             gt_seg: read_report(&run.join("eval-gt-seg/report.json"))?,
         });
     }
-    let minutes_total = started.elapsed().as_secs_f64() / 60.0;
     let text = document(&models, quick, minutes, minutes_total);
     let target = if quick {
         root.join("reproduction.md")
@@ -365,10 +386,7 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         project_root().join("docs/reproduction.md")
     };
     std::fs::write(&target, text).with_context(|| format!("writing {}", target.display()))?;
-    println!(
-        "\nwrote {} ({minutes_total:.1} min in all)",
-        target.display()
-    );
+    println!("\nwrote {}", target.display());
     Ok(())
 }
 
@@ -379,7 +397,7 @@ fn model<'a>(models: &'a [Model], loss: &str) -> &'a Model {
         .expect("every loss was trained")
 }
 
-fn document(models: &[Model], quick: bool, minutes: &str, minutes_total: f64) -> String {
+fn document(models: &[Model], quick: bool, minutes: &str, minutes_total: Option<f64>) -> String {
     let mut out = String::new();
     let l2 = model(models, "l2");
     let shape = model(models, "shape");
@@ -389,17 +407,21 @@ fn document(models: &[Model], quick: bool, minutes: &str, minutes_total: f64) ->
     );
     let _ = writeln!(
         out,
-        "Written by `cargo xtask reproduce{}` at commit `{}` on {} (2 cores), in {minutes_total:.0} minutes.",
+        "Written by `cargo xtask reproduce{}` at commit `{}` on {} ({} logical CPUs){}.",
         if quick { " --quick" } else { "" },
         git_head(),
-        cpu_name()
+        cpu_name(),
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        minutes_total.map_or(String::new(), |m| format!(", in {m:.0} minutes"))
     );
     let _ = writeln!(
         out,
-        "It synthesizes the demo's dataset (400 frames at 160×128 of five YCB-Video objects, `docs/results.md`), trains the \
+        "It synthesizes the demo's dataset (five YCB-Video objects at 160×128, `docs/results.md`), trains the \
 small preset from random weights for {minutes} minutes per orientation loss (SGD, momentum 0.9, lr 0.01 after a 100-step warm-up, \
-gradient norm clipped at 100, batch 2, PoseCNN's augmentation), and evaluates each model on the 50 held-out keyframes with every \
-aggregation of the paper's tables, once with the predicted and once with the ground-truth segmentation. Steps reached: {}.\n",
+gradient norm clipped at 100, batch 2, PoseCNN's augmentation), and evaluates each model on the {} held-out keyframes ({} instances) \
+with every aggregation of the paper's tables, once with the predicted and once with the ground-truth segmentation. Steps reached: {}.\n",
+        models[0].predicted["frames"],
+        models[0].predicted["instances"],
         models
             .iter()
             .map(|m| format!("{} {}", m.loss, m.steps))
