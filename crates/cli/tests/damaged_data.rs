@@ -1,6 +1,6 @@
 //! A damaged file inside an otherwise valid dataset: truncated, wrongly sized or wrongly typed PNGs,
-//! corrupt and MAT v7.3 meta files, class ids out of range. Each fails with one error line naming
-//! the file and the value, and writes no report or run folder.
+//! corrupt and MAT v7.3 meta files, class ids out of range, non-finite poses. Each fails with one
+//! error line naming the file and the value, and writes no report or run folder.
 
 use crate::common::{
     arg, assert_clean_failure, assert_no_results, dataset_copy, first_frame, frame_file,
@@ -217,5 +217,32 @@ fn class_ids_out_of_range_fail_naming_the_file_and_the_value() {
         &data,
         &case.join("report"),
         &[&tail(&meta), "cls_indexes", "200"],
+    );
+}
+
+#[test]
+fn non_finite_poses_in_a_meta_file_fail_naming_the_file_the_field_and_the_index() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset_copy(tmp.path());
+    let meta = frame_file(&data, &first_frame(&data, "keyframe"), "-meta.mat");
+    let mut arrays = ycb_data::mat::read_arrays(&meta).unwrap();
+    let poses = arrays
+        .iter_mut()
+        .find(|a| a.name == "poses")
+        .expect("a poses variable");
+    // Column-major 3×4×N: row 0, column 3 (x of the translation) of the first object.
+    match &mut poses.data {
+        ycb_data::mat::MatData::Double(v) => v[9] = f64::NAN,
+        ycb_data::mat::MatData::Single(v) => v[9] = f32::NAN,
+    }
+    ycb_data::mat::write_arrays(&meta, &arrays, &ycb_data::mat::WriteOptions::compressed())
+        .unwrap();
+    oracle_fails(
+        &data,
+        &tmp.path().join("report"),
+        &[
+            &tail(&meta),
+            "MAT field `poses`: value NaN at [0, 3, 0] is not finite",
+        ],
     );
 }

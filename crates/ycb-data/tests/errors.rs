@@ -189,6 +189,56 @@ fn missing_field_and_wrong_shape_name_the_field() {
     ));
 }
 
+#[test]
+fn non_finite_poses_centres_and_intrinsics_are_refused_naming_the_field_and_the_index() {
+    let arrays = meta_arrays(&synthetic_meta(2, None)).expect("arrays");
+    // (field, column-major index, value, the message); poses are 3×4×2, center 2×2, K 3×3.
+    let cases = [
+        (
+            "poses",
+            3 * 3 + 12,
+            f64::NAN,
+            "K-meta.mat: MAT field `poses`: value NaN at [0, 3, 1] is not finite",
+        ),
+        (
+            "center",
+            1,
+            f64::INFINITY,
+            "K-meta.mat: MAT field `center`: value inf at [1, 0] is not finite",
+        ),
+        (
+            "intrinsic_matrix",
+            6,
+            f64::NEG_INFINITY,
+            "K-meta.mat: MAT field `intrinsic_matrix`: value -inf at [0, 2] is not finite",
+        ),
+    ];
+    for (field, at, value, message) in cases {
+        let damaged: Vec<MatArray> = arrays
+            .iter()
+            .cloned()
+            .map(|mut a| {
+                if a.name == field {
+                    match &mut a.data {
+                        MatData::Double(v) => v[at] = value,
+                        MatData::Single(v) => v[at] = value as f32,
+                    }
+                }
+                a
+            })
+            .collect();
+        for compress in [false, true] {
+            let bytes = encode_arrays(&damaged, &WriteOptions { compress }).expect("encode");
+            let err = parse_meta(&bytes, Path::new("K-meta.mat")).expect_err("non-finite values");
+            assert!(
+                matches!(&err, Error::FieldValue { field: f, .. } if f == field),
+                "{err}"
+            );
+            assert_eq!(err.to_string(), message);
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 

@@ -164,6 +164,7 @@ pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Resu
             format!("3×4×{n} (3×4 when N = 1), N from cls_indexes"),
         ));
     }
+    fields.finite(&poses_field)?;
     let poses = poses_field
         .values
         .chunks_exact(12)
@@ -179,6 +180,7 @@ pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Resu
     if !center_ok {
         return Err(fields.shape(&center_field, format!("{n}×2")));
     }
+    fields.finite(&center_field)?;
     let center = (0..n)
         .map(|k| [center_field.values[k], center_field.values[n + k]])
         .collect();
@@ -199,6 +201,7 @@ pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Resu
     if k.dims != [3, 3] {
         return Err(fields.shape(&k, "3×3".to_string()));
     }
+    fields.finite(&k)?;
     let intrinsic_matrix = Matrix3::from_column_slice(&k.values);
 
     let rotation_translation_matrix = match fields.optional("rotation_translation_matrix")? {
@@ -303,6 +306,24 @@ impl Fields<'_> {
         }))
     }
 
+    /// Refuses a field holding NaN or an infinity, naming the first such value and its index.
+    ///
+    /// A non-finite pose, centre or camera matrix would not fail later: it turns into poses that
+    /// score as misses and losses that diverge, far from the file that caused them.
+    fn finite(&self, field: &Field) -> Result<()> {
+        let Some(i) = field.values.iter().position(|v| !v.is_finite()) else {
+            return Ok(());
+        };
+        Err(self.value(
+            &field.name,
+            format!(
+                "value {} at {:?} is not finite",
+                field.values[i],
+                index_from_linear(i, &field.dims)
+            ),
+        ))
+    }
+
     fn shape(&self, field: &Field, expected: String) -> Error {
         Error::FieldShape {
             path: self.path.to_path_buf(),
@@ -319,6 +340,18 @@ impl Fields<'_> {
             reason,
         }
     }
+}
+
+/// The 0-based MATLAB subscripts of the column-major linear index `i` in an array of `dims`.
+fn index_from_linear(mut i: usize, dims: &[usize]) -> Vec<usize> {
+    dims.iter()
+        .map(|d| {
+            let d = (*d).max(1);
+            let sub = i % d;
+            i /= d;
+            sub
+        })
+        .collect()
 }
 
 /// The variables of a meta file, in the layout of the dataset's own files.
