@@ -219,7 +219,7 @@ impl Dataset {
     }
 
     /// The frames of an image set (`train`, `val`, `trainval`, `keyframe`, …), read from
-    /// `image_sets/<name>.txt`, else `data/<name>.txt`.
+    /// `image_sets/<name>.txt`, else `data/<name>.txt`; a set listing a frame twice is an error.
     pub fn image_set(&self, name: &str) -> Result<Vec<FrameId>> {
         let candidates = [
             self.root.join("image_sets").join(format!("{name}.txt")),
@@ -235,17 +235,30 @@ impl Dataset {
             ));
         };
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        text.lines()
-            .enumerate()
-            .filter(|(_, line)| !line.trim().is_empty())
-            .map(|(i, line)| {
-                line.parse().map_err(|e: Error| Error::Parse {
-                    path: path.clone(),
-                    line: i + 1,
-                    reason: e.to_string(),
-                })
-            })
-            .collect()
+        // A frame listed twice would be evaluated (or sampled) twice without a word, so it is refused.
+        let mut first_line = std::collections::HashMap::new();
+        let mut ids = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let parse_error = |reason: String| Error::Parse {
+                path: path.clone(),
+                line: i + 1,
+                reason,
+            };
+            let id: FrameId = line
+                .parse()
+                .map_err(|e: Error| parse_error(e.to_string()))?;
+            if let Some(first) = first_line.insert(id, i + 1) {
+                return Err(parse_error(format!(
+                    "frame {id} is listed twice, on lines {first} and {}",
+                    i + 1
+                )));
+            }
+            ids.push(id);
+        }
+        Ok(ids)
     }
 
     /// The synthetic frames present in `data_syn/` (those with a `-meta.mat`), in index order;

@@ -239,6 +239,28 @@ fn non_finite_poses_centres_and_intrinsics_are_refused_naming_the_field_and_the_
     }
 }
 
+#[test]
+fn an_image_set_listing_a_frame_twice_is_refused_naming_the_frame_and_both_lines() {
+    let (dir, dataset) = tiny(2);
+    let path = dir.path().join("image_sets/train.txt");
+    // `data/0000/000001` is the same frame as `0000/000001`; the blank line still counts.
+    std::fs::write(&path, "0000/000001\n0000/000002\n\ndata/0000/000001\n").expect("write");
+    let err = dataset.image_set("train").expect_err("a repeated frame");
+    assert!(matches!(err, Error::Parse { line: 4, .. }), "{err}");
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "{}:4: frame 0000/000001 is listed twice, on lines 1 and 4",
+            path.display()
+        )
+    );
+    std::fs::write(&path, "0000/000001\n0000/000002\n").expect("write");
+    assert_eq!(
+        dataset.image_set("train").expect("distinct frames").len(),
+        2
+    );
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 
