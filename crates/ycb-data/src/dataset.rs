@@ -9,9 +9,23 @@ use nalgebra::Point3;
 
 use crate::classes::{CLASS_NAMES, ClassId, NUM_CLASSES};
 use crate::error::{Error, Result};
-use crate::files::{read_color_png, read_depth_png, read_label_png};
+use crate::files::{read_color_png, read_depth_png, read_label_png, read_text_limited};
 use crate::mat::{ReadOptions, read_meta_with};
 use crate::meta::FrameMeta;
+
+/// The longest image set read: YCB-Video's largest, `trainval.txt`, has about 115,000 lines of
+/// 12 bytes (1.4 MB), so 64 MiB is reached only by the wrong file.
+pub const MAX_IMAGE_SET_BYTES: u64 = 64 << 20;
+
+/// The longest `classes.txt` read: 21 names of under 30 bytes.
+pub const MAX_CLASSES_BYTES: u64 = 1 << 20;
+
+/// The longest `points.xyz` read: YCB-Video's models have 2,620 points (about 80 KB); 64 MiB
+/// holds two million points, for denser models from elsewhere.
+pub const MAX_POINTS_BYTES: u64 = 64 << 20;
+
+/// The longest `-box.txt` read: one line of about 40 bytes per object in the frame.
+pub const MAX_BOX_BYTES: u64 = 1 << 20;
 
 /// One frame of the dataset: a real video frame or a synthetic one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -234,7 +248,7 @@ impl Dataset {
                 ),
             ));
         };
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = read_text_limited(path, MAX_IMAGE_SET_BYTES, "an image set")?;
         // A frame listed twice would be evaluated (or sampled) twice without a word, so it is refused.
         let mut first_line = std::collections::HashMap::new();
         let mut ids = Vec::new();
@@ -423,7 +437,7 @@ fn check_label(
 }
 
 fn check_classes(path: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text_limited(path, MAX_CLASSES_BYTES, "a class list")?;
     let names: Vec<&str> = text
         .lines()
         .map(str::trim)
@@ -453,7 +467,7 @@ fn check_classes(path: &Path) -> Result<()> {
 
 /// Reads `points.xyz`: one `x y z` line per point, in metres.
 pub fn read_points(path: &Path) -> Result<Vec<Point3<f32>>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text_limited(path, MAX_POINTS_BYTES, "a point model")?;
     let mut points = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -484,7 +498,7 @@ pub fn read_points(path: &Path) -> Result<Vec<Point3<f32>>> {
 
 /// Reads `-box.txt`: one `<class_name> x1 y1 x2 y2` line per object.
 pub fn read_boxes(path: &Path) -> Result<Vec<BoxAnnotation>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = read_text_limited(path, MAX_BOX_BYTES, "a box file")?;
     let mut boxes = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let fields: Vec<&str> = line.split_whitespace().collect();

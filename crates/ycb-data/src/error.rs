@@ -16,6 +16,17 @@ pub enum Error {
         /// The operating system's error.
         source: std::io::Error,
     },
+    /// A file longer than any file of its kind needs to be: the wrong file, or an endless stream
+    /// such as a link to `/dev/zero`. Nothing beyond the limit is read.
+    #[error("{path}: larger than {limit_mib} MiB, the most {what} may hold", limit_mib = limit_bytes >> 20)]
+    FileTooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The limit in bytes.
+        limit_bytes: u64,
+        /// The kind of file, as a noun phrase (`a meta file`).
+        what: &'static str,
+    },
     /// A MAT file written with `-v7.3`, which is HDF5 and not MAT v5.
     #[error(
         "{path}: MAT v7.3 (HDF5) files are not supported; save it with `-v7` or scipy.io.savemat"

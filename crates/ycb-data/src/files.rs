@@ -1,9 +1,72 @@
 //! Atomic file writes and the PNG encoders and decoders of the dataset's image formats.
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+
+/// The longest side of an image that is decoded, in pixels.
+///
+/// YCB-Video's frames are 640×480 and the largest camera frames in common use are 8K
+/// (7680×4320), so only a damaged or hostile header claims more than 2¹⁴.
+pub const MAX_IMAGE_SIDE_PX: u32 = 16384;
+
+/// The most bytes an image may decode to (the `image` crate's default allocation limit).
+///
+/// An 8K RGBA image with 16-bit channels decodes to 265 MB; a 640×480 RGBA frame to 1.2 MB.
+pub const MAX_IMAGE_DECODED_BYTES: u64 = 512 << 20;
+
+/// The longest image file read: the decoded limit plus an eighth.
+///
+/// A PNG stored without compression adds one filter byte per row and 12 bytes per chunk to its
+/// pixels, and a JPEG is always smaller than its pixels, so no decodable image is longer.
+pub const MAX_IMAGE_FILE_BYTES: u64 = MAX_IMAGE_DECODED_BYTES + (MAX_IMAGE_DECODED_BYTES >> 3);
+
+/// Reads a whole file of at most `limit_bytes`; a longer one is refused without reading past
+/// the limit, so a link to an endless stream (`/dev/zero`) costs `limit_bytes` and no more.
+/// `what` names the kind of file in the error (`a meta file`).
+pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
+    let too_large = || Error::FileTooLarge {
+        path: path.to_path_buf(),
+        limit_bytes,
+        what,
+    };
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    // A regular file's length refuses it unread, or sizes the buffer once; a stream's (0) lets
+    // the buffer grow as it is read, up to one byte past the limit.
+    let expected = match file.metadata() {
+        Ok(m) if m.is_file() => m.len(),
+        _ => 0,
+    };
+    if expected > limit_bytes {
+        return Err(too_large());
+    }
+    let mut bytes = Vec::with_capacity(usize::try_from(expected).unwrap_or(0).saturating_add(1));
+    file.take(limit_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > limit_bytes {
+        return Err(too_large());
+    }
+    Ok(bytes)
+}
+
+/// [`read_limited`] for a UTF-8 text file.
+pub(crate) fn read_text_limited(
+    path: &Path,
+    limit_bytes: u64,
+    what: &'static str,
+) -> Result<String> {
+    String::from_utf8(read_limited(path, limit_bytes, what)?).map_err(|_| {
+        Error::io(
+            path,
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "stream did not contain valid UTF-8",
+            ),
+        )
+    })
+}
 
 /// Writes `bytes` to a temporary file next to `path`, then renames it into place, so that no
 /// reader ever sees a half-written file, even when the writing process is killed.
@@ -114,16 +177,43 @@ pub fn write_label_png(path: &Path, label: &[u8], width: u32, height: u32) -> Re
 }
 
 /// Decodes an image file (PNG or JPEG, by content), with errors naming the file.
+///
+/// The file is read up to [`MAX_IMAGE_FILE_BYTES`], and the header is checked against
+/// [`MAX_IMAGE_SIDE_PX`] and [`MAX_IMAGE_DECODED_BYTES`] before any pixel buffer is allocated.
 pub fn decode_image(path: &Path) -> Result<image::DynamicImage> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let format = image::guess_format(&bytes).map_err(|e| Error::ImageDecode {
+    use image::ImageDecoder;
+    let decode_error = |reason: String| Error::ImageDecode {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    image::load_from_memory_with_format(&bytes, format).map_err(|e| Error::ImageDecode {
-        path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+        reason,
+    };
+    let bytes = read_limited(path, MAX_IMAGE_FILE_BYTES, "an image")?;
+    let format = image::guess_format(&bytes).map_err(|e| decode_error(e.to_string()))?;
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(MAX_IMAGE_DECODED_BYTES);
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(&bytes), format);
+    // The side limits are checked below, after the header is read, to name the size found.
+    reader.limits(limits.clone());
+    let mut decoder = reader
+        .into_decoder()
+        .map_err(|e| decode_error(e.to_string()))?;
+    let (width, height) = decoder.dimensions();
+    let decoded_bytes = decoder.total_bytes();
+    if width > MAX_IMAGE_SIDE_PX
+        || height > MAX_IMAGE_SIDE_PX
+        || decoded_bytes > MAX_IMAGE_DECODED_BYTES
+    {
+        return Err(decode_error(format!(
+            "the header claims {width}x{height} pixels ({decoded_bytes} bytes decoded), beyond the \
+             limit of {MAX_IMAGE_SIDE_PX} pixels a side and {} MiB",
+            MAX_IMAGE_DECODED_BYTES >> 20
+        )));
+    }
+    limits.max_image_width = Some(MAX_IMAGE_SIDE_PX);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE_PX);
+    decoder
+        .set_limits(limits)
+        .map_err(|e| decode_error(e.to_string()))?;
+    image::DynamicImage::from_decoder(decoder).map_err(|e| decode_error(e.to_string()))
 }
 
 /// Reads a 16-bit depth PNG as raw values, returning `(width, height, values)`.

@@ -261,6 +261,136 @@ fn an_image_set_listing_a_frame_twice_is_refused_naming_the_frame_and_both_lines
     );
 }
 
+/// `/dev/zero` behind a meta file and a point model is read up to the kind's limit, then refused
+/// naming the file and the limit (a stream has no length to refuse it by unread).
+#[test]
+fn files_linked_to_an_endless_stream_are_refused_at_their_limit() {
+    let test = "files_linked_to_an_endless_stream_are_refused_at_their_limit";
+    #[cfg(unix)]
+    {
+        let zero = Path::new("/dev/zero");
+        if !zero.exists() {
+            skip(test, "there is no /dev/zero");
+            return;
+        }
+        let (dir, dataset) = tiny(1);
+        let meta = dir.path().join("data/0000/000001-meta.mat");
+        std::fs::remove_file(&meta).expect("rm");
+        std::os::unix::fs::symlink(zero, &meta).expect("symlink");
+        expect_too_large(
+            frame_error(&dataset, 1),
+            "000001-meta.mat: larger than 64 MiB, the most a meta file may hold",
+        );
+
+        let points = dir.path().join("models/002_master_chef_can/points.xyz");
+        std::fs::create_dir_all(points.parent().expect("a parent")).expect("mkdir");
+        std::os::unix::fs::symlink(zero, &points).expect("symlink");
+        let err = dataset
+            .model(ycb_data::ClassId(1))
+            .expect_err("an endless point model");
+        expect_too_large(
+            err,
+            "points.xyz: larger than 64 MiB, the most a point model may hold",
+        );
+    }
+    #[cfg(not(unix))]
+    skip(test, "symbolic links to /dev/zero need Unix");
+}
+
+/// Regular files one byte past their kind's limit (sparse, so cheap to make) are refused
+/// unread, naming the file and the limit.
+#[test]
+fn files_beyond_their_kinds_limit_are_refused_naming_the_limit() {
+    let oversize = |path: &Path, limit_mib: u64| {
+        let file = std::fs::File::create(path).expect("create");
+        file.set_len((limit_mib << 20) + 1).expect("set_len");
+    };
+    for (file, limit_mib, message) in [
+        (
+            "000001-color.png",
+            576,
+            "000001-color.png: larger than 576 MiB, the most an image may hold",
+        ),
+        (
+            "000001-box.txt",
+            1,
+            "000001-box.txt: larger than 1 MiB, the most a box file may hold",
+        ),
+    ] {
+        let (dir, dataset) = tiny(1);
+        oversize(&dir.path().join("data/0000").join(file), limit_mib);
+        expect_too_large(frame_error(&dataset, 1), message);
+    }
+
+    let (dir, dataset) = tiny(1);
+    oversize(&dir.path().join("image_sets/train.txt"), 64);
+    let err = dataset.image_set("train").expect_err("a huge image set");
+    expect_too_large(
+        err,
+        "train.txt: larger than 64 MiB, the most an image set may hold",
+    );
+
+    oversize(&dir.path().join("classes.txt"), 1);
+    let err = Dataset::open(dir.path()).expect_err("a huge class list");
+    expect_too_large(
+        err,
+        "classes.txt: larger than 1 MiB, the most a class list may hold",
+    );
+}
+
+fn expect_too_large(err: Error, message_end: &str) {
+    assert!(matches!(err, Error::FileTooLarge { .. }), "{err}");
+    assert!(err.to_string().ends_with(message_end), "{err}");
+}
+
+fn skip(test: &str, why: &str) {
+    #[allow(
+        clippy::print_stderr,
+        reason = "a test that returns early must say why"
+    )]
+    {
+        eprintln!("{test}: skipped, {why}");
+    }
+}
+
+/// A PNG whose header claims `width`×`height`: a valid frame's colour PNG with its IHDR patched.
+fn png_claiming(valid: &[u8], width: u32, height: u32) -> Vec<u8> {
+    // Signature (8), IHDR length (4) and type (4), then width and height, big-endian.
+    assert_eq!(&valid[12..16], b"IHDR");
+    let mut bytes = valid.to_vec();
+    bytes[16..20].copy_from_slice(&width.to_be_bytes());
+    bytes[20..24].copy_from_slice(&height.to_be_bytes());
+    let mut crc = flate2::Crc::new();
+    crc.update(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.sum().to_be_bytes());
+    bytes
+}
+
+#[test]
+fn a_png_header_claiming_a_huge_size_is_refused_before_decoding() {
+    let (dir, dataset) = tiny(1);
+    let path = dir.path().join("data/0000/000001-color.png");
+    let valid = std::fs::read(&path).expect("read");
+    // 100000×100000 RGB would be 30 GB; 20000×1 is small but wider than any camera.
+    for (width, height) in [(100_000, 100_000), (20_000, 1)] {
+        std::fs::write(&path, png_claiming(&valid, width, height)).expect("write");
+        let err = frame_error(&dataset, 1);
+        assert!(matches!(err, Error::ImageDecode { .. }), "{err}");
+        let text = err.to_string();
+        assert!(
+            text.contains("000001-color.png")
+                && text.contains(&format!("the header claims {width}x{height} pixels"))
+                && text.contains("limit of 16384 pixels a side and 512 MiB"),
+            "{text}"
+        );
+    }
+    // The patch itself keeps a valid file: the true size decodes again.
+    std::fs::write(&path, png_claiming(&valid, TINY_W, TINY_H)).expect("write");
+    dataset
+        .frame(&FrameId::Video { video: 0, frame: 1 })
+        .expect("the unpatched size loads");
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 

@@ -15,7 +15,7 @@ use nalgebra::{Matrix3, Matrix3x4};
 
 use crate::classes::ClassId;
 use crate::error::{Error, Result};
-use crate::files::write_atomic;
+use crate::files::{read_limited, write_atomic};
 use crate::meta::{FrameMeta, Vertmap};
 
 /// Values of a numeric MAT array, column-major.
@@ -99,9 +99,15 @@ impl WriteOptions {
     }
 }
 
-fn read_bytes(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| Error::io(path, e))
-}
+/// The longest `-meta.mat` read.
+///
+/// YCB-Video's meta files are about 2 KB without `vertmap` and under 2 MB with it; even an
+/// uncompressed full-HD float32 `vertmap` is 25 MB, so 64 MiB is reached only by the wrong file.
+pub const MAX_META_FILE_BYTES: u64 = 64 << 20;
+
+/// The longest MAT file read by [`read_arrays`]: a result file may hold many frames, so this is
+/// the limit on one decompressed variable, 1 GiB.
+pub const MAX_ARRAYS_FILE_BYTES: u64 = reader::MAX_ELEMENT_BYTES as u64;
 
 /// Reads a `-meta.mat` file with every field.
 pub fn read_meta(path: &Path) -> Result<FrameMeta> {
@@ -110,7 +116,11 @@ pub fn read_meta(path: &Path) -> Result<FrameMeta> {
 
 /// Reads a `-meta.mat` file with the given options.
 pub fn read_meta_with(path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
-    parse_meta_with(&read_bytes(path)?, path, options)
+    parse_meta_with(
+        &read_limited(path, MAX_META_FILE_BYTES, "a meta file")?,
+        path,
+        options,
+    )
 }
 
 /// Parses the bytes of a `-meta.mat` file; `path` only names the file in errors.
@@ -511,5 +521,8 @@ pub fn parse_arrays(bytes: &[u8], path: &Path) -> Result<Vec<MatArray>> {
 
 /// Reads every numeric variable of a MAT v5 file.
 pub fn read_arrays(path: &Path) -> Result<Vec<MatArray>> {
-    parse_arrays(&read_bytes(path)?, path)
+    parse_arrays(
+        &read_limited(path, MAX_ARRAYS_FILE_BYTES, "a MAT file")?,
+        path,
+    )
 }

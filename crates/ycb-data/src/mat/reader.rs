@@ -24,7 +24,7 @@ const MI_COMPRESSED: u32 = 15;
 const MX_SINGLE_CLASS: u8 = 7;
 const COMPLEX_FLAG: u32 = 0x0800;
 /// Largest decompressed variable accepted; a full-HD float32 vertmap is 25 MB, so 1 GiB only stops zip bombs.
-const MAX_ELEMENT_BYTES: usize = 1 << 30;
+pub(super) const MAX_ELEMENT_BYTES: usize = 1 << 30;
 /// Decompressed bytes read before the variable's name is known, enough for its flags, dims and name.
 const NAME_PEEK_BYTES: usize = 256;
 
