@@ -332,37 +332,50 @@ impl Dataset {
         self.frame_with(id, &FrameOptions::full())
     }
 
-    /// Loads a frame: colour, depth, label, meta and boxes, all sizes checked against the colour image.
+    /// Loads a frame: colour, depth, label, meta and boxes, checked.
+    ///
+    /// The three images must have one size. When the depth and label images agree and the colour
+    /// image does not, the colour image is the one named; otherwise the depth or label image that
+    /// differs from the colour image is.
     pub fn frame_with(&self, id: &FrameId, options: &FrameOptions) -> Result<Frame> {
         let meta_path = id.file(&self.root, "-meta.mat");
         let meta = read_meta_with(&meta_path, &options.meta)?;
 
         let color_path = id.file(&self.root, "-color.png");
         let (color, alpha) = read_color_png(&color_path)?;
-        let (width, height) = color.dimensions();
+        let depth_path = id.file(&self.root, "-depth.png");
+        let (depth_w, depth_h, depth_raw) = read_depth_png(&depth_path)?;
+        let label_path = id.file(&self.root, "-label.png");
+        let (label_w, label_h, label) = read_label_png(&label_path)?;
+
+        let (color_w, color_h) = color.dimensions();
+        let size_error =
+            |path: &Path, (found_width, found_height), (expected_width, expected_height)| {
+                Error::ImageSize {
+                    path: path.to_path_buf(),
+                    found_width,
+                    found_height,
+                    expected_width,
+                    expected_height,
+                }
+            };
+        let depth_size = (depth_w, depth_h);
+        if depth_size == (label_w, label_h) && depth_size != (color_w, color_h) {
+            return Err(size_error(&color_path, (color_w, color_h), depth_size));
+        }
+        let (width, height) = (color_w, color_h);
         let same_size = |path: &Path, w: u32, h: u32| {
             if (w, h) == (width, height) {
                 Ok(())
             } else {
-                Err(Error::ImageSize {
-                    path: path.to_path_buf(),
-                    found_width: w,
-                    found_height: h,
-                    expected_width: width,
-                    expected_height: height,
-                })
+                Err(size_error(path, (w, h), (width, height)))
             }
         };
+        same_size(&depth_path, depth_w, depth_h)?;
+        same_size(&label_path, label_w, label_h)?;
 
-        let depth_path = id.file(&self.root, "-depth.png");
-        let (w, h, depth_raw) = read_depth_png(&depth_path)?;
-        same_size(&depth_path, w, h)?;
         let scale = (1.0 / meta.factor_depth) as f32;
         let depth_m = depth_raw.iter().map(|d| f32::from(*d) * scale).collect();
-
-        let label_path = id.file(&self.root, "-label.png");
-        let (w, h, label) = read_label_png(&label_path)?;
-        same_size(&label_path, w, h)?;
         check_label(
             &label_path,
             &label,
@@ -465,7 +478,7 @@ fn check_classes(path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Reads `points.xyz`: one `x y z` line per point, in metres.
+/// Reads `points.xyz`: one `x y z` line per point, in metres; a file without a point is an error.
 pub fn read_points(path: &Path) -> Result<Vec<Point3<f32>>> {
     let text = read_text_limited(path, MAX_POINTS_BYTES, "a point model")?;
     let mut points = Vec::new();
@@ -492,6 +505,11 @@ pub fn read_points(path: &Path) -> Result<Vec<Point3<f32>>> {
             return Err(parse_error("a coordinate is not finite".to_string()));
         }
         points.push(Point3::new(*x, *y, *z));
+    }
+    if points.is_empty() {
+        return Err(Error::NoPoints {
+            path: path.to_path_buf(),
+        });
     }
     Ok(points)
 }

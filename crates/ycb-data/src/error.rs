@@ -153,6 +153,12 @@ pub enum Error {
         /// What was wrong.
         reason: String,
     },
+    /// A point model (`points.xyz`) without a single point.
+    #[error("{path}: holds no points; a point model has one `x y z` line per point")]
+    NoPoints {
+        /// The file.
+        path: PathBuf,
+    },
     /// A frame id that is neither `NNNN/NNNNNN` nor `data_syn/NNNNNN`.
     #[error(
         "invalid frame id `{text}`: expected `NNNN/NNNNNN`, `data/NNNN/NNNNNN` or `data_syn/NNNNNN`"

@@ -69,6 +69,63 @@ fn wrong_size_label_is_rejected() {
 }
 
 #[test]
+fn a_colour_image_of_the_wrong_size_is_named_rather_than_the_depth_image() {
+    let (dir, dataset) = tiny(1);
+    let path = dir.path().join("data/0000/000001-color.png");
+    let (w, h) = (TINY_W + 2, TINY_H - 1);
+    ycb_data::files::write_rgb8_png(&path, &vec![90; (w * h * 3) as usize], w, h).expect("w");
+    let err = frame_error(&dataset, 1);
+    match &err {
+        Error::ImageSize {
+            path: p,
+            found_width,
+            found_height,
+            expected_width,
+            expected_height,
+        } => {
+            assert!(p.ends_with("000001-color.png"), "{err}");
+            assert_eq!(
+                (
+                    *found_width,
+                    *found_height,
+                    *expected_width,
+                    *expected_height
+                ),
+                (w, h, TINY_W, TINY_H)
+            );
+        }
+        other => panic!("expected ImageSize, got {other}"),
+    }
+    assert!(
+        err.to_string().ends_with(&format!(
+            "000001-color.png: image is {w}x{h}, expected {TINY_W}x{TINY_H}"
+        )),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_empty_point_model_is_refused_naming_the_file() {
+    let (dir, dataset) = tiny(1);
+    let points = dir.path().join("models/002_master_chef_can/points.xyz");
+    std::fs::create_dir_all(points.parent().expect("a parent")).expect("mkdir");
+    for text in ["", "\n  \n\n"] {
+        std::fs::write(&points, text).expect("write");
+        let err = dataset
+            .model(ycb_data::ClassId(1))
+            .expect_err("a model without points");
+        assert!(matches!(err, Error::NoPoints { .. }), "{err}");
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{}: holds no points; a point model has one `x y z` line per point",
+                points.display()
+            )
+        );
+    }
+}
+
+#[test]
 fn label_ids_outside_the_class_range_are_rejected() {
     let (dir, dataset) = tiny(1);
     let mut label = tiny_label(&tiny_meta(1));
