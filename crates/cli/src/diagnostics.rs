@@ -23,6 +23,15 @@ pub(crate) fn one_line(error: &anyhow::Error) -> String {
     line.lines().map(str::trim).collect::<Vec<_>>().join(" ")
 }
 
+/// Prints a failed command's one `error:` line on stderr.
+///
+/// A stderr that cannot be written (`2>/dev/full`, a closed pipe) loses the line, but the exit
+/// status still says the command failed; `eprintln!` would panic instead and exit with 101.
+pub(crate) fn print_error(error: &anyhow::Error) {
+    // A failed write to stderr has nowhere else to go.
+    let _ = writeln!(std::io::stderr(), "error: {}", one_line(error));
+}
+
 /// Prints a command's result on stdout.
 ///
 /// A reader that has gone (`convposecnn eval … | head`) is not a failure of the command: the

@@ -334,7 +334,7 @@ fn main() -> ExitCode {
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", diagnostics::one_line(&e));
+            diagnostics::print_error(&e);
             ExitCode::FAILURE
         }
     }

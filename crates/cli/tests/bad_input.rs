@@ -154,3 +154,52 @@ fn a_reader_that_goes_away_is_no_panic() {
     assert!(done.status.success(), "{stderr}");
     assert!(out.path().join("report.json").is_file());
 }
+
+#[test]
+fn a_full_stderr_still_gives_the_errors_exit_status_and_no_panic() {
+    let full = std::path::Path::new("/dev/full");
+    if !full.exists() {
+        #[allow(
+            clippy::print_stderr,
+            reason = "a test that returns early must say why"
+        )]
+        {
+            eprintln!(
+                "a_full_stderr_still_gives_the_errors_exit_status_and_no_panic: skipped, there is no /dev/full"
+            );
+        }
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("no-such-dataset");
+    let out = tmp.path().join("out");
+    let stderr = std::fs::OpenOptions::new().write(true).open(full).unwrap();
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_convposecnn"))
+        .args([
+            "eval",
+            "--data",
+            arg(&missing),
+            "--oracle",
+            "--out",
+            arg(&out),
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::from(stderr))
+        .status()
+        .expect("the binary starts");
+    // The error's own status (1), as with a writable stderr; a panic would give 101.
+    assert_eq!(status.code(), Some(1), "{status}");
+    assert_eq!(
+        run(&[
+            "eval",
+            "--data",
+            arg(&missing),
+            "--oracle",
+            "--out",
+            arg(&out)
+        ])
+        .status
+        .code(),
+        Some(1)
+    );
+}
