@@ -11,11 +11,52 @@ fn reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
         .broadcast_add(&b.reshape((1, (), 1, 1))?)
 }
 
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
-    (a - b)?.abs()?.flatten_all()?.max(0)?.to_scalar::<f32>()
+type Conv = fn(&Tensor, &Tensor, &Tensor) -> Result<Tensor>;
+
+/// `probe · conv(x, w, b)` summed, and its gradients with respect to x, w and b.
+fn value_and_gradients(
+    conv: Conv,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    probe: &Tensor,
+) -> Result<[Tensor; 4]> {
+    let (x, w, b) = (
+        Var::from_tensor(x)?,
+        Var::from_tensor(w)?,
+        Var::from_tensor(b)?,
+    );
+    let y = conv(&x, &w, &b)?;
+    let grads = (&y * probe)?.sum_all()?.backward()?;
+    let grad = |v: &Var| grads.get(v).expect("gradient").clone();
+    Ok([y, grad(&x), grad(&w), grad(&b)])
 }
 
-type Conv = fn(&Tensor, &Tensor, &Tensor) -> Result<Tensor>;
+/// Checks `got` (f32) against `exact` (f64) element by element within the rounding bound of an f32
+/// sum of `terms` products: |error| ≤ (terms + 2)·u·Σ|products|, u = 2⁻²⁴ (Higham, §3.1). `magnitude`
+/// holds Σ|products| per element. The bound holds for any summation order, so it holds for every
+/// gemm kernel a CPU may pick (AVX-512, AVX2, SSE), not just the one this machine runs.
+fn assert_within_rounding(
+    what: &str,
+    got: &Tensor,
+    exact: &Tensor,
+    magnitude: &Tensor,
+    terms: usize,
+) -> Result<()> {
+    let u = f64::from(f32::EPSILON) / 2.0;
+    let got = got.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let exact = exact.flatten_all()?.to_vec1::<f64>()?;
+    let magnitude = magnitude.flatten_all()?.to_vec1::<f64>()?;
+    for (i, ((g, e), m)) in got.iter().zip(&exact).zip(&magnitude).enumerate() {
+        let bound = (terms as f64 + 2.0) * u * m + 1e-12;
+        assert!(
+            (g - e).abs() <= bound,
+            "{what}[{i}]: {g} against {e}, error {:e} above the bound {bound:e}",
+            (g - e).abs()
+        );
+    }
+    Ok(())
+}
 
 #[test]
 fn fused_op_forward_and_gradients_match_candle_conv2d() -> Result<()> {
@@ -27,6 +68,8 @@ fn tensor_op_form_forward_and_gradients_match_candle_conv2d() -> Result<()> {
     matches_candle_conv2d(conv2d_gemm)
 }
 
+/// The op in f32 against candle's conv2d in f64, forward and all three gradients, each within the
+/// rounding bound of its sums; Σ|products| is the same computation on |x|, |w|, |b| and |probe|.
 fn matches_candle_conv2d(conv: Conv) -> Result<()> {
     for (k, c_in, c_out, h, w) in [
         (3, 3, 5, 7, 9),
@@ -34,23 +77,40 @@ fn matches_candle_conv2d(conv: Conv) -> Result<()> {
         (3, 2, 3, 1, 4),
         (5, 2, 2, 6, 6),
     ] {
-        let x = Var::from_tensor(&pseudo_random(&[2, c_in, h, w], 1, DType::F32)?)?;
-        let wt = Var::from_tensor(&pseudo_random(&[c_out, c_in, k, k], 2, DType::F32)?)?;
-        let b = Var::from_tensor(&pseudo_random(&[c_out], 3, DType::F32)?)?;
-        let probe = pseudo_random(&[2, c_out, h, w], 4, DType::F32)?;
-        let ours = conv(&x, &wt, &b)?;
-        let theirs = reference(&x, &wt, &b)?;
-        assert!(max_abs_diff(&ours, &theirs)? < 1e-5, "forward k={k}");
-        let g_ours = (ours * &probe)?.sum_all()?.backward()?;
-        let g_theirs = (theirs * &probe)?.sum_all()?.backward()?;
-        for (name, v) in [("x", &x), ("w", &wt), ("b", &b)] {
-            let a = g_ours.get(v).expect("gradient");
-            let c = g_theirs.get(v).expect("gradient");
-            assert!(
-                max_abs_diff(a, c)? < 1e-4,
-                "d{name} k={k} differs by {}",
-                max_abs_diff(a, c)?
-            );
+        let batch = 2;
+        // f32 values, widened: the f64 reference sees exactly the numbers the f32 op sees.
+        let input =
+            |shape: &[usize], seed| pseudo_random(shape, seed, DType::F32)?.to_dtype(DType::F64);
+        let x = input(&[batch, c_in, h, w], 1)?;
+        let wt = input(&[c_out, c_in, k, k], 2)?;
+        let b = input(&[c_out], 3)?;
+        let probe = input(&[batch, c_out, h, w], 4)?;
+        let f32_of = |t: &Tensor| t.to_dtype(DType::F32);
+        let ours = value_and_gradients(
+            conv,
+            &f32_of(&x)?,
+            &f32_of(&wt)?,
+            &f32_of(&b)?,
+            &f32_of(&probe)?,
+        )?;
+        let exact = value_and_gradients(reference, &x, &wt, &b, &probe)?;
+        let magnitude =
+            value_and_gradients(reference, &x.abs()?, &wt.abs()?, &b.abs()?, &probe.abs()?)?;
+        // Terms per output: the receptive field and the bias; per dx: every output the pixel feeds;
+        // per dw and db: every output position of the batch.
+        let terms = [
+            c_in * k * k + 1,
+            c_out * k * k,
+            batch * h * w,
+            batch * h * w,
+        ];
+        for (((name, ours), (exact, magnitude)), terms) in ["y", "dx", "dw", "db"]
+            .iter()
+            .zip(&ours)
+            .zip(exact.iter().zip(&magnitude))
+            .zip(terms)
+        {
+            assert_within_rounding(&format!("{name} k={k}"), ours, exact, magnitude, terms)?;
         }
     }
     Ok(())

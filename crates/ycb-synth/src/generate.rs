@@ -206,6 +206,10 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
     let val_videos = ((videos as f64 * cfg.val_fraction).round() as usize).clamp(1, videos - 1);
     let first_val = videos - val_videos;
 
+    // Every option is checked above; only now is anything written. A folder holding anything but
+    // a dataset this generator wrote is refused, and an earlier generated dataset is removed
+    // whole, so no stale frame of it is left for a trainer to pick up.
+    claim_output_folder(root)?;
     // The image-set lists are written last, so they mark a complete dataset; an older dataset's
     // lists go first, so that a run that fails midway never leaves old lists over new frames.
     for name in IMAGE_SET_LISTS {
@@ -311,6 +315,61 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
         syn_frames: cfg.syn_frames,
         redrawn_views,
     })
+}
+
+/// The file that marks a folder as one [`generate`] wrote; it is written before anything else.
+pub const MARKER_FILE: &str = "ycb-synth.txt";
+
+/// The entries a generated dataset consists of; [`claim_output_folder`] removes exactly these.
+const GENERATED_ENTRIES: [&str; 5] = ["data", "data_syn", "image_sets", "models", "classes.txt"];
+
+/// Makes `root` ready for a new dataset: a new or empty folder is used as it is; a folder with
+/// [`MARKER_FILE`] loses the entries a generated dataset has; any other folder is refused, naming
+/// its first unexpected entry, so that no user's files are ever overwritten.
+fn claim_output_folder(root: &Path) -> Result<()> {
+    let entries: Vec<std::ffi::OsString> = match std::fs::read_dir(root) {
+        Ok(entries) => entries
+            .map(|e| e.map(|e| e.file_name()))
+            .collect::<std::io::Result<_>>()
+            .map_err(|e| SynthError::io(root, e))?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(e) => return Err(SynthError::io(root, e)),
+    };
+    if entries.is_empty() {
+        create_dir(root)?;
+    } else if !entries.iter().any(|e| e == MARKER_FILE) {
+        let mut names: Vec<String> = entries
+            .iter()
+            .map(|e| e.to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        return Err(SynthError::Config {
+            reason: format!(
+                "{} already holds files that synth did not write (such as `{}`); choose a new or empty folder",
+                root.display(),
+                names[0]
+            ),
+        });
+    } else {
+        for name in GENERATED_ENTRIES {
+            let path = root.join(name);
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            match removed {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(SynthError::io(&path, e)),
+            }
+        }
+    }
+    write_atomic(
+        &root.join(MARKER_FILE),
+        b"This folder is a dataset written by `convposecnn synth`; synth may replace it.\n",
+    )?;
+    Ok(())
 }
 
 fn create_dir(path: &Path) -> Result<()> {

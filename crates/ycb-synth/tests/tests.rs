@@ -446,3 +446,52 @@ fn closest_on_triangle(
     let denom = 1.0 / (va + vb + vc);
     a + ab * (vb * denom) + ac * (vc * denom)
 }
+
+#[test]
+fn a_folder_of_other_files_is_refused_and_left_untouched() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}"));
+    let precious = dir.path().join("000001-color.png");
+    std::fs::write(&precious, b"a user's frame").unwrap_or_else(|e| panic!("{e}"));
+    let cfg = small_config(dir.path(), 1);
+    let err = generate(&cfg, &mut |_, _| {}).expect_err("a foreign folder must be refused");
+    let message = err.to_string();
+    assert!(
+        message.contains(&dir.path().display().to_string()) && message.contains("000001-color.png"),
+        "{message}"
+    );
+    assert_eq!(
+        std::fs::read(&precious).unwrap_or_else(|e| panic!("{e}")),
+        b"a user's frame"
+    );
+    assert_eq!(files_under(dir.path()), [PathBuf::from("000001-color.png")]);
+}
+
+#[test]
+fn regenerating_replaces_the_whole_earlier_dataset_and_a_bad_option_keeps_it() {
+    let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}"));
+    let big = small_config(dir.path(), 1);
+    generate(&big, &mut |_, _| {}).unwrap_or_else(|e| panic!("generate: {e}"));
+    let before = files_under(dir.path());
+    // A bad option fails before any file is touched.
+    let mut bad = small_config(dir.path(), 2);
+    bad.val_fraction = 1.5;
+    assert!(generate(&bad, &mut |_, _| {}).is_err());
+    assert_eq!(files_under(dir.path()), before);
+    // A smaller dataset leaves no frame of the bigger one behind.
+    let mut small = small_config(dir.path(), 2);
+    small.frames = 2;
+    small.frames_per_video = 1;
+    small.syn_frames = 1;
+    generate(&small, &mut |_, _| {}).unwrap_or_else(|e| panic!("generate: {e}"));
+    let fresh = tempfile::tempdir().unwrap_or_else(|e| panic!("tempdir: {e}"));
+    generate(
+        &SynthConfig {
+            out_dir: fresh.path().to_path_buf(),
+            ..small.clone()
+        },
+        &mut |_, _| {},
+    )
+    .unwrap_or_else(|e| panic!("generate: {e}"));
+    assert_eq!(files_under(dir.path()), files_under(fresh.path()));
+    assert!(files_under(dir.path()).len() < before.len());
+}
