@@ -12,8 +12,8 @@ mod memory;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use convposecnn::options::{
-    BenchOptions, CountRange, DeviceKind, EvalOptions, InferOptions, Intrinsics, Preset, Recipe,
-    RotLoss, Selection, SynthOptions, TrainOptions,
+    BenchOptions, CountRange, DeviceKind, EvalOptions, ImageSize, InferOptions, Intrinsics, Preset,
+    Recipe, RotLoss, Selection, SynthOptions, TrainOptions,
 };
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -261,18 +261,29 @@ struct EvalArgs {
 /// the image has a `-meta.mat` sibling), `angular_error.png` (per-pixel angle in degrees between each
 /// dense quaternion and its object's aggregate, or the ground truth when known) and `quat_norm.png`
 /// (per-pixel norm of the dense quaternions).
+///
+/// The network sees the image shrunk to fit --max-size (never enlarged) and downsampled by the run's
+/// --downsample factor, with the intrinsics scaled to match, so the poses are in the camera of the
+/// image as given; the pictures are at the network's size. poses.json records both sizes and both
+/// sets of intrinsics. Images above 100 megapixels are refused before they are decoded.
 #[derive(Debug, clap::Args)]
 struct InferArgs {
     /// Run folder (or checkpoint file) of `convposecnn train`.
     #[arg(long, value_name = "RUN")]
     checkpoint: PathBuf,
-    /// Colour image (PNG or JPG); it is resized to the network's resolution.
+    /// Colour image (PNG or JPG, at most 100 megapixels); it is resized to the network's resolution
+    /// (see --max-size).
     #[arg(long, value_name = "PNG")]
     image: PathBuf,
-    /// Camera intrinsics of the image in pixels, `fx,fy,cx,cy`. Defaults to the image's `-meta.mat`
-    /// sibling, else YCB-Video's first camera scaled to the image size.
+    /// Camera intrinsics of the image in pixels at its own size, `fx,fy,cx,cy`. Defaults to the
+    /// image's `-meta.mat` sibling, else YCB-Video's first camera scaled to the image size.
     #[arg(long, value_name = "fx,fy,cx,cy")]
     intrinsics: Option<Intrinsics>,
+    /// The largest network input, `WxH`: a larger image is shrunk, keeping its aspect ratio, until
+    /// its long side is at most the larger and its short side at most the smaller of W and H. The
+    /// default is YCB-Video's resolution, which the paper trains on; each side at most 4096.
+    #[arg(long, value_name = "WxH", default_value = "640x480")]
+    max_size: ImageSize,
     /// Aggregation of the dense quaternions (any quat-agg spec).
     #[arg(long, value_name = "SPEC", default_value = "markley")]
     agg: String,
@@ -298,13 +309,13 @@ struct BenchArgs {
     /// Network size: `small` or `full`.
     #[arg(long, value_name = "small|full", default_value = "small")]
     preset: Preset,
-    /// Input width in pixels (zero-padded to a multiple of 16).
+    /// Input width in pixels, 1 to 4096 (zero-padded to a multiple of 16).
     #[arg(long, value_name = "W", default_value_t = 640)]
     width: u32,
-    /// Input height in pixels (zero-padded to a multiple of 16).
+    /// Input height in pixels, 1 to 4096 (zero-padded to a multiple of 16).
     #[arg(long, value_name = "H", default_value_t = 480)]
     height: u32,
-    /// Images per training batch.
+    /// Images per training batch, 1 to 64.
     #[arg(long, value_name = "B", default_value_t = 2)]
     batch: usize,
     /// Timed training iterations (after one untimed warm-up).
@@ -451,6 +462,7 @@ fn infer(a: InferArgs) -> Result<()> {
         checkpoint: a.checkpoint,
         image: a.image,
         intrinsics: a.intrinsics,
+        max_input: a.max_size,
         agg: a.agg,
         selection: a.select,
         out: a.out,

@@ -6,6 +6,7 @@ mod common;
 mod damaged_data;
 mod determinism;
 mod kill;
+mod limits;
 mod output;
 mod pipeline;
 mod run_folder;

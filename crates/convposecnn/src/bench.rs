@@ -6,7 +6,7 @@ use crate::estimate::{DenseFields, EstimateConfig, estimate_poses};
 use crate::eval::parse_aggs;
 use crate::frames::target_tensors;
 use crate::network::{Network, device, fields_from_output, model_config, model_err, padded};
-use crate::options::{BenchOptions, Selection};
+use crate::options::{BenchOptions, Selection, check_batch, check_network_size};
 use crate::progress::Progress;
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
 use image::RgbImage;
@@ -191,6 +191,9 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
             "every size must be at least 1",
         ));
     }
+    // Before anything is allocated: a 100000-pixel side or a batch of a million is refused here.
+    check_network_size("benchmark resolution", opts.resolution.0, opts.resolution.1)?;
+    check_batch(opts.batch)?;
     let aggs = parse_aggs(&opts.aggs)?;
     let dev = device(opts.device)?;
     let net = Network::new(&model_config(opts.preset), &dev, opts.seed)?;

@@ -6,7 +6,7 @@ use crate::estimate::{
     DenseFields, EstimateConfig, PoseEstimate, angle_to_deg, estimate_poses, hough_config_for,
 };
 use crate::eval::{load_run, parse_aggs};
-use crate::options::InferOptions;
+use crate::options::{ImageSize, InferOptions, MAX_IMAGE_PIXELS};
 use crate::report::plot::line;
 use crate::report::write_png;
 use hough_vote::CameraIntrinsics;
@@ -48,11 +48,18 @@ pub struct PoseJson {
 pub struct PosesFile {
     /// The image read.
     pub image: PathBuf,
+    /// Its width and height in pixels.
+    pub image_size_px: [u32; 2],
+    /// The width and height the network saw it at (and the pictures' size): shrunk to fit
+    /// [`InferOptions::max_input`] and downsampled by the run's factor.
+    pub network_size_px: [u32; 2],
     /// The aggregation used.
     pub aggregation: String,
-    /// The intrinsics used, at the network's resolution: fx, fy, cx, cy.
+    /// The image's intrinsics, at its own size: fx, fy, cx, cy. The poses are in this camera.
+    pub image_intrinsics: [f64; 4],
+    /// The same intrinsics scaled to `network_size_px`, as Hough voting and the pictures use them.
     pub intrinsics: [f32; 4],
-    /// One entry per detected object.
+    /// One entry per detected object, in the image's camera.
     pub poses: Vec<PoseJson>,
 }
 
@@ -112,24 +119,29 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         ));
     };
     let run = load_run(&opts.checkpoint, opts.device)?;
-    let decoded = image::open(&opts.image).map_err(|source| Error::Image {
-        path: opts.image.clone(),
-        source,
-    })?;
-    let original = decoded.to_rgb8();
-    let factor = run.downsample.max(1);
-    let (w, h) = (original.width() / factor, original.height() / factor);
-    if w == 0 || h == 0 {
-        return Err(Error::invalid(
+    let original = read_image(&opts.image)?;
+    let (w0, h0) = original.dimensions();
+    let size = network_size((w0, h0), opts.max_input, run.downsample.max(1)).ok_or_else(|| {
+        Error::invalid(
             "image",
             opts.image.display(),
-            "is smaller than the network's downsampling factor",
-        ));
-    }
-    let image = if factor == 1 {
+            format!(
+                "is {w0}x{h0}: too small or too narrow for the network once shrunk to fit {} and \
+                 downsampled by the run's factor {}",
+                opts.max_input,
+                run.downsample.max(1)
+            ),
+        )
+    })?;
+    let image = if size == (w0, h0) {
         original
     } else {
-        image::imageops::resize(&original, w, h, image::imageops::FilterType::Triangle)
+        image::imageops::resize(
+            &original,
+            size.0,
+            size.1,
+            image::imageops::FilterType::Triangle,
+        )
     };
     let meta = match sibling_meta(&opts.image) {
         Some(path) => Some(ycb_data::mat::read_meta(&path)?),
@@ -138,18 +150,31 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let full = match (&opts.intrinsics, &meta) {
         (Some(k), _) => [k.fx, k.fy, k.cx, k.cy],
         (None, Some(m)) => m.fx_fy_cx_cy(),
-        (None, None) => {
-            let sx = f64::from(w * factor) / 640.0;
-            let sy = f64::from(h * factor) / 480.0;
-            [
-                YCB_CAMERA[0] * sx,
-                YCB_CAMERA[1] * sy,
-                (YCB_CAMERA[2] + 0.5) * sx - 0.5,
-                (YCB_CAMERA[3] + 0.5) * sy - 0.5,
-            ]
-        }
+        (None, None) => scaled_intrinsics(YCB_CAMERA, (640, 480), (w0, h0)),
     };
-    let camera = scaled_camera(full, factor);
+    let scaled = scaled_intrinsics(full, (w0, h0), size);
+    let camera = CameraIntrinsics {
+        fx: scaled[0] as f32,
+        fy: scaled[1] as f32,
+        cx: scaled[2] as f32,
+        cy: scaled[3] as f32,
+    };
+    if ![camera.fx, camera.fy, camera.cx, camera.cy]
+        .iter()
+        .all(|v| v.is_finite())
+        || !(camera.fx > 0.0 && camera.fy > 0.0)
+    {
+        let [fx, fy, cx, cy] = full;
+        return Err(Error::invalid(
+            "intrinsics",
+            format!("{fx},{fy},{cx},{cy}"),
+            format!(
+                "scaled to the network's {}x{} they are not finite positive focal lengths and a \
+                 finite principal point in single precision",
+                size.0, size.1
+            ),
+        ));
+    }
     crate::atomic::prepare_output_dir(&opts.out)?;
     let fields = run.network.dense_fields(&[&image])?.remove(0);
     let mut extents = vec![[0f32; 3]];
@@ -166,7 +191,10 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
 
     let file = PosesFile {
         image: opts.image.clone(),
+        image_size_px: [w0, h0],
+        network_size_px: [size.0, size.1],
         aggregation: spec.to_string(),
+        image_intrinsics: full,
         intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
         poses: poses.iter().map(pose_json).collect(),
     };
@@ -194,16 +222,84 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     })
 }
 
-/// Intrinsics of the full-size image mapped to one downsampled by `factor` (pixel centres at integers).
-fn scaled_camera(k: [f64; 4], factor: u32) -> CameraIntrinsics {
-    let f = f64::from(factor);
-    let c = |x: f64| ((x + 0.5) / f - 0.5) as f32;
-    CameraIntrinsics {
-        fx: (k[0] / f) as f32,
-        fy: (k[1] / f) as f32,
-        cx: c(k[2]),
-        cy: c(k[3]),
+/// Decodes a colour image as RGB8, after checking the size its header states against
+/// [`MAX_IMAGE_PIXELS`], so that a huge image is refused before its pixels are allocated.
+fn read_image(path: &Path) -> Result<RgbImage> {
+    let image_err = |source| Error::Image {
+        path: path.to_path_buf(),
+        source,
+    };
+    let open = || {
+        image::ImageReader::open(path)
+            .and_then(image::ImageReader::with_guessed_format)
+            .map_err(|e| Error::io(path, e))
+    };
+    // The header alone, without the decoder's allocation limit, so that the size is ours to judge.
+    let mut probe = open()?;
+    probe.no_limits();
+    let (w, h) = probe.into_dimensions().map_err(image_err)?;
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > MAX_IMAGE_PIXELS {
+        return Err(Error::invalid(
+            "image",
+            path.display(),
+            format!(
+                "is {w}x{h}, {:.1} megapixels; images above {} megapixels are refused",
+                pixels as f64 / 1e6,
+                MAX_IMAGE_PIXELS / 1_000_000
+            ),
+        ));
     }
+    let mut reader = open()?;
+    // The header was checked above; these limits hold the decoder to it.
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(w);
+    limits.max_image_height = Some(h);
+    reader.limits(limits);
+    Ok(reader.decode().map_err(image_err)?.into_rgb8())
+}
+
+/// The size the network sees a `w`×`h` image at: shrunk, keeping the aspect ratio, until the long
+/// side is at most `max`'s longer side and the short side at most its shorter one (never enlarged),
+/// then divided by the run's downsampling `factor` (rounding down, as the training frames were).
+/// `None` when a side would be 0 pixels.
+fn network_size((w, h): (u32, u32), max: ImageSize, factor: u32) -> Option<(u32, u32)> {
+    let (long, short) = (w.max(h), w.min(h));
+    let (max_long, max_short) = (max.width.max(max.height), max.width.min(max.height));
+    let shrink = (f64::from(max_long) / f64::from(long))
+        .min(f64::from(max_short) / f64::from(short))
+        .min(1.0);
+    let side = |n: u32, bound: u32| {
+        if shrink < 1.0 {
+            // Rounded to the nearest pixel, but never beyond the bound.
+            ((f64::from(n) * shrink).round() as u32).min(bound)
+        } else {
+            n
+        }
+    };
+    let (fit_w, fit_h) = if w >= h {
+        (side(w, max_long), side(h, max_short))
+    } else {
+        (side(w, max_short), side(h, max_long))
+    };
+    let (nw, nh) = (fit_w / factor.max(1), fit_h / factor.max(1));
+    (nw > 0 && nh > 0).then_some((nw, nh))
+}
+
+/// Intrinsics `k` (fx, fy, cx, cy) of a `from`-sized image mapped to the same image resized to `to`,
+/// with pixel centres at integers: a point seen at (u, v) in the original is seen at
+/// ((u + ½)·sx − ½, (v + ½)·sy − ½) in the resized image, sx = to.w / from.w, sy = to.h / from.h.
+/// So a pose estimated from the resized image with these intrinsics is the pose in the original
+/// image's camera.
+fn scaled_intrinsics(k: [f64; 4], from: (u32, u32), to: (u32, u32)) -> [f64; 4] {
+    let sx = f64::from(to.0) / f64::from(from.0);
+    let sy = f64::from(to.1) / f64::from(from.1);
+    [
+        k[0] * sx,
+        k[1] * sy,
+        (k[2] + 0.5) * sx - 0.5,
+        (k[3] + 0.5) * sy - 0.5,
+    ]
 }
 
 fn gt_poses(meta: &FrameMeta) -> Vec<(u8, Isometry3<f32>)> {
@@ -338,4 +434,62 @@ fn norm_map(fields: &DenseFields) -> RgbImage {
             ramp(norm(p) / max)
         }
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    const VGA: ImageSize = ImageSize {
+        width: 640,
+        height: 480,
+    };
+
+    #[test]
+    fn images_are_shrunk_to_fit_the_network_input_and_never_enlarged() {
+        assert_eq!(network_size((1280, 960), VGA, 1), Some((640, 480)));
+        assert_eq!(network_size((8000, 6000), VGA, 1), Some((640, 480)));
+        assert_eq!(network_size((4000, 3000), VGA, 2), Some((320, 240)));
+        // Portrait images fit the long side to the longer bound.
+        assert_eq!(network_size((3000, 4000), VGA, 1), Some((480, 640)));
+        // Wider than 4:3: the long side decides.
+        assert_eq!(network_size((1920, 1080), VGA, 1), Some((640, 360)));
+        // Small images keep their size; the run's factor still applies, rounding down as training does.
+        assert_eq!(network_size((160, 128), VGA, 1), Some((160, 128)));
+        assert_eq!(network_size((161, 129), VGA, 2), Some((80, 64)));
+        assert_eq!(network_size((1, 1), VGA, 2), None);
+        assert_eq!(network_size((100_000, 1), VGA, 1), None);
+        for (w, h) in [(641, 481), (7999, 5997), (12345, 678), (3, 9000)] {
+            if let Some((nw, nh)) = network_size((w, h), VGA, 1) {
+                assert!(
+                    nw.max(nh) <= 640 && nw.min(nh) <= 480,
+                    "{w}x{h} → {nw}x{nh}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_pose_projects_into_the_resized_image_where_the_original_shows_it() {
+        // The poses come out in the original image's camera: with the scaled intrinsics, every
+        // point of the scene lands in the resized image where the resize moves its original pixel.
+        let k = [1066.778, 1067.487, 1900.2, 1410.7];
+        let (from, to) = ((4000, 3000), (640, 480));
+        let s = scaled_intrinsics(k, from, to);
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.1, -0.05, 0.9),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5)),
+        );
+        let (sx, sy) = (640.0 / 4000.0, 480.0 / 3000.0);
+        for corner in [[0.05, 0.02, -0.03], [-0.04, 0.06, 0.01], [0.0, 0.0, 0.0]] {
+            let c = pose * Point3::new(corner[0], corner[1], corner[2]);
+            let (u, v) = (k[0] * c.x / c.z + k[2], k[1] * c.y / c.z + k[3]);
+            let (u2, v2) = (s[0] * c.x / c.z + s[2], s[1] * c.y / c.z + s[3]);
+            assert!((u2 - ((u + 0.5) * sx - 0.5)).abs() < 1e-9, "{u2} vs {u}");
+            assert!((v2 - ((v + 0.5) * sy - 0.5)).abs() < 1e-9, "{v2} vs {v}");
+        }
+        // No resize, no change.
+        assert_eq!(scaled_intrinsics(k, from, from), k);
+    }
 }

@@ -122,6 +122,79 @@ impl FromStr for Selection {
     }
 }
 
+/// The most pixels `infer` decodes from one image: 100 megapixels, 300 MB as 8-bit RGB. The image's
+/// header is checked against it before any pixel is decoded.
+pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
+/// The longest side, in pixels, of a network input that `bench --width/--height` and `infer --max-size`
+/// accept. One 4096×4096 image through the full preset already needs tens of GB.
+pub const MAX_NETWORK_SIDE_PX: u32 = 4096;
+/// The most images in one batch (`bench --batch`, `train --batch`; the paper trains with 2).
+pub const MAX_BATCH: usize = 64;
+/// The network input size `infer` shrinks images to by default: YCB-Video's 640×480, the resolution of
+/// the frames the paper trains on.
+pub const INFER_INPUT_PX: ImageSize = ImageSize {
+    width: 640,
+    height: 480,
+};
+
+/// Refuses a network input of `width`×`height` pixels unless both sides are in 1..=[`MAX_NETWORK_SIDE_PX`];
+/// `what` names the option in the message.
+pub fn check_network_size(what: &'static str, width: u32, height: u32) -> Result<()> {
+    if width == 0 || height == 0 || width > MAX_NETWORK_SIDE_PX || height > MAX_NETWORK_SIDE_PX {
+        return Err(Error::invalid(
+            what,
+            format!("{width}x{height}"),
+            format!("each side must be 1 to {MAX_NETWORK_SIDE_PX} pixels"),
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses a batch of `batch` images unless it is in 1..=[`MAX_BATCH`].
+pub fn check_batch(batch: usize) -> Result<()> {
+    if batch == 0 || batch > MAX_BATCH {
+        return Err(Error::invalid(
+            "batch",
+            batch,
+            format!("must be 1 to {MAX_BATCH} images"),
+        ));
+    }
+    Ok(())
+}
+
+/// An image size `WxH` in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageSize {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+}
+
+impl std::fmt::Display for ImageSize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}x{}", self.width, self.height)
+    }
+}
+
+impl FromStr for ImageSize {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || {
+            Error::invalid(
+                "image size",
+                s,
+                "expected `WxH` in pixels, for example `640x480`",
+            )
+        };
+        let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+        let width: u32 = w.trim().parse().map_err(|_| bad())?;
+        let height: u32 = h.trim().parse().map_err(|_| bad())?;
+        check_network_size("image size", width, height)?;
+        Ok(Self { width, height })
+    }
+}
+
 /// Camera intrinsics in pixels, parsed from `fx,fy,cx,cy`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
@@ -307,8 +380,14 @@ pub struct InferOptions {
     pub checkpoint: PathBuf,
     /// The colour image.
     pub image: PathBuf,
-    /// Intrinsics; from the image's `-meta.mat` sibling, else YCB-Video's first camera scaled to the image.
+    /// Intrinsics of the image as given, at its own size; from the image's `-meta.mat` sibling, else
+    /// YCB-Video's first camera scaled to the image.
     pub intrinsics: Option<Intrinsics>,
+    /// The image is shrunk, keeping its aspect ratio, until its long side is at most the longer and its
+    /// short side at most the shorter of these two sides, then downsampled by the run's factor as its
+    /// training frames were; the intrinsics are scaled with it, so the poses are in the image's camera.
+    /// Smaller images are never enlarged. [`INFER_INPUT_PX`] by default.
+    pub max_input: ImageSize,
     /// The aggregation spec.
     pub agg: String,
     /// How an object's dense quaternions are selected.
@@ -353,6 +432,30 @@ mod tests {
             let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
             assert!(err.contains(bad), "{err}");
         }
+    }
+
+    #[test]
+    fn sizes_and_batches_beyond_the_limits_are_refused_stating_the_limit() {
+        assert_eq!(
+            "640x480".parse::<ImageSize>().unwrap(),
+            ImageSize {
+                width: 640,
+                height: 480
+            }
+        );
+        for bad in ["640", "0x480", "100000x48", "ax4"] {
+            let err = bad.parse::<ImageSize>().unwrap_err().to_string();
+            assert!(err.contains(bad), "{err}");
+        }
+        let err = check_network_size("benchmark resolution", 100_000, 48)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("100000x48") && err.contains("4096"), "{err}");
+        assert!(check_network_size("benchmark resolution", 4096, 4096).is_ok());
+        let err = check_batch(65).unwrap_err().to_string();
+        assert!(err.contains("65") && err.contains("64"), "{err}");
+        assert!(check_batch(0).is_err());
+        assert!(check_batch(64).is_ok());
     }
 
     #[test]
