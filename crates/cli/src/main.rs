@@ -275,9 +275,10 @@ struct InferArgs {
     /// (see --max-size).
     #[arg(long, value_name = "PNG")]
     image: PathBuf,
-    /// Camera intrinsics of the image in pixels at its own size, `fx,fy,cx,cy`. Defaults to the
-    /// image's `-meta.mat` sibling, else YCB-Video's first camera scaled to the image size.
-    #[arg(long, value_name = "fx,fy,cx,cy")]
+    /// Camera intrinsics of the image in pixels at its own size, `fx,fy,cx,cy` (negative principal
+    /// points are allowed). Defaults to the image's `-meta.mat` sibling, else YCB-Video's first
+    /// camera scaled to the image size.
+    #[arg(long, value_name = "fx,fy,cx,cy", allow_hyphen_values = true)]
     intrinsics: Option<Intrinsics>,
     /// The largest network input, `WxH`: a larger image is shrunk, keeping its aspect ratio, until
     /// its long side is at most the larger and its short side at most the smaller of W and H. The

@@ -1,6 +1,9 @@
-//! Inputs that would take unbounded memory: huge images, network sizes and batches.
+//! Inputs that would take unbounded memory or time: huge images, network sizes and batches, and
+//! intrinsics or poses that project a box's corners far outside the picture.
 
-use crate::common::{arg, assert_clean_failure, json, small_dataset, train_small};
+use crate::common::{
+    arg, assert_clean_failure, first_frame, frame_file, json, small_dataset, train_small,
+};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -202,4 +205,44 @@ fn network_sizes_and_batches_beyond_the_limits_are_refused_stating_the_limit() {
         ],
         &["100000x480", "4096"],
     );
+}
+
+#[test]
+fn intrinsics_out_of_range_are_refused_naming_them_and_huge_ones_draw_at_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let data = small_dataset();
+    let image = frame_file(data, &first_frame(data, "keyframe"), "-color.png");
+    // Finite in f64 but not in the f32 they are used in; a negative focal length reaches the range
+    // check instead of being taken for an option.
+    for (k, reason) in [
+        ("1e308,1e308,80,64", "finite in single precision"),
+        ("-100,100,80,64", "focal lengths must be positive"),
+    ] {
+        let args = [
+            "infer",
+            "--checkpoint",
+            "c",
+            "--image",
+            arg(&image),
+            "--intrinsics",
+            k,
+            "--out",
+            arg(&out),
+        ];
+        assert_clean_failure(&args, &[k, reason]);
+    }
+
+    // Focal lengths of 10³⁰ pixels project the ground-truth boxes (the keyframe has a meta file)
+    // about 10²⁸ pixels away; the drawer used to step through them pixel by pixel. A negative
+    // principal point is a valid camera.
+    let run = untrained_run(tmp.path());
+    for k in ["1e30,1e30,80,64", "100,100,-80,64"] {
+        let out = tmp.path().join(format!("infer-{k}"));
+        succeeds_in_time(&infer_args(&run, &image, &out, &["--intrinsics", k]));
+        let poses = json(&out.join("poses.json"));
+        assert!(poses["poses"].is_array(), "{poses}");
+        let boxes = image::open(out.join("boxes.png")).unwrap();
+        assert_eq!((boxes.width(), boxes.height()), (160, 128));
+    }
 }

@@ -7,7 +7,7 @@ use crate::estimate::{
 };
 use crate::eval::{load_run, parse_aggs};
 use crate::options::{ImageSize, InferOptions, MAX_IMAGE_PIXELS};
-use crate::report::plot::line;
+use crate::report::plot::segment;
 use crate::report::write_png;
 use hough_vote::CameraIntrinsics;
 use image::{Rgb, RgbImage};
@@ -23,6 +23,8 @@ const YCB_CAMERA: [f64; 4] = [1066.778, 1067.487, 312.9869, 241.3109];
 const GREEN: Rgb<u8> = Rgb([0, 220, 0]);
 /// The ground-truth boxes' colour.
 const ORANGE: Rgb<u8> = Rgb([255, 140, 0]);
+/// The width of the boxes' edges in pixels.
+const BOX_THICKNESS_PX: i64 = 2;
 /// The angular-error map saturates at this angle, in degrees.
 const ERROR_MAP_MAX_DEG: f32 = 45.0;
 
@@ -343,18 +345,20 @@ fn draw_box(
         return;
     };
     let half = ext.map(|e| e as f32 / 2.0);
-    let corners: Vec<Option<(i64, i64)>> = (0..8)
+    let corners: Vec<Option<(f64, f64)>> = (0..8)
         .map(|i| {
             let p = Point3::new(
                 if i & 1 == 0 { -half[0] } else { half[0] },
                 if i & 2 == 0 { -half[1] } else { half[1] },
                 if i & 4 == 0 { -half[2] } else { half[2] },
             );
-            let c = pose * p;
+            let c = (pose * p).cast::<f64>();
+            // Projected in f64, where a far-off pose or a huge focal length stays finite; the
+            // segments are clipped to the picture, and any endpoint that is not finite is skipped.
             (c.z > 1e-3).then(|| {
                 (
-                    (k.fx * c.x / c.z + k.cx).round() as i64,
-                    (k.fy * c.y / c.z + k.cy).round() as i64,
+                    f64::from(k.fx) * c.x / c.z + f64::from(k.cx),
+                    f64::from(k.fy) * c.y / c.z + f64::from(k.cy),
                 )
             })
         })
@@ -363,7 +367,7 @@ fn draw_box(
         for bit in [1, 2, 4] {
             let b = a | bit;
             if let (true, Some(pa), Some(pb)) = (b != a, corners[a], corners[b]) {
-                line(img, pa, pb, color, 2);
+                segment(img, pa, pb, color, BOX_THICKNESS_PX);
             }
         }
     }
@@ -491,5 +495,32 @@ mod tests {
         }
         // No resize, no change.
         assert_eq!(scaled_intrinsics(k, from, from), k);
+    }
+
+    #[test]
+    fn a_box_with_huge_intrinsics_or_a_far_off_pose_is_drawn_at_once() {
+        // Before the drawer clipped, the first of these stepped through about 10³⁰ pixels (a hang).
+        let mut img = RgbImage::new(160, 128);
+        // Lifted by half its height, the box's lower edges along x lie in the plane y = 0 and
+        // project onto row cy = 64, from u = −10³⁰ to u = +10³⁰.
+        let lift = EXTENTS_M[2][1] as f32 / 2.0;
+        for (k, t) in [
+            ([1e30f32, 1e30, 80.0, 64.0], [0.0, lift, 1.0]),
+            ([f32::MAX, f32::MAX, 80.0, 64.0], [0.1, -0.1, 1.0]),
+            ([100.0, 100.0, 80.0, 64.0], [1e30, 0.0, 1.0]),
+            ([100.0, 100.0, 80.0, 64.0], [f32::INFINITY, 0.0, 1.0]),
+            ([100.0, 100.0, 80.0, 64.0], [f32::NAN, 0.0, 1.0]),
+        ] {
+            let camera = CameraIntrinsics {
+                fx: k[0],
+                fy: k[1],
+                cx: k[2],
+                cy: k[3],
+            };
+            let pose = Isometry3::translation(t[0], t[1], t[2]);
+            draw_box(&mut img, 2, &pose, &camera, GREEN);
+        }
+        // Clipped to the picture, those edges colour row 64 from end to end.
+        assert!((0..160).all(|u| *img.get_pixel(u, 64) == GREEN));
     }
 }

@@ -220,14 +220,16 @@ impl FromStr for Intrinsics {
         let [fx, fy, cx, cy] = v[..] else {
             return Err(bad("expected four numbers `fx,fy,cx,cy`"));
         };
-        if !(fx > 0.0
-            && fy > 0.0
-            && cx.is_finite()
-            && cy.is_finite()
-            && fx.is_finite()
-            && fy.is_finite())
-        {
-            return Err(bad("focal lengths must be positive and all values finite"));
+        // Hough voting and the drawings use the intrinsics in f32, so that is the range they are checked in.
+        let single = [fx, fy, cx, cy].map(|v| v as f32);
+        if single.iter().any(|v| !v.is_finite()) {
+            return Err(bad(&format!(
+                "every value must be finite in single precision (magnitude at most {:e})",
+                f32::MAX
+            )));
+        }
+        if !(single[0] > 0.0 && single[1] > 0.0) {
+            return Err(bad("focal lengths must be positive"));
         }
         Ok(Self { fx, fy, cx, cy })
     }
@@ -428,10 +430,33 @@ mod tests {
         let k: Intrinsics = "1066.778, 1067.487,312.9869,241.3109".parse().unwrap();
         assert_eq!(k.fx, 1066.778);
         assert_eq!(k.cy, 241.3109);
-        for bad in ["1,2,3", "a,b,c,d", "0,1,2,3", "1,2,3,4,5", "1,2,nan,4"] {
+        for bad in [
+            "1,2,3",
+            "a,b,c,d",
+            "0,1,2,3",
+            "1,2,3,4,5",
+            "1,2,nan,4",
+            "-100,100,80,64",
+        ] {
             let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
             assert!(err.contains(bad), "{err}");
         }
+        let k: Intrinsics = "100,100,-80,-64".parse().unwrap();
+        assert_eq!(
+            (k.cx, k.cy),
+            (-80.0, -64.0),
+            "a principal point outside the image is allowed"
+        );
+    }
+
+    #[test]
+    fn intrinsics_are_checked_in_the_single_precision_they_are_used_in() {
+        // Finite in f64, infinite or zero in f32.
+        for bad in ["1e308,1e308,80,64", "100,100,1e39,64", "1e-50,100,80,64"] {
+            let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
+            assert!(err.contains(bad), "{err}");
+        }
+        assert!("1e30,1e30,80,64".parse::<Intrinsics>().is_ok());
     }
 
     #[test]

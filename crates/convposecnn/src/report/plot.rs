@@ -175,7 +175,7 @@ fn format_tick(v: f64) -> String {
     }
 }
 
-/// A line of the given thickness (Bresenham, with a square brush).
+/// A line of the given thickness (Bresenham, with a square brush) between pixel positions.
 pub(crate) fn line(
     img: &mut RgbImage,
     a: (i64, i64),
@@ -183,22 +183,62 @@ pub(crate) fn line(
     color: Rgb<u8>,
     thickness: i64,
 ) {
+    // Exact below 2^53; larger positions are far outside any picture and clipped away.
+    let _steps = segment(
+        img,
+        (a.0 as f64, a.1 as f64),
+        (b.0 as f64, b.1 as f64),
+        color,
+        thickness,
+    );
+}
+
+/// A line of the given thickness (Bresenham, with a square brush) between points in pixel
+/// coordinates, which may lie anywhere. The segment is first clipped to the part of the plane whose
+/// brush touches the picture (Liang–Barsky), so drawing takes at most the picture's width plus height
+/// (plus the thickness) brush steps whatever the endpoints; nothing is drawn when an endpoint is not
+/// finite. Returns the number of brush steps taken.
+pub(crate) fn segment(
+    img: &mut RgbImage,
+    a: (f64, f64),
+    b: (f64, f64),
+    color: Rgb<u8>,
+    thickness: i64,
+) -> usize {
+    let thickness = thickness.max(1);
+    let lo = -(thickness - 1) / 2;
+    let hi = thickness / 2;
+    // Brush centres from -hi to size - 1 - lo put a pixel into the picture.
+    let window = Window {
+        x_min: -hi as f64,
+        y_min: -hi as f64,
+        x_max: (i64::from(img.width()) - 1 - lo) as f64,
+        y_max: (i64::from(img.height()) - 1 - lo) as f64,
+    };
+    let Some((a, b)) = clip(a, b, &window) else {
+        return 0;
+    };
+    // Inside the window, so the rounded positions are small integers.
+    let (a, b) = (
+        (a.0.round() as i64, a.1.round() as i64),
+        (b.0.round() as i64, b.1.round() as i64),
+    );
     let (mut x, mut y) = a;
     let dx = (b.0 - a.0).abs();
     let dy = -(b.1 - a.1).abs();
     let sx = if a.0 < b.0 { 1 } else { -1 };
     let sy = if a.1 < b.1 { 1 } else { -1 };
     let mut err = dx + dy;
-    let lo = -(thickness - 1) / 2;
-    let hi = thickness / 2;
+    let mut steps = 0;
     loop {
+        steps += 1;
         for oy in lo..=hi {
             for ox in lo..=hi {
                 put(img, x + ox, y + oy, color);
             }
         }
         if x == b.0 && y == b.1 {
-            break;
+            return steps;
         }
         let e2 = 2 * err;
         if e2 >= dy {
@@ -210,6 +250,68 @@ pub(crate) fn line(
             y += sy;
         }
     }
+}
+
+/// An axis-aligned rectangle of the plane, bounds included.
+struct Window {
+    x_min: f64,
+    y_min: f64,
+    x_max: f64,
+    y_max: f64,
+}
+
+/// The part of the segment a–b inside `w` (Liang and Barsky 1984), or `None` when there is none or an
+/// endpoint is not finite. An endpoint inside the window is returned unchanged.
+fn clip(a: (f64, f64), b: (f64, f64), w: &Window) -> Option<((f64, f64), (f64, f64))> {
+    if ![a.0, a.1, b.0, b.1].iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    // Half the difference, which cannot overflow for finite endpoints (b − a can, near f64::MAX);
+    // the segment is a + s·d for s in 0..=2.
+    let d = (b.0 * 0.5 - a.0 * 0.5, b.1 * 0.5 - a.1 * 0.5);
+    let bounds = [w.x_min, w.x_max, w.y_min, w.y_max];
+    // Where the segment enters and leaves the window, and through which edge (None: at its endpoint).
+    let (mut s0, mut s1) = (0.0f64, 2.0f64);
+    let (mut enter, mut leave) = (None, None);
+    for (edge, (p, q)) in [
+        (-d.0, a.0 - w.x_min),
+        (d.0, w.x_max - a.0),
+        (-d.1, a.1 - w.y_min),
+        (d.1, w.y_max - a.1),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        if p == 0.0 {
+            // Parallel to this edge: inside it everywhere or nowhere.
+            if q < 0.0 {
+                return None;
+            }
+            continue;
+        }
+        let r = q / p;
+        if p < 0.0 && r > s0 {
+            (s0, enter) = (r, Some(edge));
+        } else if p > 0.0 && r < s1 {
+            (s1, leave) = (r, Some(edge));
+        }
+        if s0 > s1 {
+            return None;
+        }
+    }
+    // The crossing of an edge is computed from that edge's coordinate, not as a + s·d: with endpoints
+    // 10³⁰ pixels away, s cannot resolve a pixel, but the edge's value is exact and the other
+    // coordinate follows from the slope. Rounding can still land just outside: clamp it back.
+    let crossing = |edge: Option<usize>, end: (f64, f64)| {
+        let (x, y) = match edge {
+            None => end,
+            Some(e) if e < 2 => (bounds[e], end.1 + (bounds[e] - end.0) * (d.1 / d.0)),
+            Some(e) => (end.0 + (bounds[e] - end.1) * (d.0 / d.1), bounds[e]),
+        };
+        (x.is_finite() && y.is_finite())
+            .then(|| (x.clamp(w.x_min, w.x_max), y.clamp(w.y_min, w.y_max)))
+    };
+    Some((crossing(enter, a)?, crossing(leave, b)?))
 }
 
 #[cfg(test)]
@@ -237,6 +339,72 @@ mod tests {
                 (i64::from(x) - top_right.0).abs() <= 2 && (i64::from(y) - top_right.1).abs() <= 2
             });
         assert!(near, "the curve should end at the top-right corner");
+    }
+
+    /// The pixels of `img` that are not black.
+    fn drawn(img: &RgbImage) -> Vec<(u32, u32)> {
+        img.enumerate_pixels()
+            .filter(|(_, _, p)| **p != BLACK)
+            .map(|(x, y, _)| (x, y))
+            .collect()
+    }
+
+    #[test]
+    fn a_segment_with_far_off_endpoints_colours_exactly_its_row_at_once() {
+        let mut img = RgbImage::new(40, 30);
+        // Unclipped, Bresenham would take 2·10³⁰ steps (the old drawer hung here); clipped, one per column.
+        assert_eq!(segment(&mut img, (-1e30, 5.0), (1e30, 5.0), WHITE, 1), 40);
+        let expected: Vec<(u32, u32)> = (0..40).map(|x| (x, 5)).collect();
+        let mut got = drawn(&img);
+        got.sort_by_key(|&(x, y)| (y, x));
+        assert_eq!(got, expected);
+
+        // The same at the ends of the f64 range, where b − a overflows.
+        let mut img = RgbImage::new(40, 30);
+        assert_eq!(
+            segment(&mut img, (f64::MAX, 7.0), (-f64::MAX, 7.0), WHITE, 1),
+            40
+        );
+        let mut got = drawn(&img);
+        got.sort_by_key(|&(x, y)| (y, x));
+        assert_eq!(got, (0..40).map(|x| (x, 7)).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_segment_with_a_non_finite_endpoint_draws_nothing() {
+        for (a, b) in [
+            ((f64::NAN, 5.0), (10.0, 5.0)),
+            ((1.0, 1.0), (10.0, f64::NAN)),
+            ((f64::NEG_INFINITY, 5.0), (f64::INFINITY, 5.0)),
+            ((1.0, 1.0), (f64::INFINITY, 20.0)),
+        ] {
+            let mut img = RgbImage::new(40, 30);
+            assert_eq!(segment(&mut img, a, b, WHITE, 2), 0, "{a:?} to {b:?}");
+            assert!(drawn(&img).is_empty(), "{a:?} to {b:?}");
+        }
+    }
+
+    #[test]
+    fn segments_outside_the_picture_draw_nothing_and_inside_ones_are_unchanged_by_clipping() {
+        let mut img = RgbImage::new(40, 30);
+        assert_eq!(
+            segment(&mut img, (-100.0, -100.0), (-5.0, 1e9), WHITE, 3),
+            0
+        );
+        assert_eq!(segment(&mut img, (1e20, 1e20), (2e20, -1e20), WHITE, 3), 0);
+        assert!(drawn(&img).is_empty());
+
+        // A diagonal through the picture matches the one drawn between its in-picture ends.
+        let mut far = RgbImage::new(40, 30);
+        segment(&mut far, (-1000.0, -1000.0), (1000.0, 1000.0), WHITE, 1);
+        let mut near = RgbImage::new(40, 30);
+        line(&mut near, (0, 0), (29, 29), WHITE, 1);
+        assert_eq!(drawn(&far), drawn(&near));
+
+        // A thick line just outside the picture still shows the part of its brush inside.
+        let mut img = RgbImage::new(40, 30);
+        segment(&mut img, (-1e6, -1.0), (1e6, -1.0), WHITE, 4);
+        assert!(drawn(&img).iter().all(|&(_, y)| y <= 1) && drawn(&img).len() == 80);
     }
 
     #[test]
