@@ -161,11 +161,12 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         cx: scaled[2] as f32,
         cy: scaled[3] as f32,
     };
-    if ![camera.fx, camera.fy, camera.cx, camera.cy]
+    let usable = [camera.fx, camera.fy, camera.cx, camera.cy]
         .iter()
         .all(|v| v.is_finite())
-        || !(camera.fx > 0.0 && camera.fy > 0.0)
-    {
+        && camera.fx > 0.0
+        && camera.fy > 0.0;
+    if !usable {
         let [fx, fy, cx, cy] = full;
         return Err(Error::invalid(
             "intrinsics",
