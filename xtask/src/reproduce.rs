@@ -143,6 +143,8 @@ const LOSSES: [&str; 3] = ["l2", "qloss", "shape"];
 struct Model {
     loss: &'static str,
     steps: u64,
+    /// Mean rotation loss of the first and of the last 200 logged training steps.
+    rot_loss_first_last: (f64, f64),
     predicted: Value,
     gt_seg: Value,
 }
@@ -214,6 +216,22 @@ fn dense_line(report: &Value) -> String {
     )
 }
 
+/// The mean rotation loss of the first and of the last 200 training steps in `run`'s log.
+fn rotation_loss_trend(run: &Path) -> Result<(f64, f64)> {
+    let path = run.join("train.jsonl");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let rot: Vec<f64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|l| l["kind"] == "train")
+        .filter_map(|l| l["rot"].as_f64())
+        .collect();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let window = rot.len().min(200);
+    Ok((mean(&rot[..window]), mean(&rot[rot.len() - window..])))
+}
+
 fn steps_trained(run: &Path) -> Result<u64> {
     let path = run.join("train_state.json");
     let text =
@@ -256,14 +274,20 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
     if args.iter().any(|a| a == "--report-only") {
         return write_document(&root, quick, minutes, None);
     }
-    if root.exists() {
+    // `--eval-only` evaluates the last run's trained models again (after a change to `eval`).
+    let train = !args.iter().any(|a| a == "--eval-only");
+    if train && root.exists() {
         std::fs::remove_dir_all(&root)
             .with_context(|| format!("removing the previous {}", root.display()))?;
     }
     let p = |p: &PathBuf| p.display().to_string();
     let data = root.join("data");
     let started = std::time::Instant::now();
-    let total_steps = 1 + 3 * LOSSES.len();
+    let total_steps = if train {
+        1 + 3 * LOSSES.len()
+    } else {
+        2 * LOSSES.len()
+    };
     let mut done = 0;
     let mut header = |what: &str| {
         done += 1;
@@ -272,60 +296,64 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             started.elapsed().as_secs_f64() / 60.0
         )
     };
-    step(
-        &header("synthesize the demo's dataset"),
-        &[
-            "--out",
-            &p(&data),
-            "--frames",
-            plan.frames,
-            "--width",
-            demo::WIDTH,
-            "--height",
-            demo::HEIGHT,
-            "--classes",
-            demo::CLASSES,
-            "--objects-per-frame",
-            demo::OBJECTS_PER_FRAME,
-            "--seed",
-            "0",
-        ],
-        "synth",
-    )?;
+    if train {
+        step(
+            &header("synthesize the demo's dataset"),
+            &[
+                "--out",
+                &p(&data),
+                "--frames",
+                plan.frames,
+                "--width",
+                demo::WIDTH,
+                "--height",
+                demo::HEIGHT,
+                "--classes",
+                demo::CLASSES,
+                "--objects-per-frame",
+                demo::OBJECTS_PER_FRAME,
+                "--seed",
+                "0",
+            ],
+            "synth",
+        )?;
+    }
     for loss in LOSSES {
         let run = root.join(loss);
-        step(
-            &header(&format!(
-                "train the small preset with --rot-loss {loss} ({minutes} min)"
-            )),
-            &[
-                "--data",
-                &p(&data),
-                "--out",
-                &p(&run),
-                "--preset",
-                "small",
-                "--rot-loss",
-                loss,
-                "--iters",
-                iters,
-                "--lr",
-                demo::LEARNING_RATE,
-                "--warmup-steps",
-                demo::WARMUP_STEPS,
-                "--max-grad-norm",
-                demo::MAX_GRAD_NORM,
-                "--val-every",
-                "100",
-                "--val-frames",
-                "8",
-                "--checkpoint-every",
-                "100",
-                "--time-limit-min",
-                minutes,
-            ],
-            "train",
-        )?;
+        if train {
+            step(
+                &header(&format!(
+                    "train the small preset with --rot-loss {loss} ({minutes} min)"
+                )),
+                &[
+                    "--data",
+                    &p(&data),
+                    "--out",
+                    &p(&run),
+                    "--preset",
+                    "small",
+                    "--rot-loss",
+                    loss,
+                    "--iters",
+                    iters,
+                    "--lr",
+                    demo::LEARNING_RATE,
+                    "--warmup-steps",
+                    demo::WARMUP_STEPS,
+                    "--max-grad-norm",
+                    demo::MAX_GRAD_NORM,
+                    "--val-every",
+                    "100",
+                    "--val-frames",
+                    "8",
+                    "--checkpoint-every",
+                    "100",
+                    "--time-limit-min",
+                    minutes,
+                ],
+                "train",
+            )?;
+        }
         for gt_seg in [false, true] {
             let out = run.join(if gt_seg { "eval-gt-seg" } else { "eval" });
             let mut eval_args = vec![
@@ -357,7 +385,7 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         &root,
         quick,
         minutes,
-        Some(started.elapsed().as_secs_f64() / 60.0),
+        train.then(|| started.elapsed().as_secs_f64() / 60.0),
     )
 }
 
@@ -375,6 +403,7 @@ fn write_document(
         models.push(Model {
             loss,
             steps: steps_trained(&run)?,
+            rot_loss_first_last: rotation_loss_trend(&run)?,
             predicted: read_report(&run.join("eval/report.json"))?,
             gt_seg: read_report(&run.join("eval-gt-seg/report.json"))?,
         });
@@ -448,6 +477,31 @@ output, such as L2).\n"
     for m in models {
         let _ = writeln!(out, "- {}: {}.", m.loss, dense_line(&m.predicted));
     }
+    let _ = writeln!(
+        out,
+        "\nWithin each class (the pooled figure also mixes the classes' typical norms and errors):\n"
+    );
+    out.push_str("| loss | class | pixels | Spearman(norm, error) | mean norm, boundary | mean norm, interior |\n");
+    out.push_str("| --- | --- | ---: | ---: | ---: | ---: |\n");
+    for m in models {
+        let empty = Vec::new();
+        for c in m.predicted["dense"]["per_class"]
+            .as_array()
+            .unwrap_or(&empty)
+        {
+            let f = |k: &str| c[k].as_f64().map_or("–".to_string(), |v| fmt(v, 3));
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {} | {} | {} |",
+                m.loss,
+                c["name"].as_str().unwrap_or("?"),
+                c["pixels"],
+                f("norm_error_spearman"),
+                f("norm_boundary"),
+                f("norm_interior")
+            );
+        }
+    }
     let d = &l2.predicted["dense"];
     let spearman = d["norm_error_spearman"].as_f64().unwrap_or(f64::NAN);
     let (boundary, interior) = (
@@ -463,6 +517,37 @@ boundaries than inside {} ({} against {}).\n",
         holds(boundary < interior),
         fmt(boundary, 3),
         fmt(interior, 3)
+    );
+    // Whether the L2 branch learned more than the mean of its targets: a network that predicts one
+    // quaternion m = E[g] per class has the raw L2 E|m − g|² = 1 − |m|², so a training loss at
+    // 1 − (mean norm)² means the branch cannot yet tell orientations apart, and its norm has no
+    // certainty to carry.
+    let (first, last) = l2.rot_loss_first_last;
+    let d = &l2.predicted["dense"];
+    let (nb, ni) = (
+        d["boundary_pixels"].as_f64().unwrap_or(f64::NAN),
+        d["interior_pixels"].as_f64().unwrap_or(f64::NAN),
+    );
+    let mean_norm = (boundary * nb + interior * ni) / (nb + ni);
+    let _ = writeln!(
+        out,
+        "Why: the L2 model's rotation loss went from {} (mean of the first 200 steps) to {} (the last 200). \
+A network that predicts one quaternion per class, the mean m of its targets, has the raw L2 loss 1 − |m|²; with the mean \
+raw norm of {} on the keyframes that is {}. {} \
+The mechanism itself is checked where training can converge, in `convposecnn-model`'s test \
+`overfit::raw_l2_gives_ambiguous_pixels_a_short_quaternion`: two identical images whose targets for one object are 180° apart \
+drive that object's raw norm to √½ and the unambiguous object's to 1.\n",
+        fmt(first, 3),
+        fmt(last, 3),
+        fmt(mean_norm, 3),
+        fmt(1.0 - mean_norm * mean_norm, 3),
+        if (last - (1.0 - mean_norm * mean_norm)).abs() < 0.1 {
+            "The two agree: in these minutes the orientation branch learned the class-wise mean orientation and little \
+more, so there is no certainty for the norm to carry yet, and the paper's direction cannot be expected; the paper's \
+network trained about 300,000 iterations from ImageNet weights."
+        } else {
+            "They differ, so the branch predicts more than the class-wise mean."
+        }
     );
 
     let _ = writeln!(
@@ -527,7 +612,7 @@ boundaries than inside {} ({} against {}).\n",
     let shape_pruned = aucs(&shape.predicted, "pruned(0.9)")[1];
     let _ = writeln!(
         out,
-        "\nThe paper: norm weighting improves on the average ({} here: {} against {}), pruning does not (pruned(0.9) below the norm-weighted average {} here: {} against {}).\n",
+        "\nThe paper: norm weighting improves on the average ({}: {} against {}), pruning does not (pruned(0.9) below the norm-weighted average {}: {} against {}).\n",
         holds(shape_norm >= average),
         fmt(shape_norm, 1),
         fmt(average, 1),
@@ -580,7 +665,8 @@ boundaries than inside {} ({} against {}).\n",
     }
     let _ = writeln!(
         out,
-        "\nThe paper: with the ground-truth segmentation every model improves. GT segmentation raising every AUC (P, S, rotation-only P and S) of every model {} ({}).\n",
+        "\nThe IoU column is that of the predicted segmentation in both rows (the paper writes 1 for GT segmentation). \
+The paper: with the ground-truth segmentation every model improves. GT segmentation raising every AUC (P, S, rotation-only P and S) of every model {} ({}).\n",
         holds(all_raised),
         raised_notes.join("; ")
     );

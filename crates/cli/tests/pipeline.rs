@@ -82,10 +82,36 @@ fn check_dense_schema(dense: &Value) {
             "boundary_pixels",
             "norm_interior",
             "interior_pixels",
-            "boundary_radius_px"
+            "boundary_radius_px",
+            "per_class"
         ]),
         "{dense}"
     );
+    let per_class = dense["per_class"].as_array().expect("per_class is a list");
+    let class_pixels: u64 = per_class
+        .iter()
+        .map(|c| {
+            assert_eq!(
+                keys(c),
+                sorted(&[
+                    "class_id",
+                    "name",
+                    "pixels",
+                    "norm_error_spearman",
+                    "norm_boundary",
+                    "norm_interior"
+                ]),
+                "{c}"
+            );
+            let rho = &c["norm_error_spearman"];
+            assert!(
+                rho.is_null() || rho.as_f64().is_some_and(|r| (-1.0..=1.0).contains(&r)),
+                "{c}"
+            );
+            c["pixels"].as_u64().expect("a pixel count")
+        })
+        .sum();
+    assert_eq!(class_pixels, dense["pixels"].as_u64().unwrap(), "{dense}");
     let count = |key: &str| {
         dense[key]
             .as_u64()

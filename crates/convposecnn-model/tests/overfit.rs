@@ -1,7 +1,7 @@
 //! Training the small preset from scratch on two synthetic 64×64 frames with three textured
 //! objects each, until it segments every object class and regresses its orientation.
 
-use crate::common::{seeded_model_on, synth_batch, two_frame_objects};
+use crate::common::{SynthObject, seeded_model_on, synth_batch, two_frame_objects};
 use candle_core::{DType, Device, Result, Tensor};
 use convposecnn_model::loss::gather_class_channels;
 use convposecnn_model::{
@@ -106,6 +106,92 @@ pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     assert!(
         angle < 10.0,
         "mean angular error {angle:.2}° on object pixels"
+    );
+    Ok(())
+}
+
+/// Mean raw norm of class `class`'s predicted quaternions over its ground-truth pixels.
+fn mean_raw_norm(quaternion: &Tensor, targets: &TargetTensors, class: u32) -> Result<f64> {
+    let pred = gather_class_channels(quaternion, &targets.label, 4)?;
+    let (b, _, h, w) = pred.dims4()?;
+    let pred = pred.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
+    let label = targets.label.flatten_all()?.to_vec1::<u32>()?;
+    let n = h * w;
+    let (mut sum, mut count) = (0.0, 0usize);
+    for bi in 0..b {
+        for p in (0..n).filter(|&p| label[bi * n + p] == class) {
+            let norm2: f64 = (0..4).map(|k| pred[(bi * 4 + k) * n + p].powi(2)).sum();
+            sum += norm2.sqrt();
+            count += 1;
+        }
+    }
+    Ok(sum / count.max(1) as f64)
+}
+
+/// The paper's mechanism for norm weighting ("Final Results"): where the network cannot tell two
+/// targets apart, the raw-output L2 pulls it to their mean, whose norm is below 1. Two identical
+/// images (so identical outputs) disagree on the orientation of class 1 by 180° (orthogonal
+/// quaternions, whose mean has norm √½) and agree on class 5; after training, class 1's raw norm
+/// is near √½ and class 5's near 1. An L2 on the normalised output would leave the norm free.
+#[test]
+fn raw_l2_gives_ambiguous_pixels_a_short_quaternion() -> Result<()> {
+    let cfg = ModelConfig {
+        dropout_keep: 1.0,
+        ..ModelConfig::small()
+    };
+    let (varmap, model) = seeded_model_on(&cfg, 11, &Device::Cpu)?;
+    let frame = |class_1_wxyz: [f32; 4]| {
+        vec![
+            SynthObject {
+                class_id: 1,
+                centre: (20.0, 20.0),
+                half: (12.0, 12.0),
+                disk: true,
+                depth_m: 0.8,
+                wxyz: class_1_wxyz,
+                colour: [220.0, 40.0, 40.0],
+            },
+            SynthObject {
+                class_id: 5,
+                centre: (44.0, 44.0),
+                half: (12.0, 10.0),
+                disk: false,
+                depth_m: 1.0,
+                wxyz: [0.5, -0.5, 0.5, 0.5],
+                colour: [40.0, 200.0, 60.0],
+            },
+        ]
+    };
+    let batch = synth_batch(
+        &[frame([1.0, 0.0, 0.0, 0.0]), frame([0.0, 1.0, 0.0, 0.0])],
+        64,
+    )?;
+    let images = normalise_rgb_u8(&batch.rgb)?;
+    let sgd_cfg = SgdConfig {
+        learning_rate: 5e-3,
+        momentum: 0.9,
+        weight_decay: 1e-4,
+        lr_step: 1000,
+        lr_gamma: 0.1,
+    };
+    let mut sgd = SgdMomentum::new(trainable_vars(&varmap, &[]), sgd_cfg);
+    let loss_cfg = LossConfig::paper(RotationLoss::L2);
+    for _ in 0..STEPS {
+        let out = model.forward_t(&images, true)?;
+        let loss = compute_losses(&out, &batch.targets, &[], &loss_cfg)?;
+        sgd.backward_step(&loss.total)?;
+    }
+    let out = model.forward_t(&images, false)?;
+    let ambiguous = mean_raw_norm(&out.quaternion, &batch.targets, 1)?;
+    let consistent = mean_raw_norm(&out.quaternion, &batch.targets, 5)?;
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    assert!(
+        (ambiguous - half).abs() < 0.1,
+        "class 1 (targets 180° apart): mean raw norm {ambiguous:.3}, expected about {half:.3}"
+    );
+    assert!(
+        (consistent - 1.0).abs() < 0.1,
+        "class 5 (one target): mean raw norm {consistent:.3}, expected about 1"
     );
     Ok(())
 }

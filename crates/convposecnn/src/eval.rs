@@ -250,6 +250,8 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); aggs.len()];
     let mut segmentation = SegmentationCounts::new();
     let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
+    let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
+        std::collections::BTreeMap::new();
     let mut bop_rows = Vec::new();
     let mut forward_total = 0.0;
     progress.start("eval", ids.len() as u64);
@@ -264,12 +266,18 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         let forward_s = started.elapsed().as_secs_f64();
         forward_total += forward_s;
         segmentation.add_frame(&fields.labels, &frame.label)?;
-        dense.add_frame(
-            &targets.label,
-            targets.width,
-            targets.height,
-            &dense_pixels(&fields, &targets)?,
-        )?;
+        let pixels = dense_pixels(&fields, &targets)?;
+        dense.add_frame(&targets.label, targets.width, targets.height, &pixels)?;
+        let mut by_class: std::collections::BTreeMap<u8, Vec<DensePixel>> = Default::default();
+        for p in &pixels {
+            by_class.entry(targets.label[p.pixel]).or_default().push(*p);
+        }
+        for (class, class_pixels) in by_class {
+            dense_per_class
+                .entry(class)
+                .or_insert_with(|| DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX))
+                .add_frame(&targets.label, targets.width, targets.height, &class_pixels)?;
+        }
         if opts.gt_seg {
             fields.labels = frame.label.clone();
             fields.confidence = vec![1.0; fields.labels.len()];
@@ -341,7 +349,14 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
     let eval =
         adds_metrics::build_report(ids.len(), &segmentation, &CLASS_NAMES, &symmetric, &methods)?;
-    let report = Report::from_eval(&eval, &dense.summary());
+    let dense_per_class: Vec<(u8, String, adds_metrics::DenseSummary)> = dense_per_class
+        .iter()
+        .map(|(class, stats)| {
+            let name = CLASS_NAMES.get(usize::from(*class)).copied().unwrap_or("?");
+            (*class, name.to_string(), stats.summary())
+        })
+        .collect();
+    let report = Report::from_eval(&eval, &dense.summary(), &dense_per_class);
     let dataset_name = opts.data.file_name().map_or_else(
         || "dataset".to_string(),
         |n| n.to_string_lossy().into_owned(),

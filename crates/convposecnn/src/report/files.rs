@@ -1,7 +1,7 @@
 //! Writes an evaluation's files: `report.json`, `report.md`, the curve pictures and CSV, and the BOP19 CSV.
 
 use super::plot::{PlotSpec, Series, plot_curves};
-use super::{ClassReport, DenseReport, MethodReport, Report};
+use super::{ClassDenseReport, ClassReport, DenseReport, MethodReport, Report};
 use crate::atomic::{remove_if_present, write_atomic, write_atomic_with, write_json_atomic};
 use crate::error::{Error, Result};
 use adds_metrics::{
@@ -14,8 +14,13 @@ use std::path::{Path, PathBuf};
 pub const ROTATION_CURVE_MAX_DEG: f64 = 90.0;
 
 impl Report {
-    /// The `report.json` view of an [`EvalReport`] and the dense diagnostics: the schema's fields only.
-    pub fn from_eval(report: &EvalReport, dense: &DenseSummary) -> Self {
+    /// The `report.json` view of an [`EvalReport`] and the dense diagnostics, pooled and per class
+    /// (class id, name, summary): the schema's fields only.
+    pub fn from_eval(
+        report: &EvalReport,
+        dense: &DenseSummary,
+        dense_per_class: &[(u8, String, DenseSummary)],
+    ) -> Self {
         Self {
             frames: report.frames,
             instances: report.instances,
@@ -46,7 +51,20 @@ impl Report {
                         .collect(),
                 })
                 .collect(),
-            dense: DenseReport::from_summary(dense),
+            dense: DenseReport {
+                per_class: dense_per_class
+                    .iter()
+                    .map(|(class_id, name, s)| ClassDenseReport {
+                        class_id: *class_id,
+                        name: name.clone(),
+                        pixels: s.pixels,
+                        norm_error_spearman: s.norm_error_spearman,
+                        norm_boundary: s.norm_boundary,
+                        norm_interior: s.norm_interior,
+                    })
+                    .collect(),
+                ..DenseReport::from_summary(dense)
+            },
         }
     }
 }
@@ -63,6 +81,7 @@ impl DenseReport {
             norm_interior: s.norm_interior,
             interior_pixels: s.interior_pixels,
             boundary_radius_px: s.boundary_radius_px,
+            per_class: Vec::new(),
         }
     }
 }

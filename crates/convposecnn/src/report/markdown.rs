@@ -97,6 +97,25 @@ pub fn render(report: &Report, title: &str) -> String {
         "AUCs are in percent (VOCap, 0.1 m cap); a missed instance counts as an infinite error.\n"
     );
     let _ = writeln!(out, "{}\n", dense_line(&report.dense));
+    if !report.dense.per_class.is_empty() {
+        let figure = |v: Option<f64>| v.map_or_else(|| "–".into(), |v| format!("{v:.3}"));
+        let _ = writeln!(
+            out,
+            "| class | pixels | Spearman(norm, error) | mean norm, boundary | mean norm, interior |\n| --- | ---: | ---: | ---: | ---: |"
+        );
+        for c in &report.dense.per_class {
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {} | {} |",
+                c.name,
+                c.pixels,
+                figure(c.norm_error_spearman),
+                figure(c.norm_boundary),
+                figure(c.norm_interior)
+            );
+        }
+        out.push('\n');
+    }
     for (fam, title) in [
         (Family::Weighting, "Weighting strategies"),
         (Family::Pruning, "Pruning"),
@@ -214,6 +233,7 @@ mod tests {
                 norm_interior: None,
                 interior_pixels: 0,
                 boundary_radius_px: 3,
+                per_class: Vec::new(),
             },
         };
         let md = render(&report, "test");

@@ -56,6 +56,27 @@ pub struct DenseReport {
     /// A pixel is a boundary pixel when the square of this half-width around it (Chebyshev
     /// distance) holds another ground-truth label (background or another object) or leaves the image.
     pub boundary_radius_px: usize,
+    /// The same figures within each class present, by class id: the pooled correlation mixes
+    /// differences between classes with the effect within an object, which these separate.
+    pub per_class: Vec<ClassDenseReport>,
+}
+
+/// The dense diagnostics of one class's pixels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassDenseReport {
+    /// The class id (1..=21).
+    pub class_id: u8,
+    /// The class name from `classes.txt`.
+    pub name: String,
+    /// Ground-truth pixels of this class measured.
+    pub pixels: usize,
+    /// Spearman's correlation of raw norm and angular error over this class's pixels, or `null`.
+    pub norm_error_spearman: Option<f64>,
+    /// Mean raw norm of this class's boundary pixels, or `null` when none.
+    pub norm_boundary: Option<f64>,
+    /// Mean raw norm of this class's other pixels, or `null` when none.
+    pub norm_interior: Option<f64>,
 }
 
 /// The figures of one aggregation method.
