@@ -246,3 +246,23 @@ fn intrinsics_out_of_range_are_refused_naming_them_and_huge_ones_draw_at_once() 
         assert_eq!((boxes.width(), boxes.height()), (160, 128));
     }
 }
+
+#[test]
+fn infer_refuses_to_write_a_picture_over_its_own_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = untrained_run(tmp.path());
+    let data = small_dataset();
+    let id = first_frame(data, "keyframe");
+    let out = tmp.path().join("pictures");
+    std::fs::create_dir_all(&out).unwrap();
+    // The input image sits in --out under the name of an output.
+    let image = out.join("boxes.png");
+    std::fs::copy(frame_file(data, &id, "-color.png"), &image).unwrap();
+    let before = std::fs::read(&image).unwrap();
+    assert_clean_failure(
+        &infer_args(&run, &image, &out, &[]),
+        &[arg(&image), "is one of infer's inputs"],
+    );
+    assert_eq!(std::fs::read(&image).unwrap(), before);
+    assert!(!out.join("poses.json").exists());
+}

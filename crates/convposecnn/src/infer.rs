@@ -120,6 +120,11 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
             "infer takes exactly one aggregation",
         ));
     };
+    refuse_outputs_over_inputs(
+        &opts.out,
+        &OUTPUT_FILES,
+        &[opts.image.as_path(), opts.checkpoint.as_path()],
+    )?;
     let run = load_run(&opts.checkpoint, opts.device)?;
     let original = read_image(&opts.image)?;
     let (w0, h0) = original.dimensions();
@@ -203,7 +208,8 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     };
     let out = &opts.out;
     // `poses.json` goes last, so its presence means the pictures beside it belong to it.
-    let poses_path = out.join("poses.json");
+    let [poses_name, boxes_name, error_name, norm_name] = OUTPUT_FILES;
+    let poses_path = out.join(poses_name);
     remove_if_present(&poses_path)?;
     let mut boxes = image.clone();
     for (class, pose) in &gt {
@@ -212,17 +218,47 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     for p in &poses {
         draw_box(&mut boxes, p.class_id, &p.cam_from_obj, &camera, GREEN);
     }
-    let boxes_path = out.join("boxes.png");
+    let boxes_path = out.join(boxes_name);
     write_png(&boxes_path, &boxes)?;
-    let error_path = out.join("angular_error.png");
+    let error_path = out.join(error_name);
     write_png(&error_path, &angular_error_map(&fields, &poses, &gt))?;
-    let norm_path = out.join("quat_norm.png");
+    let norm_path = out.join(norm_name);
     write_png(&norm_path, &norm_map(&fields))?;
     write_json_atomic(&poses_path, &file)?;
     Ok(InferOutcome {
         poses: file,
         files: vec![poses_path, boxes_path, error_path, norm_path],
     })
+}
+
+/// The files `infer` writes into `--out`, in the order of [`InferOutcome::files`].
+pub const OUTPUT_FILES: [&str; 4] = [
+    "poses.json",
+    "boxes.png",
+    "angular_error.png",
+    "quat_norm.png",
+];
+
+/// Refuses to run when one of the `outputs` in `out` is one of the `inputs` (the same file, by
+/// its canonical path), so that `infer` never writes its pictures over what it reads.
+fn refuse_outputs_over_inputs(out: &Path, outputs: &[&str], inputs: &[&Path]) -> Result<()> {
+    let inputs: Vec<PathBuf> = inputs
+        .iter()
+        .filter_map(|p| std::fs::canonicalize(p).ok())
+        .collect();
+    for name in outputs {
+        let path = out.join(name);
+        if let Ok(canonical) = std::fs::canonicalize(&path)
+            && inputs.contains(&canonical)
+        {
+            return Err(Error::invalid(
+                "output",
+                path.display(),
+                "is one of infer's inputs; choose another --out so that it is not overwritten",
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Decodes a colour image as RGB8, after checking the size its header states against

@@ -962,9 +962,7 @@ fn refuse_existing_run(run: &Path) -> Result<()> {
 
 /// The checks every run's settings pass, fresh or read back from `run.json`.
 fn check_config(opts: &RunConfig) -> Result<()> {
-    if opts.batch == 0 {
-        return Err(Error::invalid("batch", opts.batch, "must be at least 1"));
-    }
+    crate::options::check_batch(opts.batch)?;
     if !(opts.lr.is_finite() && opts.lr > 0.0) {
         return Err(Error::invalid("learning rate", opts.lr, "must be positive"));
     }

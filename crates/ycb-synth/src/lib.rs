@@ -17,7 +17,7 @@ mod raster;
 mod scene;
 
 pub use error::{Result, SynthError};
-pub use generate::{FACTOR_DEPTH, Summary, SynthConfig, generate};
+pub use generate::{FACTOR_DEPTH, MARKER_FILE, Summary, SynthConfig, generate};
 pub use mesh::Mesh;
 pub use objects::{POINTS_PER_MODEL, albedo, object_mesh, object_points};
 pub use raster::{Intrinsics, Light, ObjectPose, RenderedFrame, render_frame};
