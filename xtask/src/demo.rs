@@ -50,6 +50,23 @@ pub(crate) const MAX_GRAD_NORM: &str = "100";
 /// From random weights, 16 CPU minutes teach the small network five classes; with all 21 each
 /// class is seen too rarely in that time to be told apart.
 pub(crate) const CLASSES: &str = "1,2,5,13,15";
+/// The training options of the demo (and of `reproduce`) beyond the dataset, run folder, preset and
+/// length: the learning rate with its warm-up and clipping, and validation and checkpoints every
+/// 100 steps on 8 frames.
+pub(crate) const CPU_TRAINING: [&str; 12] = [
+    "--lr",
+    LEARNING_RATE,
+    "--warmup-steps",
+    WARMUP_STEPS,
+    "--max-grad-norm",
+    MAX_GRAD_NORM,
+    "--val-every",
+    "100",
+    "--val-frames",
+    "8",
+    "--checkpoint-every",
+    "100",
+];
 /// Objects per frame: at most four of the five classes, so that scenes differ.
 pub(crate) const OBJECTS_PER_FRAME: &str = "2..4";
 /// Trained ADD-S AUC must exceed the untrained one by this many points for every method.
@@ -153,21 +170,13 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             "small",
             "--iters",
             plan.iters,
-            "--lr",
-            LEARNING_RATE,
-            "--warmup-steps",
-            WARMUP_STEPS,
-            "--max-grad-norm",
-            MAX_GRAD_NORM,
-            "--val-every",
-            "100",
-            "--val-frames",
-            "8",
-            "--checkpoint-every",
-            "100",
             "--time-limit-min",
             plan.time_limit_min,
-        ],
+        ]
+        .iter()
+        .chain(&CPU_TRAINING)
+        .copied()
+        .collect::<Vec<_>>(),
         "train",
     )?;
     let train_minutes = train_started.elapsed().as_secs_f64() / 60.0;

@@ -336,21 +336,13 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
                     loss,
                     "--iters",
                     iters,
-                    "--lr",
-                    demo::LEARNING_RATE,
-                    "--warmup-steps",
-                    demo::WARMUP_STEPS,
-                    "--max-grad-norm",
-                    demo::MAX_GRAD_NORM,
-                    "--val-every",
-                    "100",
-                    "--val-frames",
-                    "8",
-                    "--checkpoint-every",
-                    "100",
                     "--time-limit-min",
                     minutes,
-                ],
+                ]
+                .iter()
+                .chain(&demo::CPU_TRAINING)
+                .copied()
+                .collect::<Vec<_>>(),
                 "train",
             )?;
         }

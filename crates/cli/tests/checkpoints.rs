@@ -67,6 +67,16 @@ fn succeeds(args: &[&str]) -> String {
     stderr
 }
 
+/// The `report.json` fields that are null, as documented, when nothing is detected (the mean
+/// translation error) or a dense figure's pixel set is empty (no finite quaternion, or a small
+/// object that is all boundary).
+const NULLABLE_WITHOUT_POSES: [&str; 4] = [
+    "mean_translation_error_m",
+    "norm_error_spearman",
+    "norm_boundary",
+    "norm_interior",
+];
+
 /// Fails if the JSON holds a null anywhere but under the keys in `nullable` (serde writes NaN and
 /// infinities as null, so this is also the check that no value is NaN).
 fn assert_no_null(v: &Value, nullable: &[&str], at: &str) {
@@ -95,18 +105,7 @@ fn assert_empty_report(out: &Path) {
     let text = std::fs::read_to_string(out.join("report.json")).unwrap();
     assert!(!text.contains("NaN") && !text.contains("inf"), "{text}");
     let report = json(&out.join("report.json"));
-    // A class's dense figures are null where its pixel set is empty (a small object can be all
-    // boundary), as documented; every other field is a number.
-    assert_no_null(
-        &report,
-        &[
-            "mean_translation_error_m",
-            "norm_error_spearman",
-            "norm_boundary",
-            "norm_interior",
-        ],
-        "report",
-    );
+    assert_no_null(&report, &NULLABLE_WITHOUT_POSES, "report");
     assert_eq!(report["frames"], 2);
     assert!(report["instances"].as_u64().unwrap() > 0);
     assert_eq!(report["segmentation_iou"].as_f64(), Some(0.0));
@@ -204,18 +203,8 @@ fn overflowing_network_outputs_give_no_poses_and_a_warning() {
         report["segmentation_iou"].as_f64().unwrap() > 0.0,
         "the class-2 segmentation overlaps the ground truth: {report}"
     );
-    // No dense quaternion is finite, so the dense diagnostics have nothing to average: null, as
-    // documented, and the pixel counts say why.
-    assert_no_null(
-        &report,
-        &[
-            "mean_translation_error_m",
-            "norm_error_spearman",
-            "norm_boundary",
-            "norm_interior",
-        ],
-        "report",
-    );
+    // No dense quaternion is finite, so the dense diagnostics have nothing to average.
+    assert_no_null(&report, &NULLABLE_WITHOUT_POSES, "report");
     assert_eq!(report["dense"]["spearman_pixels"], 0, "{report}");
     let bop = std::fs::read_to_string(out.join("convposecnn_data-keyframe.csv")).unwrap();
     assert_eq!(bop.lines().count(), 1, "no pose: {bop}");

@@ -1,7 +1,7 @@
 //! Training the small preset from scratch on two synthetic 64×64 frames with three textured
 //! objects each, until it segments every object class and regresses its orientation.
 
-use crate::common::{SynthObject, seeded_model_on, synth_batch, two_frame_objects};
+use crate::common::{SynthBatch, SynthObject, seeded_model_on, synth_batch, two_frame_objects};
 use candle_core::{DType, Device, Result, Tensor};
 use convposecnn_model::loss::gather_class_channels;
 use convposecnn_model::{
@@ -61,6 +61,31 @@ fn mean_angular_error_deg(quaternion: &Tensor, targets: &TargetTensors) -> Resul
     Ok(sum / count.max(1) as f64)
 }
 
+/// [`STEPS`] steps of momentum SGD (lr 0.005) with the paper's losses and the raw L2 on `batch`;
+/// returns the trained network's inference-mode outputs on it.
+fn train_with_l2(
+    varmap: &candle_nn::VarMap,
+    model: &convposecnn_model::ConvPoseCnn,
+    batch: &SynthBatch,
+) -> Result<convposecnn_model::ModelOutput> {
+    let images = normalise_rgb_u8(&batch.rgb)?;
+    let sgd_cfg = SgdConfig {
+        learning_rate: 5e-3,
+        momentum: 0.9,
+        weight_decay: 1e-4,
+        lr_step: 1000,
+        lr_gamma: 0.1,
+    };
+    let mut sgd = SgdMomentum::new(trainable_vars(varmap, &[]), sgd_cfg);
+    let loss_cfg = LossConfig::paper(RotationLoss::L2);
+    for _ in 0..STEPS {
+        let out = model.forward_t(&images, true)?;
+        let loss = compute_losses(&out, &batch.targets, &[], &loss_cfg)?;
+        sgd.backward_step(&loss.total)?;
+    }
+    model.forward_t(&images, false)
+}
+
 #[test]
 fn small_preset_overfits_two_synthetic_frames() -> Result<()> {
     overfits_on(&Device::Cpu)
@@ -79,22 +104,7 @@ pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     };
     let (varmap, model) = seeded_model_on(&cfg, 7, device)?;
     let batch = synth_batch(&two_frame_objects(), 64)?.to_device(device)?;
-    let images = normalise_rgb_u8(&batch.rgb)?;
-    let sgd_cfg = SgdConfig {
-        learning_rate: 5e-3,
-        momentum: 0.9,
-        weight_decay: 1e-4,
-        lr_step: 1000,
-        lr_gamma: 0.1,
-    };
-    let mut sgd = SgdMomentum::new(trainable_vars(&varmap, &[]), sgd_cfg);
-    let loss_cfg = LossConfig::paper(RotationLoss::L2);
-    for _ in 0..STEPS {
-        let out = model.forward_t(&images, true)?;
-        let loss = compute_losses(&out, &batch.targets, &[], &loss_cfg)?;
-        sgd.backward_step(&loss.total)?;
-    }
-    let out = model.forward_t(&images, false)?;
+    let out = train_with_l2(&varmap, &model, &batch)?;
     let pred = out.seg_logits.argmax(1)?.flatten_all()?.to_vec1::<u32>()?;
     let truth = batch.targets.label.flatten_all()?.to_vec1::<u32>()?;
     let ious = iou_per_class(&pred, &truth);
@@ -166,22 +176,7 @@ fn raw_l2_gives_ambiguous_pixels_a_short_quaternion() -> Result<()> {
         &[frame([1.0, 0.0, 0.0, 0.0]), frame([0.0, 1.0, 0.0, 0.0])],
         64,
     )?;
-    let images = normalise_rgb_u8(&batch.rgb)?;
-    let sgd_cfg = SgdConfig {
-        learning_rate: 5e-3,
-        momentum: 0.9,
-        weight_decay: 1e-4,
-        lr_step: 1000,
-        lr_gamma: 0.1,
-    };
-    let mut sgd = SgdMomentum::new(trainable_vars(&varmap, &[]), sgd_cfg);
-    let loss_cfg = LossConfig::paper(RotationLoss::L2);
-    for _ in 0..STEPS {
-        let out = model.forward_t(&images, true)?;
-        let loss = compute_losses(&out, &batch.targets, &[], &loss_cfg)?;
-        sgd.backward_step(&loss.total)?;
-    }
-    let out = model.forward_t(&images, false)?;
+    let out = train_with_l2(&varmap, &model, &batch)?;
     let ambiguous = mean_raw_norm(&out.quaternion, &batch.targets, 1)?;
     let consistent = mean_raw_norm(&out.quaternion, &batch.targets, 5)?;
     let half = std::f64::consts::FRAC_1_SQRT_2;

@@ -120,7 +120,8 @@ pub(crate) fn accumulate_dense_portable(samples: &[DenseSample], factor: DenseFa
         DenseFactor::NormAtLeast(threshold) => {
             let threshold = f32x4::splat(threshold);
             accumulate_dense_with(samples, |n2, _| {
-                n2.cmp_ge(threshold).blend(f32x4::ONE / n2.sqrt(), f32x4::ZERO)
+                n2.cmp_ge(threshold)
+                    .blend(f32x4::ONE / n2.sqrt(), f32x4::ZERO)
             })
         }
     }
