@@ -10,7 +10,8 @@ mod diagnostics;
 mod memory;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::parser::ValueSource;
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use convposecnn::options::{
     BenchOptions, CountRange, DeviceKind, EvalOptions, ImageSize, InferOptions, Intrinsics, Preset,
     Recipe, RotLoss, Selection, SynthOptions, TrainOptions,
@@ -341,9 +342,20 @@ struct BenchArgs {
 
 fn main() -> ExitCode {
     memory::retain_freed_memory();
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    // The options typed on the command line, as clap ids (`lr`, `rot_loss`), not defaults.
+    let typed: Vec<String> = matches
+        .subcommand()
+        .map(|(_, m)| {
+            m.ids()
+                .filter(|id| m.value_source(id.as_str()) == Some(ValueSource::CommandLine))
+                .map(|id| id.to_string())
+                .collect()
+        })
+        .unwrap_or_default();
     diagnostics::init_logging();
-    match run(cli.command) {
+    match run(cli.command, typed) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             diagnostics::print_error(&e);
@@ -352,10 +364,10 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(command: Command) -> Result<()> {
+fn run(command: Command, typed: Vec<String>) -> Result<()> {
     match command {
         Command::Synth(a) => synth(a),
-        Command::Train(a) => train(a),
+        Command::Train(a) => train(a, typed),
         Command::Eval(a) => eval(a),
         Command::Infer(a) => infer(a),
         Command::Bench(a) => bench(a),
@@ -379,7 +391,7 @@ fn synth(a: SynthArgs) -> Result<()> {
     Ok(())
 }
 
-fn train(a: TrainArgs) -> Result<()> {
+fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
     let mut opts = TrainOptions {
         data: a.data,
         out: a.out,
@@ -404,6 +416,7 @@ fn train(a: TrainArgs) -> Result<()> {
         syn_ratio: a.syn_ratio,
         backgrounds: a.backgrounds,
         augment: !a.no_augment,
+        typed_options: Some(typed),
         warmup_steps: a.warmup_steps,
         max_grad_norm: a.max_grad_norm,
         time_limit: a

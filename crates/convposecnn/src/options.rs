@@ -335,6 +335,10 @@ pub struct TrainOptions {
     pub backgrounds: Option<PathBuf>,
     /// PoseCNN's colour augmentation (HLS jitter, then noise or motion blur) of every training image.
     pub augment: bool,
+    /// The options typed on the command line, by their flag without dashes and with `_` for `-`
+    /// (`lr`, `rot_loss`); a resumed run names those among them that its saved settings override.
+    /// `None` when unknown: every option that differs from the saved settings is named.
+    pub typed_options: Option<Vec<String>>,
     /// Steps of linear learning-rate warm-up; 0 for none (the paper and PoseCNN have none).
     pub warmup_steps: u64,
     /// Clip the global gradient norm to this before each update; never when `None` (the paper).

@@ -503,12 +503,18 @@ impl Drop for RunLock {
 /// The options of a resumed run's command line that differ from its saved settings, which win.
 fn ignored_on_resume(opts: &TrainOptions, config: &RunConfig) -> Vec<String> {
     let mut ignored = Vec::new();
+    let typed = |flag: &str| {
+        let id = flag.trim_start_matches('-').replace('-', "_");
+        opts.typed_options
+            .as_ref()
+            .is_none_or(|typed| typed.iter().any(|t| *t == id))
+    };
     let mut check = |flag: &str, given: String, saved: String| {
-        if given != saved {
+        if given != saved && typed(flag) {
             ignored.push(format!("{flag} {given} (the run has {saved})"));
         }
     };
-    let debug = |v: &dyn std::fmt::Debug| format!("{v:?}");
+    let optional = |v: Option<f64>| v.map_or("none".to_string(), |v| v.to_string());
     check(
         "--preset",
         opts.preset.to_string(),
@@ -569,23 +575,34 @@ fn ignored_on_resume(opts: &TrainOptions, config: &RunConfig) -> Vec<String> {
     );
     check(
         "--max-grad-norm",
-        debug(&opts.max_grad_norm),
-        debug(&config.max_grad_norm),
+        optional(opts.max_grad_norm),
+        optional(config.max_grad_norm),
     );
+    let step = |s: u64| {
+        if s == u64::MAX {
+            "none".to_string()
+        } else {
+            s.to_string()
+        }
+    };
     check(
         "--lr-step",
-        debug(&opts.lr_step.unwrap_or(u64::MAX)),
-        debug(&config.lr_step),
+        step(opts.lr_step.unwrap_or(u64::MAX)),
+        step(config.lr_step),
     );
     check(
         "--seg-hard-threshold",
-        debug(&opts.seg_hard_threshold),
-        debug(&config.seg_hard_threshold),
+        optional(opts.seg_hard_threshold),
+        optional(config.seg_hard_threshold),
     );
+    let folder = |p: &Option<PathBuf>| {
+        p.as_ref()
+            .map_or("none".to_string(), |p| p.display().to_string())
+    };
     check(
         "--backgrounds",
-        debug(&opts.backgrounds),
-        debug(&config.backgrounds),
+        folder(&opts.backgrounds),
+        folder(&config.backgrounds),
     );
     check(
         "--no-augment",
