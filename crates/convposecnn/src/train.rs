@@ -507,7 +507,7 @@ fn ignored_on_resume(opts: &TrainOptions, config: &RunConfig) -> Vec<String> {
         let id = flag.trim_start_matches('-').replace('-', "_");
         opts.typed_options
             .as_ref()
-            .is_none_or(|typed| typed.iter().any(|t| *t == id))
+            .is_none_or(|typed| typed.contains(&id))
     };
     let mut check = |flag: &str, given: String, saved: String| {
         if given != saved && typed(flag) {
