@@ -29,7 +29,7 @@ tasks:
                      next to the untrained model and print the AUC table (run folder: runs/demo)
   reproduce [--quick] train the small preset once per orientation loss on the demo's data, evaluate
                      each with the paper's aggregations and GT segmentation and write
-                     docs/reproduction.md (about 35 min on 2 cores; --quick: a smoke run that
+                     docs/reproduction.md (28 min measured on 2 cores; --quick: a smoke run that
                      writes runs/reproduce/reproduction.md; --eval-only: evaluate the last run's
                      models again; --report-only: rewrite the document from its reports)
   train [ARGS]       `convposecnn train` in a release build; default --out runs/<name>
