@@ -103,7 +103,7 @@ const SHAPE: [PaperRow; 12] = [
 
 /// A trained model of the final-results table: loss flag, label, the method the paper reports it
 /// with, and the paper's AUC P, AUC S, rotation-only AUC P and S, NonSymC AUC P, SymC AUC S,
-/// translation error [m] and IoU, full network then GT segmentation (Table `tab:transresults`).
+/// translation error in metres and IoU, full network then GT segmentation (Table `tab:transresults`).
 struct FinalRow {
     loss: &'static str,
     label: &'static str,
@@ -665,7 +665,7 @@ The paper: with the ground-truth segmentation every model improves. GT segmentat
     out
 }
 
-/// AUC P, AUC S, rotation-only AUC P and S, NonSymC AUC P, SymC AUC S, translation error [m] and IoU.
+/// AUC P, AUC S, rotation-only AUC P and S, NonSymC AUC P, SymC AUC S, translation error in metres and IoU.
 fn final_values(report: &Value, name: &str) -> [f64; 8] {
     let [p, s, rp, rs] = aucs(report, name);
     let m = method(report, name);

@@ -42,7 +42,7 @@ pub enum RotationLoss {
     /// of `|q − g|²`, with q the **raw** network output (not normalised) and g the unit target.
     ///
     /// Because q is not normalised, the loss also sees its norm: the per-pixel optimum is the mean
-    /// E[g] of the targets the network cannot tell apart at that pixel, whose norm falls below 1
+    /// E(g) of the targets the network cannot tell apart at that pixel, whose norm falls below 1
     /// where they conflict. That norm is what the paper's norm weighting of the aggregation reads
     /// ("Aggregation of Dense Orientation Predictions").
     /// As in the paper, the sign ambiguity is not folded out: the targets lie in the w ≥ 0
