@@ -12,8 +12,8 @@
 //! conv1_2, conv2_2, conv3_3 and conv4_3; there is no pool5, as in PoseCNN's `features[:30]`.
 
 use crate::config::ModelConfig;
-use crate::conv::SameConv2d;
-use crate::pool::max_pool_2x2;
+use crate::ops::conv::SameConv2d;
+use crate::ops::pool::max_pool_2x2;
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 

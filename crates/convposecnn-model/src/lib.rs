@@ -17,20 +17,19 @@
 //! `conv4_quat_embed`, `conv5_quat_embed`, `conv_quat_score` for the quaternion branch.
 
 pub mod backbone;
-pub mod bias_act;
 pub mod checkpoint;
 pub mod config;
-pub mod conv;
 pub mod error;
 pub mod heads;
 pub mod loss;
-mod loss_ops;
 pub mod model;
+pub mod ops;
 pub mod optim;
-pub mod pool;
 mod seeded;
-pub mod upsample;
 pub mod weights;
+
+// The kernels' modules under their paths from before `ops/`, which the tests and benches use.
+pub use ops::{conv, pool, upsample};
 
 pub use backbone::{BackboneFeatures, VGG16_CONVS, Vgg16Features};
 pub use checkpoint::{Checkpoint, checkpoint_from_bytes, checkpoint_to_bytes};

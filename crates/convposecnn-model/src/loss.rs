@@ -4,8 +4,8 @@
 //! The matching channels are gathered from the dense per-class predictions, so a dense
 //! per-class target is never built.
 
-use crate::loss_ops::{GatherClassChannels, SoftmaxCrossEntropy};
 use crate::model::ModelOutput;
+use crate::ops::loss_ops::{GatherClassChannels, SoftmaxCrossEntropy};
 use candle_core::{D, DType, Result, Tensor, bail};
 
 /// Added to denominators, as PoseCNN's losses do (`+ 1e-10`).

@@ -12,10 +12,10 @@ pub use segmentation::SegmentationHead;
 pub use vertex::VertexHead;
 
 use crate::backbone::BackboneFeatures;
-use crate::bias_act::bias_act;
-use crate::conv::SameConv2d;
+use crate::ops::bias_act::bias_act;
+use crate::ops::conv::SameConv2d;
+use crate::ops::upsample::upsample_bilinear;
 use crate::seeded::{splitmix64, uniform};
-use crate::upsample::upsample_bilinear;
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::atomic::{AtomicU64, Ordering};

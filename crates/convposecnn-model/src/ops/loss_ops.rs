@@ -1,7 +1,7 @@
 //! Fused CPU ops for the dense losses: the per-pixel class-channel gather and softmax
 //! cross-entropy, each one autograd node instead of a chain of full-resolution tensors.
 
-use crate::conv::contiguous_f32;
+use crate::ops::conv::contiguous_f32;
 use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 

@@ -2,7 +2,7 @@
 //! heads, where candle's broadcast add, ReLU and their backward would be several passes over
 //! tensors of up to 66 × H × W floats per image.
 
-use crate::conv::{activation_grad, bias_grad, contiguous_f32};
+use crate::ops::conv::{activation_grad, bias_grad, contiguous_f32};
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 

@@ -10,7 +10,7 @@
 //! transposed-convolution semantics exactly: a constant `[s·n, n]` matrix per axis with two
 //! non-zero taps per row.
 
-use crate::conv::contiguous_f32;
+use crate::ops::conv::contiguous_f32;
 use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 

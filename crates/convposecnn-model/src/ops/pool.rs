@@ -1,7 +1,7 @@
 //! 2×2, stride-2 max-pooling as one candle op whose backward routes each gradient to its window's
 //! maximum (candle's own max-pool backward takes several full-size passes).
 
-use crate::conv::contiguous_f32;
+use crate::ops::conv::contiguous_f32;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, DType, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
