@@ -12,6 +12,7 @@
 //! conv1_2, conv2_2, conv3_3 and conv4_3; there is no pool5, as in PoseCNN's `features[:30]`.
 
 use crate::config::ModelConfig;
+use crate::ops::Activation;
 use crate::ops::conv::SameConv2d;
 use crate::ops::pool::max_pool_2x2;
 use candle_core::{Result, Tensor};
@@ -111,7 +112,7 @@ impl Vgg16Features {
         }
         let mut xs = images.clone();
         for (conv, layer) in &self.convs {
-            xs = layer.forward_act(&xs, true)?;
+            xs = layer.forward_act(&xs, Activation::Relu)?;
             if conv.index == index {
                 break;
             }
@@ -127,7 +128,7 @@ impl Vgg16Features {
         let mut xs = images.clone();
         let mut conv4_3 = None;
         for (conv, layer) in &self.convs {
-            xs = layer.forward_act(&xs, true)?;
+            xs = layer.forward_act(&xs, Activation::Relu)?;
             if conv.index == CONV4_3 {
                 conv4_3 = Some(xs.clone());
             }

@@ -11,6 +11,8 @@ pub use quaternion::{QUAT_KERNEL, QuaternionHead};
 pub use segmentation::SegmentationHead;
 pub use vertex::VertexHead;
 
+pub use crate::ops::Activation;
+
 use crate::backbone::BackboneFeatures;
 use crate::ops::bias_act::bias_act;
 use crate::ops::conv::SameConv2d;
@@ -19,21 +21,6 @@ use crate::seeded::{splitmix64, uniform};
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 use std::sync::atomic::{AtomicU64, Ordering};
-
-/// What follows a head's convolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Activation {
-    /// `max(0, x)`.
-    Relu,
-    /// No non-linearity.
-    Linear,
-}
-
-impl Activation {
-    fn is_relu(self) -> bool {
-        self == Activation::Relu
-    }
-}
 
 /// Names, widths and activations of one dense branch.
 #[derive(Debug, Clone, Copy)]
@@ -84,7 +71,6 @@ impl DenseBranch {
     ) -> Result<Tensor> {
         let sum = self.embedding_sum(features)?;
         let sum = if train { dropout.apply(&sum)? } else { sum };
-        let relu = self.score_activation.is_relu();
         if self.score.kernel() == 1 {
             // A 1×1 convolution's weights commute with the per-channel bilinear upsampling, its
             // bias does not (the upsampling attenuates the border, constants included): so the
@@ -92,17 +78,17 @@ impl DenseBranch {
             // The same function as score(upsample(sum)), without the wide full-size input.
             let scores = self.score.forward_without_bias(&sum)?;
             let full = upsample_bilinear(&scores, CONV4_TO_INPUT)?;
-            return bias_act(&full, self.score.bias(), relu);
+            return bias_act(&full, self.score.bias(), self.score_activation);
         }
         let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
-        self.score.forward_act(&full, relu)
+        self.score.forward_act(&full, self.score_activation)
     }
 
     /// The conv4_3 embedding plus the ×2-upsampled conv5_3 embedding, at stride 8.
     fn embedding_sum(&self, features: &BackboneFeatures) -> Result<Tensor> {
-        let relu = self.embed_activation.is_relu();
-        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, relu)?;
-        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, relu)?;
+        let act = self.embed_activation;
+        let conv4 = self.conv4_embed.forward_act(&features.conv4_3, act)?;
+        let conv5 = self.conv5_embed.forward_act(&features.conv5_3, act)?;
         upsample_bilinear(&conv5, CONV5_TO_CONV4)? + conv4
     }
 
@@ -111,8 +97,7 @@ impl DenseBranch {
     #[cfg(test)]
     fn forward_reference(&self, features: &BackboneFeatures) -> Result<Tensor> {
         let full = upsample_bilinear(&self.embedding_sum(features)?, CONV4_TO_INPUT)?;
-        self.score
-            .forward_act(&full, self.score_activation.is_relu())
+        self.score.forward_act(&full, self.score_activation)
     }
 }
 

@@ -2,24 +2,29 @@
 //! heads, where candle's broadcast add, ReLU and their backward would be several passes over
 //! tensors of up to 66 × H × W floats per image.
 
+use crate::ops::Activation;
 use crate::ops::conv::{activation_grad, bias_grad, contiguous_f32};
 use candle_core::{CpuStorage, CustomOp2, DType, Layout, Result, Shape, Tensor, bail};
 use rayon::prelude::*;
 
-/// `max(0, x + bias[c])` when `relu`, else `x + bias[c]`; `x` `[B, C, H, W]`, `bias` `[C]`.
+/// `max(0, x + bias[c])` for [`Activation::Relu`], `x + bias[c]` for [`Activation::Linear`];
+/// `x` `[B, C, H, W]`, `bias` `[C]`.
 /// One fused op for f32 on the CPU, candle's ops elsewhere.
-pub fn bias_act(x: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
+pub fn bias_act(x: &Tensor, bias: &Tensor, activation: Activation) -> Result<Tensor> {
     if x.device().is_cpu() && x.dtype() == DType::F32 {
         return x
             .contiguous()?
-            .apply_op2(&bias.contiguous()?, BiasAct { relu });
+            .apply_op2(&bias.contiguous()?, BiasAct { activation });
     }
     let y = x.broadcast_add(&bias.reshape((1, (), 1, 1))?)?;
-    if relu { y.relu() } else { Ok(y) }
+    match activation {
+        Activation::Relu => y.relu(),
+        Activation::Linear => Ok(y),
+    }
 }
 
 struct BiasAct {
-    relu: bool,
+    activation: Activation,
 }
 
 impl CustomOp2 for BiasAct {
@@ -47,7 +52,7 @@ impl CustomOp2 for BiasAct {
         }
         let plane = h * w;
         let mut y = vec![0f32; x.len()];
-        let relu = self.relu;
+        let relu = self.activation.is_relu();
         y.par_chunks_mut(plane)
             .zip(x.par_chunks(plane))
             .enumerate()
@@ -68,7 +73,7 @@ impl CustomOp2 for BiasAct {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let grad = activation_grad(grad_res, res, self.relu)?;
+        let grad = activation_grad(grad_res, res, self.activation)?;
         let db = bias_grad(&grad)?;
         Ok((Some(grad), Some(db)))
     }

@@ -13,6 +13,7 @@
 //! layer is [`conv2d_gemm`]: the same im2col + gemm written with candle tensor ops, so that its
 //! backward is matrix products and copies rather than candle's direct conv_transpose2d kernel.
 
+use crate::ops::Activation;
 use candle_core::{
     CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor, bail,
 };
@@ -240,8 +241,8 @@ fn im2col_image(image: &[f32], cols: &mut [f32], g: Geometry, y0: usize, y1: usi
 pub struct ConvOp {
     /// The (odd) kernel size k; padding is `k / 2`.
     pub kernel: usize,
-    /// Apply `max(0, ·)` to the result.
-    pub relu: bool,
+    /// What follows the convolution and its bias.
+    pub activation: Activation,
 }
 
 fn conv_dims(x: &Layout, w: &Layout, kernel: usize, op: &str) -> Result<(usize, usize, usize)> {
@@ -300,7 +301,7 @@ impl CustomOp3 for ConvOp {
                     gemm_into(&mut out[y0 * width..], n, w_mat, cols_mat, false)?;
                 }
             }
-            let relu = self.relu;
+            let relu = self.activation.is_relu();
             out.par_chunks_mut(n).zip(bias).for_each(|(row, &b)| {
                 if relu {
                     row.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
@@ -323,7 +324,7 @@ impl CustomOp3 for ConvOp {
         res: &Tensor,
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad = activation_grad(grad_res, res, self.relu)?;
+        let grad = activation_grad(grad_res, res, self.activation)?;
         let kernel = self.kernel;
         let dx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
@@ -335,12 +336,15 @@ impl CustomOp3 for ConvOp {
     }
 }
 
-/// The gradient before an optional ReLU whose output was `res`, contiguous.
-pub(crate) fn activation_grad(grad_res: &Tensor, res: &Tensor, relu: bool) -> Result<Tensor> {
-    if relu {
-        grad_res.apply_op2_no_bwd(res, &ReluGrad)
-    } else {
-        grad_res.contiguous()
+/// The gradient before the `activation` whose output was `res`, contiguous.
+pub(crate) fn activation_grad(
+    grad_res: &Tensor,
+    res: &Tensor,
+    activation: Activation,
+) -> Result<Tensor> {
+    match activation {
+        Activation::Relu => grad_res.apply_op2_no_bwd(res, &ReluGrad),
+        Activation::Linear => grad_res.contiguous(),
     }
 }
 
@@ -547,18 +551,21 @@ impl SameConv2d {
     pub fn forward_without_bias(&self, x: &Tensor) -> Result<Tensor> {
         let zero = self.bias.zeros_like()?;
         if x.device().is_cpu() && x.dtype() == DType::F32 {
-            return conv2d_fused(x, &self.weight, &zero, false);
+            return conv2d_fused(x, &self.weight, &zero, Activation::Linear);
         }
         conv2d_gemm(x, &self.weight, &zero)
     }
 
-    /// The convolution followed by `max(0, ·)` when `relu`, fused into one op on the CPU.
-    pub fn forward_act(&self, x: &Tensor, relu: bool) -> Result<Tensor> {
+    /// The convolution followed by `activation`, fused into one op on the CPU.
+    pub fn forward_act(&self, x: &Tensor, activation: Activation) -> Result<Tensor> {
         if x.device().is_cpu() && x.dtype() == DType::F32 {
-            return conv2d_fused(x, &self.weight, &self.bias, relu);
+            return conv2d_fused(x, &self.weight, &self.bias, activation);
         }
         let y = conv2d_gemm(x, &self.weight, &self.bias)?;
-        if relu { y.relu() } else { Ok(y) }
+        match activation {
+            Activation::Relu => y.relu(),
+            Activation::Linear => Ok(y),
+        }
     }
 }
 
@@ -606,7 +613,12 @@ pub fn conv2d_gemm(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor>
 }
 
 /// `x` `[B, C_in, H, W]` → `act([B, C_out, H, W])` through the fused [`ConvOp`] (CPU, f32).
-pub fn conv2d_fused(x: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
+pub fn conv2d_fused(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    activation: Activation,
+) -> Result<Tensor> {
     let (_, _, kh, kw) = weight.dims4()?;
     if kh != kw || kh.is_multiple_of(2) {
         bail!(
@@ -617,18 +629,21 @@ pub fn conv2d_fused(x: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> R
     x.contiguous()?.apply_op3(
         &weight.contiguous()?,
         &bias.contiguous()?,
-        ConvOp { kernel: kh, relu },
+        ConvOp {
+            kernel: kh,
+            activation,
+        },
     )
 }
 
 /// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]` through im2col + gemm (CPU, f32), no activation.
 pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
-    conv2d_fused(x, weight, bias, false)
+    conv2d_fused(x, weight, bias, Activation::Linear)
 }
 
 impl Module for SameConv2d {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.forward_act(x, false)
+        self.forward_act(x, Activation::Linear)
     }
 }
 

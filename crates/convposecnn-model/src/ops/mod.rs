@@ -8,3 +8,19 @@ pub mod conv;
 pub(crate) mod loss_ops;
 pub mod pool;
 pub mod upsample;
+
+/// What follows a convolution or a bias: the non-linearity the fused ops apply and whose
+/// gradient their backward passes take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// `max(0, x)`.
+    Relu,
+    /// No non-linearity.
+    Linear,
+}
+
+impl Activation {
+    pub(crate) fn is_relu(self) -> bool {
+        self == Activation::Relu
+    }
+}
