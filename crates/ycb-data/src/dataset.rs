@@ -9,7 +9,9 @@ use nalgebra::Point3;
 
 use crate::classes::{CLASS_NAMES, ClassId, NUM_CLASSES};
 use crate::error::{Error, Result};
-use crate::files::{read_color_png, read_depth_png, read_label_png, read_text_limited};
+use crate::files::{
+    optional_file_is_present, read_color_png, read_depth_png, read_label_png, read_text_limited,
+};
 use crate::mat::{ReadOptions, read_meta_with};
 use crate::meta::FrameMeta;
 
@@ -135,7 +137,8 @@ pub struct Frame {
     pub label: Vec<u8>,
     /// The `-meta.mat` annotations.
     pub meta: FrameMeta,
-    /// The `-box.txt` boxes (empty where the file is absent, as in `data_syn/`).
+    /// The `-box.txt` boxes (empty where the file is absent, as in `data_syn/`; a `-box.txt` that
+    /// is there but is not a regular file is an error).
     pub boxes: Vec<BoxAnnotation>,
 }
 
@@ -197,7 +200,8 @@ pub struct Dataset {
 
 impl Dataset {
     /// Opens a root folder; when it has a `classes.txt` (at the root or in `image_sets/`), its
-    /// names must be the 21 YCB-Video classes in order.
+    /// names must be the 21 YCB-Video classes in order. A `classes.txt` that is there but is not a
+    /// regular file (a folder, a FIFO, a link to `/dev/zero`) is an error, not an absent list.
     pub fn open(root: impl Into<PathBuf>) -> Result<Dataset> {
         let root = root.into();
         if !root.is_dir() {
@@ -207,7 +211,7 @@ impl Dataset {
             ));
         }
         let dataset = Dataset { root };
-        if let Some(path) = dataset.classes_file() {
+        if let Some(path) = dataset.classes_file()? {
             check_classes(&path)?;
         } else {
             log::debug!(
@@ -223,23 +227,24 @@ impl Dataset {
         &self.root
     }
 
-    fn classes_file(&self) -> Option<PathBuf> {
-        [
+    /// `classes.txt` at the root, else under `image_sets/`; `None` when neither is there.
+    fn classes_file(&self) -> Result<Option<PathBuf>> {
+        let candidates = [
             self.root.join("classes.txt"),
             self.root.join("image_sets/classes.txt"),
-        ]
-        .into_iter()
-        .find(|p| p.is_file())
+        ];
+        Ok(first_present(&candidates)?.cloned())
     }
 
     /// The frames of an image set (`train`, `val`, `trainval`, `keyframe`, …), read from
-    /// `image_sets/<name>.txt`, else `data/<name>.txt`; a set listing a frame twice is an error.
+    /// `image_sets/<name>.txt`, else `data/<name>.txt`; a set listing a frame twice is an error,
+    /// and so is a candidate that is there but is not a regular file (it is not skipped).
     pub fn image_set(&self, name: &str) -> Result<Vec<FrameId>> {
         let candidates = [
             self.root.join("image_sets").join(format!("{name}.txt")),
             self.root.join("data").join(format!("{name}.txt")),
         ];
-        let Some(path) = candidates.iter().find(|p| p.is_file()) else {
+        let Some(path) = first_present(&candidates)? else {
             return Err(Error::io(
                 &candidates[0],
                 std::io::Error::new(
@@ -389,7 +394,7 @@ impl Dataset {
         }
 
         let box_path = id.file(&self.root, "-box.txt");
-        let boxes = if box_path.is_file() {
+        let boxes = if optional_file_is_present(&box_path)? {
             read_boxes(&box_path)?
         } else {
             Vec::new()
@@ -447,6 +452,17 @@ fn check_label(
         }
     }
     Ok(())
+}
+
+/// The first of `candidates` that is there, in order; one that is there but is not a regular file
+/// is an error rather than skipped.
+fn first_present(candidates: &[PathBuf]) -> Result<Option<&PathBuf>> {
+    for path in candidates {
+        if optional_file_is_present(path)? {
+            return Ok(Some(path));
+        }
+    }
+    Ok(None)
 }
 
 fn check_classes(path: &Path) -> Result<()> {

@@ -27,6 +27,27 @@ pub enum Error {
         /// The kind of file, as a noun phrase (`a meta file`).
         what: &'static str,
     },
+    /// A MAT file whose compressed variables inflate, or claim to inflate, to more than any file
+    /// of its kind holds: a zip bomb or the wrong file. Nothing beyond the limit is decompressed,
+    /// and a claimed size is refused before any of it is.
+    #[error("{path}: decompresses to more than {limit_mib} MiB, the most {what} may hold", limit_mib = limit_bytes >> 20)]
+    InflatedTooLarge {
+        /// The file.
+        path: PathBuf,
+        /// The limit on the decompressed bytes of the whole file, in bytes.
+        limit_bytes: u64,
+        /// The kind of file, as a noun phrase (`a meta file`).
+        what: &'static str,
+    },
+    /// Something other than a regular file where the layout has an optional file (a folder, a
+    /// FIFO, a device such as `/dev/zero`, a link to nothing); it is not taken for an absent file.
+    #[error("{path}: is not a regular file but {found}")]
+    NotRegularFile {
+        /// The path.
+        path: PathBuf,
+        /// What is there, as a noun phrase (`a character device`).
+        found: &'static str,
+    },
     /// A MAT file written with `-v7.3`, which is HDF5 and not MAT v5.
     #[error(
         "{path}: MAT v7.3 (HDF5) files are not supported; save it with `-v7` or scipy.io.savemat"

@@ -51,6 +51,53 @@ pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) ->
     Ok(bytes)
 }
 
+/// Whether an optional file is there: `Ok(false)` when nothing is at `path`, `Ok(true)` for a
+/// regular file or a link to one. Anything else found there (a folder, a FIFO, a device such as
+/// `/dev/zero`, a link to nothing) is an error naming the path, never taken for an absent file;
+/// nothing is opened, so a FIFO without a writer cannot block the caller.
+pub(crate) fn optional_file_is_present(path: &Path) -> Result<bool> {
+    let not_regular = |found: &'static str| Error::NotRegularFile {
+        path: path.to_path_buf(),
+        found,
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => Ok(true),
+        Ok(m) => Err(not_regular(kind_of_file(&m.file_type()))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            // `metadata` follows links, so a link whose target is missing looks absent too.
+            match std::fs::symlink_metadata(path) {
+                Ok(_) => Err(not_regular("a symbolic link to nothing")),
+                Err(_) => Ok(false),
+            }
+        }
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+/// What a path that is not a regular file holds, as a noun phrase.
+fn kind_of_file(file_type: &std::fs::FileType) -> &'static str {
+    if file_type.is_dir() {
+        return "a folder";
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if file_type.is_fifo() {
+            return "a FIFO";
+        }
+        if file_type.is_char_device() {
+            return "a character device";
+        }
+        if file_type.is_block_device() {
+            return "a block device";
+        }
+        if file_type.is_socket() {
+            return "a socket";
+        }
+    }
+    "a special file"
+}
+
 /// [`read_limited`] for a UTF-8 text file.
 pub(crate) fn read_text_limited(
     path: &Path,

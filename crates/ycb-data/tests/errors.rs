@@ -4,11 +4,13 @@ use std::path::Path;
 
 use proptest::prelude::*;
 use ycb_data::mat::{
-    MatArray, MatData, WriteOptions, encode_arrays, encode_meta, meta_arrays, parse_meta,
+    MatArray, MatData, ReadOptions, WriteOptions, encode_arrays, encode_meta, meta_arrays,
+    parse_arrays, parse_meta, read_meta, read_meta_with,
 };
 use ycb_data::{BadFramePolicy, BatchSampler, Dataset, Error, FrameId, LoaderConfig};
 
 use crate::common::{TINY_H, TINY_W, synthetic_meta, tiny_label, tiny_meta, write_tiny_dataset};
+use crate::mat_bomb;
 
 fn tiny(real: usize) -> (tempfile::TempDir, Dataset) {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -392,6 +394,147 @@ fn files_beyond_their_kinds_limit_are_refused_naming_the_limit() {
     expect_too_large(
         err,
         "classes.txt: larger than 1 MiB, the most a class list may hold",
+    );
+}
+
+/// A YCB-Video meta inflates to under 4 MB. Compressed variables that inflate beyond 64 MiB, the
+/// limit of a meta file, one alone or several together, or whose tag claims more, are refused
+/// naming the file and the limit, however small the file: no more than the limit is ever
+/// decompressed, and nothing of a claim beyond it. (They used to pass up to 1 GiB each.)
+#[test]
+fn compressed_variables_inflating_beyond_the_meta_limit_are_refused_naming_the_file_and_limit() {
+    let limit = "decompresses to more than 64 MiB, the most a meta file may hold";
+    let valid = encode_meta(&synthetic_meta(2, None), &WriteOptions::compressed()).expect("encode");
+
+    // A valid meta and a `vertmap` of 68 MB of zeros, in a file of a few dozen KB.
+    let mut bomb = valid.clone();
+    bomb.extend(mat_bomb::compressed_zeros("vertmap", 17_000_000));
+    assert!(bomb.len() < 100_000, "the bomb is {} bytes", bomb.len());
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("000001-meta.mat");
+    std::fs::write(&path, &bomb).expect("write");
+    expect_inflated_too_large(
+        read_meta(&path).expect_err("a zip bomb"),
+        &format!("000001-meta.mat: {limit}"),
+    );
+    // Training reads skip `vertmap` without decompressing it, so for them the file is valid.
+    read_meta_with(&path, &ReadOptions::for_training()).expect("the bomb is not decompressed");
+
+    // Two variables of 40 MB: each under the limit, together beyond it.
+    let mut two = mat_bomb::header();
+    two.extend(mat_bomb::compressed_zeros("poses", 10_000_000));
+    two.extend(mat_bomb::compressed_zeros("center", 10_000_000));
+    expect_inflated_too_large(
+        parse_meta(&two, Path::new("two-meta.mat")).expect_err("two bombs"),
+        &format!("two-meta.mat: {limit}"),
+    );
+
+    // A tag claiming 4 GiB over a stream of a few dozen bytes is refused by its claim; a MAT
+    // file read as arrays (a result file) has the limit of 1 GiB.
+    let mut claim = mat_bomb::header();
+    claim.extend(mat_bomb::compressed_claiming("poses", u32::MAX - 8));
+    expect_inflated_too_large(
+        parse_meta(&claim, Path::new("claim-meta.mat")).expect_err("a huge claim"),
+        &format!("claim-meta.mat: {limit}"),
+    );
+    expect_inflated_too_large(
+        parse_arrays(&claim, Path::new("claim.mat")).expect_err("a huge claim"),
+        "claim.mat: decompresses to more than 1024 MiB, the most a MAT file may hold",
+    );
+}
+
+/// The decompression limit leaves room: a meta with a 1920×1080 float32 `vertmap` (25 MB
+/// inflated, beyond any YCB-Video frame) reads whole.
+#[test]
+fn a_meta_with_a_full_hd_vertmap_reads_within_the_decompression_limit() {
+    let meta = synthetic_meta(3, Some((1920, 1080)));
+    let bytes = encode_meta(&meta, &WriteOptions::compressed()).expect("encode");
+    assert_eq!(
+        parse_meta(&bytes, Path::new("hd-meta.mat")).expect("a full-HD meta"),
+        meta
+    );
+}
+
+fn expect_inflated_too_large(err: Error, message_end: &str) {
+    assert!(matches!(err, Error::InflatedTooLarge { .. }), "{err}");
+    assert!(err.to_string().ends_with(message_end), "{err}");
+}
+
+/// An optional file (`classes.txt`, an image set, a `-box.txt`) that is there but is not a
+/// regular file is refused naming the path and what is there, without opening it. Such a path
+/// used to count as absent (`is_file()` is false), so a link to `/dev/zero` silently dropped the
+/// class check, an image set or a frame's boxes. A truly absent file still counts as absent.
+#[cfg(unix)]
+#[test]
+fn optional_files_that_are_not_regular_files_are_refused_naming_the_path() {
+    use std::os::unix::fs::symlink;
+    let zero = Path::new("/dev/zero");
+    let link = |target: &Path, path: &Path| {
+        let _ = std::fs::remove_file(path);
+        symlink(target, path).expect("symlink");
+    };
+
+    // classes.txt: a link to /dev/zero, then a FIFO in its second place, then nothing.
+    let (dir, dataset) = tiny(1);
+    let classes = dir.path().join("classes.txt");
+    link(zero, &classes);
+    let err = Dataset::open(dir.path()).expect_err("classes.txt on /dev/zero");
+    expect_not_regular(err, &classes, "a character device");
+    std::fs::remove_file(&classes).expect("rm");
+    let fifo = dir.path().join("image_sets/classes.txt");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .expect("mkfifo");
+    assert!(made.success(), "mkfifo {}", fifo.display());
+    // Opening a FIFO without a writer would block; it is refused from its metadata.
+    let err = Dataset::open(dir.path()).expect_err("a FIFO as classes.txt");
+    expect_not_regular(err, &fifo, "a FIFO");
+    std::fs::remove_file(&fifo).expect("rm");
+    Dataset::open(dir.path()).expect("no classes.txt: the built-in class table");
+
+    // Image sets: a link to /dev/zero, a folder in the second place, a link to nothing, nothing.
+    let train = dir.path().join("image_sets/train.txt");
+    link(zero, &train);
+    let err = dataset
+        .image_set("train")
+        .expect_err("train.txt on /dev/zero");
+    expect_not_regular(err, &train, "a character device");
+    let val = dir.path().join("data/val.txt");
+    std::fs::create_dir_all(&val).expect("mkdir");
+    let err = dataset.image_set("val").expect_err("a folder as val.txt");
+    expect_not_regular(err, &val, "a folder");
+    let test = dir.path().join("image_sets/test.txt");
+    link(Path::new("no-such-file"), &test);
+    let err = dataset.image_set("test").expect_err("a dangling link");
+    expect_not_regular(err, &test, "a symbolic link to nothing");
+    let err = dataset
+        .image_set("nosuch")
+        .expect_err("an absent image set");
+    assert!(matches!(err, Error::Io { .. }), "{err}");
+    assert!(
+        err.to_string()
+            .ends_with("nosuch.txt: image set not found here nor under data/"),
+        "{err}"
+    );
+
+    // A frame's box file: a link to /dev/zero, then nothing (no boxes, as in data_syn/).
+    let boxes = dir.path().join("data/0000/000001-box.txt");
+    link(zero, &boxes);
+    expect_not_regular(frame_error(&dataset, 1), &boxes, "a character device");
+    std::fs::remove_file(&boxes).expect("rm");
+    let frame = dataset
+        .frame(&FrameId::Video { video: 0, frame: 1 })
+        .expect("a frame without a box file");
+    assert!(frame.boxes.is_empty());
+}
+
+#[cfg(unix)]
+fn expect_not_regular(err: Error, path: &Path, found: &str) {
+    assert!(matches!(err, Error::NotRegularFile { .. }), "{err}");
+    assert_eq!(
+        err.to_string(),
+        format!("{}: is not a regular file but {found}", path.display())
     );
 }
 

@@ -4,6 +4,7 @@ mod common;
 mod errors;
 mod frames;
 mod mat;
+mod mat_bomb;
 mod sample;
 mod targets;
 mod training;

@@ -99,15 +99,23 @@ impl WriteOptions {
     }
 }
 
-/// The longest `-meta.mat` read.
+/// The longest `-meta.mat` read, and the most its variables may decompress to, all together.
 ///
-/// YCB-Video's meta files are about 2 KB without `vertmap` and under 2 MB with it; even an
-/// uncompressed full-HD float32 `vertmap` is 25 MB, so 64 MiB is reached only by the wrong file.
+/// YCB-Video's meta files are about 2 KB without `vertmap` and under 2 MB with it, and
+/// decompressed under 4 MB (a 640×480 float32 `vertmap` is 3.7 MB); even an uncompressed
+/// full-HD float32 `vertmap` is 25 MB, so 64 MiB is reached only by the wrong file. A compressed
+/// file may hold no more than the same file stored uncompressed, so one limit serves both: a
+/// zip bomb of a few dozen KB stops at 64 MiB inflated.
 pub const MAX_META_FILE_BYTES: u64 = 64 << 20;
 
-/// The longest MAT file read by [`read_arrays`]: a result file may hold many frames, so this is
-/// the limit on one decompressed variable, 1 GiB.
-pub const MAX_ARRAYS_FILE_BYTES: u64 = reader::MAX_ELEMENT_BYTES as u64;
+/// The longest MAT file read by [`read_arrays`], and the most its variables may decompress to,
+/// all together: a result file may hold many frames, so 1 GiB.
+pub const MAX_ARRAYS_FILE_BYTES: u64 = 1 << 30;
+
+/// The kind of file named in the errors of [`read_meta`] and [`parse_meta`].
+const META_FILE: &str = "a meta file";
+/// The kind of file named in the errors of [`read_arrays`] and [`parse_arrays`].
+const MAT_FILE: &str = "a MAT file";
 
 /// Reads a `-meta.mat` file with every field.
 pub fn read_meta(path: &Path) -> Result<FrameMeta> {
@@ -117,7 +125,7 @@ pub fn read_meta(path: &Path) -> Result<FrameMeta> {
 /// Reads a `-meta.mat` file with the given options.
 pub fn read_meta_with(path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
     parse_meta_with(
-        &read_limited(path, MAX_META_FILE_BYTES, "a meta file")?,
+        &read_limited(path, MAX_META_FILE_BYTES, META_FILE)?,
         path,
         options,
     )
@@ -141,7 +149,11 @@ const META_FIELDS: [&str; 7] = [
 /// Parses the bytes of a `-meta.mat` file with the given options; `path` only names the file in errors.
 pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
     let wanted = |name: &str| META_FIELDS.contains(&name) && (options.vertmap || name != "vertmap");
-    let vars = reader::parse_variables(bytes, path, &wanted)?;
+    let limit = reader::InflateLimit {
+        bytes: MAX_META_FILE_BYTES,
+        what: META_FILE,
+    };
+    let vars = reader::parse_variables(bytes, path, &wanted, limit)?;
     let fields = Fields { path, vars: &vars };
 
     let cls = fields.required("cls_indexes")?;
@@ -505,7 +517,11 @@ pub fn write_arrays(path: &Path, arrays: &[MatArray], options: &WriteOptions) ->
 
 /// Parses every numeric variable of MAT v5 bytes; other classes (struct, cell, char) are skipped.
 pub fn parse_arrays(bytes: &[u8], path: &Path) -> Result<Vec<MatArray>> {
-    let vars = reader::parse_variables(bytes, path, &|_| true)?;
+    let limit = reader::InflateLimit {
+        bytes: MAX_ARRAYS_FILE_BYTES,
+        what: MAT_FILE,
+    };
+    let vars = reader::parse_variables(bytes, path, &|_| true, limit)?;
     Ok(vars
         .into_iter()
         .filter(|v| !v.complex)
@@ -521,8 +537,5 @@ pub fn parse_arrays(bytes: &[u8], path: &Path) -> Result<Vec<MatArray>> {
 
 /// Reads every numeric variable of a MAT v5 file.
 pub fn read_arrays(path: &Path) -> Result<Vec<MatArray>> {
-    parse_arrays(
-        &read_limited(path, MAX_ARRAYS_FILE_BYTES, "a MAT file")?,
-        path,
-    )
+    parse_arrays(&read_limited(path, MAX_ARRAYS_FILE_BYTES, MAT_FILE)?, path)
 }

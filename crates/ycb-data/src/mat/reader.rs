@@ -23,10 +23,64 @@ pub(super) const MI_MATRIX: u32 = 14;
 const MI_COMPRESSED: u32 = 15;
 const MX_SINGLE_CLASS: u8 = 7;
 const COMPLEX_FLAG: u32 = 0x0800;
-/// Largest decompressed variable accepted; a full-HD float32 vertmap is 25 MB, so 1 GiB only stops zip bombs.
-pub(super) const MAX_ELEMENT_BYTES: usize = 1 << 30;
 /// Decompressed bytes read before the variable's name is known, enough for its flags, dims and name.
-const NAME_PEEK_BYTES: usize = 256;
+const NAME_PEEK_BYTES: u64 = 256;
+
+/// The most decompressed bytes one file may yield, all its variables together, and the kind of
+/// file it is for the error (`a meta file`).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct InflateLimit {
+    pub bytes: u64,
+    pub what: &'static str,
+}
+
+/// The decompressed bytes a parse may still produce. One budget serves every variable of the
+/// file, so that many compressed variables cannot add up to more than the file may hold.
+struct InflateBudget<'a> {
+    path: &'a Path,
+    limit: InflateLimit,
+    left: u64,
+}
+
+impl InflateBudget<'_> {
+    fn exceeded(&self) -> Error {
+        Error::InflatedTooLarge {
+            path: self.path.to_path_buf(),
+            limit_bytes: self.limit.bytes,
+            what: self.limit.what,
+        }
+    }
+
+    /// Refuses a variable that claims more than is left, before any of it is decompressed.
+    fn check_claim(&self, claimed_bytes: u64) -> Result<()> {
+        if claimed_bytes > self.left {
+            return Err(self.exceeded());
+        }
+        Ok(())
+    }
+
+    /// Inflates at most `want` more bytes onto `buf`. The buffer grows as data arrives, never by
+    /// a claimed size, and decompression stops one byte past what is left, which is refused.
+    fn inflate(
+        &mut self,
+        decoder: &mut impl Read,
+        buf: &mut Vec<u8>,
+        want: u64,
+        inflate_error: impl Fn(std::io::Error) -> Error,
+    ) -> Result<()> {
+        let before = buf.len();
+        decoder
+            .take(want.min(self.left.saturating_add(1)))
+            .read_to_end(buf)
+            .map_err(inflate_error)?;
+        let inflated = (buf.len() - before) as u64;
+        if inflated > self.left {
+            return Err(self.exceeded());
+        }
+        self.left -= inflated;
+        Ok(())
+    }
+}
 
 /// A top-level variable as found in the file.
 pub(super) struct RawVar {
@@ -122,17 +176,24 @@ fn read_element(ctx: &Ctx<'_>, buf: &[u8], at: usize, padded: bool) -> Result<El
 }
 
 /// Parses every top-level variable whose name passes `wanted`; the others are skipped, compressed
-/// ones without being decompressed beyond their name.
+/// ones without being decompressed beyond their name. Everything decompressed, names included,
+/// counts towards `limit`.
 pub(super) fn parse_variables(
     bytes: &[u8],
     path: &Path,
     wanted: &dyn Fn(&str) -> bool,
+    limit: InflateLimit,
 ) -> Result<Vec<RawVar>> {
     let big_endian = check_header(bytes, path)?;
     let ctx = Ctx {
         path,
         big_endian,
         base: 0,
+    };
+    let mut budget = InflateBudget {
+        path,
+        limit,
+        left: limit.bytes,
     };
     let mut vars = Vec::new();
     let mut at = HEADER_LEN;
@@ -159,7 +220,9 @@ pub(super) fn parse_variables(
             }
             MI_COMPRESSED => {
                 let payload = &bytes[element.start..element.end];
-                if let Some(var) = parse_compressed(&ctx, element.start, payload, wanted)? {
+                if let Some(var) =
+                    parse_compressed(&ctx, element.start, payload, wanted, &mut budget)?
+                {
                     vars.push(var);
                 }
                 // Compressed elements are not padded to 8 bytes.
@@ -234,15 +297,13 @@ fn parse_compressed(
     start: usize,
     payload: &[u8],
     wanted: &dyn Fn(&str) -> bool,
+    budget: &mut InflateBudget<'_>,
 ) -> Result<Option<RawVar>> {
     let inflate_error =
         |e: std::io::Error| ctx.corrupt(start, format!("corrupt compressed data: {e}"));
     let mut decoder = ZlibDecoder::new(payload);
-    let mut buf = Vec::with_capacity(NAME_PEEK_BYTES);
-    (&mut decoder)
-        .take(NAME_PEEK_BYTES as u64)
-        .read_to_end(&mut buf)
-        .map_err(inflate_error)?;
+    let mut buf = Vec::new();
+    budget.inflate(&mut decoder, &mut buf, NAME_PEEK_BYTES, inflate_error)?;
     // The decompressed stream is one miMATRIX element; its offsets are reported within that stream.
     let inner = Ctx {
         base: 0,
@@ -260,24 +321,18 @@ fn parse_compressed(
         );
         return Ok(None);
     }
+    // The element's tag claims its length; nothing is reserved for the claim, which is only
+    // checked against the budget, so a few bytes claiming 4 GiB cost nothing.
     let total = (inner.u32_at(&buf, 4)? as usize).saturating_add(8);
-    if total > MAX_ELEMENT_BYTES {
-        return Err(ctx.corrupt(
-            start,
-            format!("compressed variable claims {total} bytes (limit {MAX_ELEMENT_BYTES})"),
-        ));
-    }
     if let Some(name) = peek_name(&inner, &buf)
         && !wanted(&name)
     {
         return Ok(None);
     }
     if buf.len() < total {
-        buf.reserve(total - buf.len());
-        (&mut decoder)
-            .take((total - buf.len()) as u64)
-            .read_to_end(&mut buf)
-            .map_err(inflate_error)?;
+        let missing = (total - buf.len()) as u64;
+        budget.check_claim(missing)?;
+        budget.inflate(&mut decoder, &mut buf, missing, inflate_error)?;
     }
     if buf.len() < total {
         return Err(ctx.corrupt(
