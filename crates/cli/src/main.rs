@@ -12,10 +12,12 @@ mod memory;
 use anyhow::{Context, Result};
 use clap::parser::ValueSource;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::{
-    BenchOptions, CountRange, DeviceKind, EvalOptions, ImageSize, InferOptions, Intrinsics, Preset,
-    Recipe, RotLoss, Selection, SynthOptions, TrainOptions,
+    AggSpec, BenchOptions, CountRange, DeviceKind, EvalOptions, EvalSource, ImageSize,
+    InferOptions, Intrinsics, Preset, Recipe, RotLoss, SynthOptions, TrainOptions,
 };
+use convposecnn::run_folder::RunConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -221,8 +223,8 @@ struct EvalArgs {
     checkpoint: Option<PathBuf>,
     /// Comma-separated aggregations (naive, markley, markley-norm, markley-segm, pruned(λ), single,
     /// ransac(t), wransac(t); t in radians), or `all` for the paper's set.
-    #[arg(long, value_name = "LIST|all", default_value = "all")]
-    agg: String,
+    #[arg(long, value_name = "LIST|all", default_value = "all", value_parser = AggSpec::parse_list)]
+    agg: ::std::vec::Vec<AggSpec>,
     /// Use the ground-truth segmentation instead of the predicted one (the paper's "GT segm." rows).
     #[arg(long)]
     gt_seg: bool,
@@ -236,7 +238,7 @@ struct EvalArgs {
     /// Which dense quaternions belong to an object: `seg` (its segmented pixels) or `inliers`
     /// (the pixels that voted for its Hough centre).
     #[arg(long, value_name = "seg|inliers", default_value = "seg")]
-    select: Selection,
+    select: QuaternionSelection,
     /// Report folder (created if missing).
     #[arg(long, value_name = "REPORT")]
     out: PathBuf,
@@ -288,10 +290,10 @@ struct InferArgs {
     max_size: ImageSize,
     /// Aggregation of the dense quaternions (any quat-agg spec).
     #[arg(long, value_name = "SPEC", default_value = "markley")]
-    agg: String,
+    agg: AggSpec,
     /// Which dense quaternions belong to an object: `seg` or `inliers`.
     #[arg(long, value_name = "seg|inliers", default_value = "seg")]
-    select: Selection,
+    select: QuaternionSelection,
     /// Output folder (created if missing).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -327,8 +329,8 @@ struct BenchArgs {
     #[arg(long, value_name = "N", default_value_t = 3)]
     frames: u32,
     /// Aggregations to time, comma-separated, or `all`.
-    #[arg(long, value_name = "LIST|all", default_value = "all")]
-    agg: String,
+    #[arg(long, value_name = "LIST|all", default_value = "all", value_parser = AggSpec::parse_list)]
+    agg: ::std::vec::Vec<AggSpec>,
     /// Device: `cpu`, or `cuda` in a build with the `cuda` feature.
     #[arg(long, value_name = "cpu|cuda", default_value = "cpu")]
     device: DeviceKind,
@@ -392,43 +394,46 @@ fn synth(a: SynthArgs) -> Result<()> {
 }
 
 fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
+    let time_limit = a
+        .time_limit_min
+        .map(|m| {
+            std::time::Duration::try_from_secs_f64(m * 60.0).map_err(|_| {
+                anyhow::anyhow!(
+                    "invalid --time-limit-min `{m}`: expected a non-negative number of minutes"
+                )
+            })
+        })
+        .transpose()?;
     let mut opts = TrainOptions {
-        data: a.data,
+        run: RunConfig {
+            data: a.data,
+            preset: a.preset,
+            downsample: a.downsample,
+            rot_loss: a.rot_loss,
+            lr: a.lr,
+            seg_hard_threshold: a.seg_hard_threshold,
+            lr_step: a.lr_step.unwrap_or(u64::MAX),
+            batch: a.batch,
+            seed: a.seed,
+            train_split: a.train_split,
+            val_split: a.val_split,
+            syn_ratio: a.syn_ratio,
+            val_every: a.val_every,
+            val_frames: a.val_frames,
+            patience: a.patience,
+            checkpoint_every: a.checkpoint_every,
+            backgrounds: a.backgrounds,
+            augment: !a.no_augment,
+            warmup_steps: a.warmup_steps,
+            max_grad_norm: a.max_grad_norm,
+        },
         out: a.out,
-        preset: a.preset,
         iters: a.iters,
-        batch: a.batch,
-        rot_loss: a.rot_loss,
-        seg_hard_threshold: a.seg_hard_threshold,
         vgg16: a.vgg16,
         device: a.device,
         resume: a.resume,
-        seed: a.seed,
-        lr: a.lr,
-        lr_step: a.lr_step,
-        downsample: a.downsample,
-        train_split: a.train_split,
-        val_split: a.val_split,
-        val_every: a.val_every,
-        val_frames: a.val_frames,
-        patience: a.patience,
-        checkpoint_every: a.checkpoint_every,
-        syn_ratio: a.syn_ratio,
-        backgrounds: a.backgrounds,
-        augment: !a.no_augment,
         typed_options: Some(typed),
-        warmup_steps: a.warmup_steps,
-        max_grad_norm: a.max_grad_norm,
-        time_limit: a
-            .time_limit_min
-            .map(|m| {
-                std::time::Duration::try_from_secs_f64(m * 60.0).map_err(|_| {
-                    anyhow::anyhow!(
-                        "invalid --time-limit-min `{m}`: expected a non-negative number of minutes"
-                    )
-                })
-            })
-            .transpose()?,
+        time_limit,
     };
     if let Some(recipe) = a.recipe {
         recipe.apply(&mut opts)?;
@@ -436,7 +441,7 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
     let summary = convposecnn::train(&opts, &mut bars::Bars::default()).with_context(|| {
         format!(
             "training on {} into {}",
-            opts.data.display(),
+            opts.run.data.display(),
             opts.out.display()
         )
     })?;
@@ -445,14 +450,17 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
+    let source = match (a.oracle, a.checkpoint) {
+        (true, _) => EvalSource::oracle(a.oracle_noise_deg)?,
+        (false, Some(checkpoint)) => EvalSource::Network { checkpoint },
+        (false, None) => anyhow::bail!("eval needs --checkpoint RUN or --oracle"),
+    };
     let opts = EvalOptions {
         data: a.data,
         split: a.split,
-        checkpoint: a.checkpoint,
+        source,
         aggs: a.agg,
         gt_seg: a.gt_seg,
-        oracle: a.oracle,
-        oracle_noise_deg: a.oracle_noise_deg,
         selection: a.select,
         out: a.out,
         max_frames: a.max_frames,

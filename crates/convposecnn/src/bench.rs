@@ -2,12 +2,12 @@
 //! (forward pass, Hough voting, each aggregation) and model size.
 
 use crate::error::{Error, Result};
+use crate::estimate::QuaternionSelection;
 use crate::estimate::{DenseFields, EstimateConfig, estimate_poses};
-use crate::eval::parse_aggs;
-use crate::frames::target_tensors;
-use crate::network::{Network, device, fields_from_output, model_config, model_err, padded};
-use crate::options::{BenchOptions, Selection, check_batch, check_network_size};
+use crate::network::{Network, device, fields_from_output, model_config, model_err};
+use crate::options::{BenchOptions, check_batch, check_network_size};
 use crate::progress::Progress;
+use crate::step::{Example, Trainer};
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
 use image::RgbImage;
 use rand::rngs::StdRng;
@@ -194,7 +194,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     // Before anything is allocated: a 100000-pixel side or a batch of a million is refused here.
     check_network_size("benchmark resolution", opts.resolution.0, opts.resolution.1)?;
     check_batch(opts.batch)?;
-    let aggs = parse_aggs(&opts.aggs)?;
+    let aggs = &opts.aggs;
     let dev = device(opts.device)?;
     let net = Network::new(&model_config(opts.preset), &dev, opts.seed)?;
     let mut rng = StdRng::seed_from_u64(opts.seed);
@@ -202,25 +202,33 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         image::Rgb([rng.random(), rng.random(), rng.random()])
     });
 
-    let images: Vec<&RgbImage> = vec![&image; opts.batch];
     let targets = bench_targets(w, h);
-    let target_refs: Vec<&TrainingTargets> = vec![&targets; opts.batch];
-    let tt = target_tensors(&target_refs, padded(w), padded(h), &dev)?;
-    let loss_cfg = LossConfig::paper(RotationLoss::Qloss);
-    let mut optimizer = SgdMomentum::new(
+    let batch: Vec<Example> = (0..opts.batch)
+        .map(|_| Example {
+            color: image.clone(),
+            targets: targets.clone(),
+        })
+        .collect();
+    // The step `train` takes, with the paper's loss and PoseCNN's optimiser, no warm-up or clipping.
+    let optimizer = SgdMomentum::new(
         convposecnn_model::trainable_vars(&net.varmap, &[]),
         SgdConfig::posecnn(),
+    );
+    let mut trainer = Trainer::new(
+        net,
+        LossConfig::paper(RotationLoss::Qloss),
+        Vec::new(),
+        optimizer,
+        0,
+        None,
     );
     let total = u64::from(opts.train_iters + opts.frames + 2);
     progress.start("bench", total);
     let mut done = 0;
+    let mut steps_done = 0;
     let mut train_step = || -> Result<()> {
-        let out = net.forward(&images, true)?;
-        let terms = convposecnn_model::compute_losses(&out, &tt, &[], &loss_cfg)
-            .map_err(model_err("computing the losses"))?;
-        optimizer
-            .backward_step(&terms.total)
-            .map_err(model_err("updating the weights"))?;
+        trainer.step(&batch, steps_done)?;
+        steps_done += 1;
         // A GPU queues work asynchronously: wait for it, so the time is the step's.
         dev.synchronize()
             .map_err(model_err("waiting for the device"))
@@ -238,6 +246,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     }
     let train_it_per_s =
         f64::from(opts.train_iters) / step_times.iter().sum::<Duration>().as_secs_f64();
+    let net = trainer.net;
 
     net.dense_fields(&[&image])?;
     done += 1;
@@ -285,7 +294,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     };
     let cfg = EstimateConfig {
         hough: hough_vote::HoughConfig::posecnn(),
-        selection: Selection::Segmentation,
+        selection: QuaternionSelection::Segmentation,
         aggs: aggs.clone(),
     };
     let mut hough_s = 0.0;

@@ -3,11 +3,12 @@
 //! Everything here is tensor-free: the network's outputs arrive as [`DenseFields`], moved to the CPU
 //! once, and so do the ground-truth fields of the oracle.
 
-use crate::options::Selection;
+use crate::error::{Error, Result};
 use hough_vote::{CameraIntrinsics, Detection, HoughConfig, VoteField};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use quat_agg::{AggSpec, DenseSample};
 use rand::Rng;
+use std::str::FromStr;
 use std::time::{Duration, Instant};
 
 /// PoseCNN's image area (640×480), the reference of the Hough layer's pixel-count parameters.
@@ -102,13 +103,37 @@ pub struct FramePoses {
     pub agg_times: Vec<Duration>,
 }
 
+/// Which dense quaternions belong to an object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum QuaternionSelection {
+    /// The pixels the segmentation labels with the object's class (the paper's default).
+    Segmentation,
+    /// The Hough inlier pixels that voted for the object's centre.
+    HoughInliers,
+}
+
+impl FromStr for QuaternionSelection {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "seg" | "segmentation" => Ok(Self::Segmentation),
+            "inliers" | "hough-inliers" => Ok(Self::HoughInliers),
+            _ => Err(Error::invalid(
+                "selection",
+                s,
+                "expected `seg` or `inliers`",
+            )),
+        }
+    }
+}
+
 /// What [`estimate_poses`] needs besides the fields.
 #[derive(Debug, Clone)]
 pub struct EstimateConfig {
     /// The Hough layer's settings (see [`hough_config_for`]).
     pub hough: HoughConfig,
     /// How an object's dense quaternions are selected.
-    pub selection: Selection,
+    pub selection: QuaternionSelection,
     /// The aggregations, each producing its own set of poses.
     pub aggs: Vec<AggSpec>,
 }
@@ -156,10 +181,10 @@ pub fn estimate_poses(
         .iter()
         .map(|d| {
             let samples = match cfg.selection {
-                Selection::Segmentation => {
+                QuaternionSelection::Segmentation => {
                     fields.samples(d.class_id, fields.class_pixels(d.class_id).into_iter())
                 }
-                Selection::HoughInliers => {
+                QuaternionSelection::HoughInliers => {
                     fields.samples(d.class_id, d.inliers.iter().map(|&p| p as usize))
                 }
             };
@@ -252,7 +277,7 @@ mod tests {
         }
         let cfg = EstimateConfig {
             hough: HoughConfig::posecnn(),
-            selection: Selection::Segmentation,
+            selection: QuaternionSelection::Segmentation,
             aggs: ["markley", "wransac(0.2)"]
                 .iter()
                 .map(|s| s.parse().unwrap())

@@ -4,114 +4,21 @@
 use crate::error::{Error, Result};
 use crate::estimate::{DenseFields, EstimateConfig, FramePoses, estimate_poses, hough_config_for};
 use crate::frames::{camera_of, gt_pose, load_frame, oracle_fields};
-use crate::network::{Network, device, model_config, resolve_checkpoint};
-use crate::options::EvalOptions;
+use crate::options::{EvalOptions, EvalSource};
 use crate::progress::Progress;
 use crate::report::{MethodErrors, Report, ReportFiles, bop_file_name, write_report_files};
-use crate::train::read_run_config;
+use crate::run_folder::load_run;
 use adds_metrics::{
     BopRow, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, InstanceErrors,
     InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
 };
-use quat_agg::AggSpec;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use std::path::Path;
 use std::time::Instant;
 use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES, TrainingTargets};
 
 /// The BOP19 `time` of an image whose time was not measured.
 const BOP_TIME_NOT_MEASURED: f64 = -1.0;
-
-/// Parses `all` (the paper's set) or a comma-separated list of aggregation specs.
-pub fn parse_aggs(list: &str) -> Result<Vec<AggSpec>> {
-    if list.trim() == "all" {
-        return Ok(AggSpec::paper_set());
-    }
-    let specs: Vec<AggSpec> = split_specs(list)
-        .iter()
-        .map(|s| s.parse())
-        .collect::<std::result::Result<_, _>>()?;
-    if specs.is_empty() {
-        return Err(Error::invalid(
-            "aggregation list",
-            list,
-            "names no aggregation",
-        ));
-    }
-    Ok(specs)
-}
-
-/// Splits at commas outside parentheses, so that `pruned(0.75),markley` gives two names.
-fn split_specs(list: &str) -> Vec<String> {
-    let mut out = Vec::new();
-    let mut depth = 0i32;
-    let mut current = String::new();
-    for c in list.chars() {
-        match c {
-            '(' => depth += 1,
-            ')' => depth -= 1,
-            ',' if depth == 0 => {
-                out.push(std::mem::take(&mut current));
-                continue;
-            }
-            _ => {}
-        }
-        current.push(c);
-    }
-    out.push(current);
-    out.into_iter()
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect()
-}
-
-/// A loaded network with the downsampling factor it was trained at.
-pub struct LoadedRun {
-    /// The network with its weights.
-    pub network: Network,
-    /// Frames are downsampled by this factor before the network sees them.
-    pub downsample: u32,
-    /// The checkpoint file loaded.
-    pub checkpoint: std::path::PathBuf,
-    /// Its step.
-    pub step: u64,
-}
-
-/// Loads a run folder's (or a checkpoint file's) network; `run.json` must sit beside the checkpoint.
-pub fn load_run(path: &Path, kind: crate::options::DeviceKind) -> Result<LoadedRun> {
-    let checkpoint = resolve_checkpoint(path)?;
-    let folder = checkpoint.parent().unwrap_or(Path::new("."));
-    let config = read_run_config(folder)?;
-    let network = Network::new(&model_config(config.preset), &device(kind)?, config.seed)?;
-    let step = network
-        .load_checkpoint(&checkpoint, None)
-        .map_err(|e| match e {
-            Error::Model {
-                source:
-                    convposecnn_model::Error::PresetMismatch {
-                        found,
-                        found_config,
-                        ..
-                    },
-                ..
-            } => Error::Run {
-                path: checkpoint.clone(),
-                reason: format!(
-                    "holds the `{found}` network ({found_config}), but {} says preset `{}`",
-                    folder.join(crate::train::RUN_FILE).display(),
-                    config.preset
-                ),
-            },
-            other => other,
-        })?;
-    Ok(LoadedRun {
-        network,
-        downsample: config.downsample,
-        checkpoint,
-        step,
-    })
-}
 
 /// What an evaluation produced.
 #[derive(Debug, Clone)]
@@ -208,13 +115,10 @@ fn dense_pixels(fields: &DenseFields, targets: &TrainingTargets) -> Result<Vec<D
 
 /// Evaluates as `opts` says and writes the report files into `opts.out`.
 pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalOutcome> {
-    let aggs = parse_aggs(&opts.aggs)?;
-    if !(opts.oracle_noise_deg.is_finite() && opts.oracle_noise_deg >= 0.0) {
-        return Err(Error::invalid(
-            "oracle noise",
-            opts.oracle_noise_deg,
-            "must be a non-negative number of degrees",
-        ));
+    let aggs = &opts.aggs;
+    if let EvalSource::Oracle { noise_deg } = opts.source {
+        // The one check of EvalSource::oracle, for options built by hand.
+        EvalSource::oracle(noise_deg)?;
     }
     let dataset = Dataset::open(&opts.data)?;
     let mut ids = dataset.image_set(&opts.split)?;
@@ -224,16 +128,9 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     if ids.is_empty() {
         return Err(Error::invalid("split", &opts.split, "lists no frames"));
     }
-    let run = match (&opts.checkpoint, opts.oracle) {
-        (_, true) => None,
-        (Some(path), false) => Some(load_run(path, opts.device)?),
-        (None, false) => {
-            return Err(Error::invalid(
-                "checkpoint",
-                "",
-                "a checkpoint is needed unless --oracle is given",
-            ));
-        }
+    let (run, oracle_noise_deg) = match &opts.source {
+        EvalSource::Oracle { noise_deg } => (None, *noise_deg),
+        EvalSource::Network { checkpoint } => (Some(load_run(checkpoint, opts.device)?), 0.0),
     };
     let downsample = run.as_ref().map_or(1, |r| r.downsample);
     let models = dataset.models()?;
@@ -260,7 +157,7 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         let targets = frame.targets()?;
         let started = Instant::now();
         let mut fields = match &run {
-            None => oracle_fields(&targets, opts.oracle_noise_deg, &mut rng)?,
+            None => oracle_fields(&targets, oracle_noise_deg, &mut rng)?,
             Some(r) => r.network.dense_fields(&[&frame.color])?.remove(0),
         };
         let forward_s = started.elapsed().as_secs_f64();
@@ -361,7 +258,7 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         || "dataset".to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    let mode = if opts.oracle {
+    let mode = if matches!(opts.source, EvalSource::Oracle { .. }) {
         " (oracle)"
     } else if opts.gt_seg {
         " (GT segm.)"
@@ -392,16 +289,6 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn aggregation_lists_split_outside_parentheses() {
-        let specs = parse_aggs("markley, pruned(0.75),wransac(0.2)").unwrap();
-        let names: Vec<String> = specs.iter().map(ToString::to_string).collect();
-        assert_eq!(names, ["markley", "pruned(0.75)", "wransac(0.2)"]);
-        assert_eq!(parse_aggs("all").unwrap(), AggSpec::paper_set());
-        assert!(parse_aggs("markley,bogus").is_err());
-        assert!(parse_aggs(" , ").is_err());
-    }
 
     #[test]
     fn dense_pixels_take_the_ground_truth_class_channels() {

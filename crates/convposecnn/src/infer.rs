@@ -5,10 +5,10 @@ use crate::error::{Error, Result};
 use crate::estimate::{
     DenseFields, EstimateConfig, PoseEstimate, angle_to_deg, estimate_poses, hough_config_for,
 };
-use crate::eval::{load_run, parse_aggs};
 use crate::options::{ImageSize, InferOptions, MAX_IMAGE_PIXELS};
 use crate::report::plot::segment;
 use crate::report::write_png;
+use crate::run_folder::load_run;
 use hough_vote::CameraIntrinsics;
 use image::{Rgb, RgbImage};
 use nalgebra::{Isometry3, Point3};
@@ -112,14 +112,7 @@ fn sibling_meta(image: &Path) -> Option<PathBuf> {
 
 /// Estimates the poses in one image and writes `poses.json`, `boxes.png`, `angular_error.png` and `quat_norm.png`.
 pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
-    let spec = parse_aggs(&opts.agg)?;
-    let [spec] = spec[..] else {
-        return Err(Error::invalid(
-            "aggregation",
-            &opts.agg,
-            "infer takes exactly one aggregation",
-        ));
-    };
+    let spec = opts.agg;
     refuse_outputs_over_inputs(
         &opts.out,
         &OUTPUT_FILES,

@@ -14,6 +14,8 @@ pub mod network;
 pub mod options;
 pub mod progress;
 pub mod report;
+pub mod run_folder;
+mod step;
 pub mod synth;
 pub mod train;
 

@@ -8,12 +8,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use convposecnn_model::{ConvPoseCnn, InputNormalisation, ModelConfig, ModelOutput, SgdMomentum};
 use image::RgbImage;
-use std::path::{Path, PathBuf};
-
-/// A run folder's latest state: weights, optimiser momentum and step.
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
-/// A run folder's weights with the lowest validation loss.
-pub const BEST_FILE: &str = "best.safetensors";
+use std::path::Path;
 
 /// Classes of YCB-Video including background; network channel k is class id k.
 pub const NUM_CLASSES: usize = 22;
@@ -399,36 +394,10 @@ pub fn softmax_argmax(logits: &[f32], classes: usize, area: usize) -> (Vec<u8>, 
     (labels, confidence)
 }
 
-/// The checkpoint file a user's `--checkpoint` names: a file, or a run folder's `best.safetensors`
-/// (the lowest validation loss) when present, else its `checkpoint.safetensors`.
-pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
-    if path.is_file() {
-        return Ok(path.to_path_buf());
-    }
-    if !path.is_dir() {
-        return Err(Error::Run {
-            path: path.to_path_buf(),
-            reason: "no such run folder or checkpoint file".into(),
-        });
-    }
-    for name in [BEST_FILE, CHECKPOINT_FILE] {
-        let file = path.join(name);
-        if file.is_file() {
-            return Ok(file);
-        }
-    }
-    Err(Error::Run {
-        path: path.to_path_buf(),
-        reason: format!(
-            "holds neither {} nor {}; is it a `convposecnn train` run folder?",
-            BEST_FILE, CHECKPOINT_FILE
-        ),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run_folder::CHECKPOINT_FILE;
 
     #[test]
     fn softmax_argmax_picks_the_largest_logit_and_its_probability() {

@@ -1,6 +1,10 @@
 //! The options of each command, as plain structs that the command-line program fills in.
 
 use crate::error::{Error, Result};
+use crate::estimate::QuaternionSelection;
+use crate::run_folder::RunConfig;
+/// An aggregation spec, as `--agg` takes it (`AggSpec::parse_list` parses a list of them).
+pub use quat_agg::AggSpec;
 use std::path::PathBuf;
 use std::str::FromStr;
 
@@ -94,30 +98,6 @@ impl FromStr for DeviceKind {
             "cpu" => Ok(Self::Cpu),
             "cuda" => Ok(Self::Cuda),
             _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
-        }
-    }
-}
-
-/// Which dense quaternions belong to an object.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Selection {
-    /// The pixels the segmentation labels with the object's class (the paper's default).
-    Segmentation,
-    /// The Hough inlier pixels that voted for the object's centre.
-    HoughInliers,
-}
-
-impl FromStr for Selection {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "seg" | "segmentation" => Ok(Self::Segmentation),
-            "inliers" | "hough-inliers" => Ok(Self::HoughInliers),
-            _ => Err(Error::invalid(
-                "selection",
-                s,
-                "expected `seg` or `inliers`",
-            )),
         }
     }
 }
@@ -285,66 +265,59 @@ pub struct SynthOptions {
     pub backgrounds: Option<PathBuf>,
 }
 
-/// `convposecnn train`.
+/// `convposecnn train`: the run's settings, saved as `run.json`, and how this invocation runs.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
-    /// The dataset root.
-    pub data: PathBuf,
-    /// The run folder: checkpoints, the JSONL log and the run's configuration.
+    /// The settings a fresh run saves and a resumed run reads back instead: the dataset, network,
+    /// losses, schedule, sampling and validation.
+    pub run: RunConfig,
+    /// The run folder: checkpoints, the JSONL log and `run.json`.
     pub out: PathBuf,
-    /// The network size.
-    pub preset: Preset,
     /// Training iterations in total (a resumed run continues up to this count).
     pub iters: u64,
-    /// Images per batch.
-    pub batch: usize,
-    /// The orientation loss.
-    pub rot_loss: RotLoss,
-    /// Hard-pixel mining of the segmentation loss: only pixels whose GT-class probability is below
-    /// this count (PoseCNN-PyTorch: 0.9); `None` counts every pixel (PoseCNN-TF).
-    pub seg_hard_threshold: Option<f64>,
     /// torchvision VGG16 weights (`.pth` or `.safetensors`) for the backbone; random init when `None`.
     pub vgg16: Option<PathBuf>,
     /// Where the network runs.
     pub device: DeviceKind,
     /// Continue from the run folder's checkpoint.
     pub resume: bool,
-    /// Seed of initialisation, sampling and augmentation.
-    pub seed: u64,
-    /// Base learning rate of momentum SGD.
-    pub lr: f64,
-    /// The learning rate is multiplied by 0.1 every this many steps; never when `None`.
-    pub lr_step: Option<u64>,
-    /// Integer factor by which frames (and their intrinsics) are downsampled for training; 1 keeps them.
-    pub downsample: u32,
-    /// The image set trained on.
-    pub train_split: String,
-    /// The image set validated on.
-    pub val_split: String,
-    /// Validate every this many iterations (0: only at the end).
-    pub val_every: u64,
-    /// Frames used per validation, evenly spaced through the validation split.
-    pub val_frames: usize,
-    /// Stop after this many validations without improvement (0: never).
-    pub patience: u32,
-    /// Write a checkpoint every this many iterations (and always at the end).
-    pub checkpoint_every: u64,
-    /// Probability of drawing a synthetic (`data_syn/`) frame when the dataset has them.
-    pub syn_ratio: f64,
-    /// Background images for synthetic frames; varied procedural textures when `None`.
-    pub backgrounds: Option<PathBuf>,
-    /// PoseCNN's colour augmentation (HLS jitter, then noise or motion blur) of every training image.
-    pub augment: bool,
     /// The options typed on the command line, by their flag without dashes and with `_` for `-`
     /// (`lr`, `rot_loss`); a resumed run names those among them that its saved settings override.
     /// `None` when unknown: every option that differs from the saved settings is named.
     pub typed_options: Option<Vec<String>>,
-    /// Steps of linear learning-rate warm-up; 0 for none (the paper and PoseCNN have none).
-    pub warmup_steps: u64,
-    /// Clip the global gradient norm to this before each update; never when `None` (the paper).
-    pub max_grad_norm: Option<f64>,
     /// Stop (with a checkpoint and a validation) once this invocation has trained this long.
     pub time_limit: Option<std::time::Duration>,
+}
+
+/// What produces the dense fields an evaluation scores.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EvalSource {
+    /// A trained network: a run folder of `convposecnn train` or one of its checkpoint files.
+    Network {
+        /// The run folder or checkpoint file.
+        checkpoint: PathBuf,
+    },
+    /// Each frame's ground-truth fields (labels, directions, ln z, quaternions) in place of the
+    /// network, which checks the geometry end to end.
+    Oracle {
+        /// Standard deviation in degrees of the random rotation added to each quaternion; finite
+        /// and at least 0.
+        noise_deg: f64,
+    },
+}
+
+impl EvalSource {
+    /// The oracle with `noise_deg` degrees of rotation noise; refused unless finite and at least 0.
+    pub fn oracle(noise_deg: f64) -> Result<Self> {
+        if !(noise_deg.is_finite() && noise_deg >= 0.0) {
+            return Err(Error::invalid(
+                "oracle noise",
+                noise_deg,
+                "must be a non-negative number of degrees",
+            ));
+        }
+        Ok(Self::Oracle { noise_deg })
+    }
 }
 
 /// `convposecnn eval`.
@@ -354,18 +327,14 @@ pub struct EvalOptions {
     pub data: PathBuf,
     /// The image set evaluated.
     pub split: String,
-    /// A run folder or checkpoint file; not needed by the oracle.
-    pub checkpoint: Option<PathBuf>,
-    /// Aggregation specs (quat-agg names) or `all`.
-    pub aggs: String,
+    /// What produces the dense fields: a trained network, or the ground truth.
+    pub source: EvalSource,
+    /// The aggregations compared, each fed by the same forward pass.
+    pub aggs: Vec<AggSpec>,
     /// Use the ground-truth segmentation instead of the predicted one.
     pub gt_seg: bool,
-    /// Replace the network by each frame's ground-truth fields.
-    pub oracle: bool,
-    /// Angular noise (degrees, standard deviation) added to the oracle's quaternions.
-    pub oracle_noise_deg: f64,
     /// How an object's dense quaternions are selected.
-    pub selection: Selection,
+    pub selection: QuaternionSelection,
     /// The report folder.
     pub out: PathBuf,
     /// Evaluate at most this many frames of the split.
@@ -394,10 +363,10 @@ pub struct InferOptions {
     /// training frames were; the intrinsics are scaled with it, so the poses are in the image's camera.
     /// Smaller images are never enlarged. [`INFER_INPUT_PX`] by default.
     pub max_input: ImageSize,
-    /// The aggregation spec.
-    pub agg: String,
+    /// The aggregation of each object's dense quaternions.
+    pub agg: AggSpec,
     /// How an object's dense quaternions are selected.
-    pub selection: Selection,
+    pub selection: QuaternionSelection,
     /// The output folder.
     pub out: PathBuf,
     /// Where the network runs.
@@ -417,8 +386,8 @@ pub struct BenchOptions {
     pub train_iters: u32,
     /// Timed inference frames.
     pub frames: u32,
-    /// Aggregation specs timed, or `all`.
-    pub aggs: String,
+    /// The aggregations timed.
+    pub aggs: Vec<AggSpec>,
     /// Where the network runs.
     pub device: DeviceKind,
     /// Seed of the inputs and the weights.
@@ -550,19 +519,20 @@ impl Recipe {
                         "starts from ImageNet weights: pass torchvision's VGG16 with --vgg16",
                     ));
                 }
-                opts.preset = Preset::Full;
-                opts.lr = paper::LEARNING_RATE;
-                opts.lr_step = None;
-                opts.batch = paper::BATCH;
+                let run = &mut opts.run;
+                run.preset = Preset::Full;
+                run.lr = paper::LEARNING_RATE;
+                run.lr_step = u64::MAX;
+                run.batch = paper::BATCH;
+                run.syn_ratio = paper::SYNTHETIC_PROBABILITY;
+                run.val_every = paper::VALIDATE_EVERY;
+                run.val_frames = paper::VALIDATION_FRAMES;
+                run.patience = paper::PATIENCE;
+                run.downsample = 1;
+                run.augment = true;
+                run.warmup_steps = 0;
+                run.max_grad_norm = None;
                 opts.iters = paper::ITERATIONS;
-                opts.syn_ratio = paper::SYNTHETIC_PROBABILITY;
-                opts.val_every = paper::VALIDATE_EVERY;
-                opts.val_frames = paper::VALIDATION_FRAMES;
-                opts.patience = paper::PATIENCE;
-                opts.downsample = 1;
-                opts.augment = true;
-                opts.warmup_steps = 0;
-                opts.max_grad_norm = None;
             }
         }
         Ok(())

@@ -1,7 +1,8 @@
 //! The oracle (ground-truth fields instead of the network) checks the geometry end to end.
 
 use crate::common::{full_resolution_dataset, tiny_dataset, ycb_sample_dir};
-use convposecnn::options::{DeviceKind, EvalOptions, Selection};
+use convposecnn::estimate::QuaternionSelection;
+use convposecnn::options::{AggSpec, DeviceKind, EvalOptions, EvalSource};
 use convposecnn::progress::Silent;
 use std::path::Path;
 
@@ -9,12 +10,10 @@ fn oracle_options(data: &Path, out: &Path, aggs: &str, noise_deg: f64) -> EvalOp
     EvalOptions {
         data: data.to_path_buf(),
         split: "keyframe".into(),
-        checkpoint: None,
-        aggs: aggs.into(),
+        source: EvalSource::oracle(noise_deg).expect("a valid noise level"),
+        aggs: AggSpec::parse_list(aggs).expect("valid aggregations"),
         gt_seg: false,
-        oracle: true,
-        oracle_noise_deg: noise_deg,
-        selection: Selection::Segmentation,
+        selection: QuaternionSelection::Segmentation,
         out: out.to_path_buf(),
         max_frames: None,
         device: DeviceKind::Cpu,

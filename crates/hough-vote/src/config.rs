@@ -4,7 +4,7 @@ use crate::error::{Error, Result};
 
 /// How candidate centres are picked from a class's accumulator.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Selection {
+pub enum MaximaSelection {
     /// One instance per class: the global maximum of the accumulator, ties to the lowest index
     /// `v·W + u`. This is TF PoseCNN at `votingThreshold = −1` (`cfg.TRAIN.VOTING_THRESHOLD`,
     /// passed at test too). A class whose maximum is zero votes gives no detection.
@@ -54,7 +54,7 @@ pub struct HoughConfig {
     /// unrotated 3D box projected at the pixel's depth. TF: 0.6 (`project_box(…, 0.6, …)`).
     pub window_factor: f32,
     /// How maxima are picked.
-    pub selection: Selection,
+    pub selection: MaximaSelection,
     /// The box is the inliers' full extent enlarged by `2·roi_scale` of itself. TF: `scale = 0.05`.
     pub roi_scale: f32,
     /// At most this many detections per image, in class then raster order.
@@ -74,7 +74,7 @@ impl HoughConfig {
             label_threshold: 500,
             skip_pixels: 10,
             window_factor: 0.6,
-            selection: Selection::GlobalArgmax,
+            selection: MaximaSelection::GlobalArgmax,
             roi_scale: 0.05,
             max_detections: 128,
             subpixel: None,
@@ -85,7 +85,7 @@ impl HoughConfig {
     /// test setting), a 7×7 non-maximum suppression and a vote fraction of at least 0.02 (TF).
     pub fn posecnn_multi_instance() -> Self {
         Self {
-            selection: Selection::LocalMaxima {
+            selection: MaximaSelection::LocalMaxima {
                 vote_threshold: 10.0,
                 nms_radius_px: 3,
                 min_vote_fraction: 0.02,
@@ -121,7 +121,7 @@ impl HoughConfig {
         if !self.roi_scale.is_finite() {
             return bad("roi_scale", self.roi_scale.into(), "finite");
         }
-        if let Selection::LocalMaxima {
+        if let MaximaSelection::LocalMaxima {
             vote_threshold,
             min_vote_fraction,
             ..

@@ -3,7 +3,7 @@
 use std::ops::Range;
 
 use crate::accumulate::{ClassVoters, VoteGrid, class_voters, validate_inputs, vote_grids};
-use crate::config::{HoughConfig, Selection, SubpixelRefinement};
+use crate::config::{HoughConfig, MaximaSelection, SubpixelRefinement};
 use crate::error::Result;
 use crate::field::{CameraIntrinsics, VoteField};
 use crate::geometry::{cosine_to_cell, window_half_size_px, window_reach};
@@ -247,14 +247,14 @@ fn refined_center(
 
 /// The grid indices of one class's candidate centres, in raster order, before the checks that
 /// need the per-cell statistics.
-fn candidates(grid: &VoteGrid, selection: Selection) -> Vec<usize> {
+fn candidates(grid: &VoteGrid, selection: MaximaSelection) -> Vec<usize> {
     let votes = &grid.votes;
     // A class none of whose voters can vote has an empty rectangle.
     if votes.is_empty() {
         return Vec::new();
     }
     match selection {
-        Selection::GlobalArgmax => {
+        MaximaSelection::GlobalArgmax => {
             // The first index of the maximum, as thrust::max_element returns; raster order of the
             // rectangle is raster order of the image, and cells outside it have no vote.
             let best = votes.iter().enumerate().fold(
@@ -269,7 +269,7 @@ fn candidates(grid: &VoteGrid, selection: Selection) -> Vec<usize> {
                 .into_iter()
                 .collect()
         }
-        Selection::LocalMaxima {
+        MaximaSelection::LocalMaxima {
             vote_threshold,
             nms_radius_px,
             ..
@@ -287,10 +287,10 @@ fn candidates(grid: &VoteGrid, selection: Selection) -> Vec<usize> {
 }
 
 /// Whether a candidate's statistics pass the selection's remaining checks.
-fn accepted(stats: &CellStatistics, selection: Selection) -> bool {
+fn accepted(stats: &CellStatistics, selection: MaximaSelection) -> bool {
     match selection {
-        Selection::GlobalArgmax => true,
-        Selection::LocalMaxima {
+        MaximaSelection::GlobalArgmax => true,
+        MaximaSelection::LocalMaxima {
             min_vote_fraction, ..
         } => {
             let [box_h, box_w] = stats.box_size_px;

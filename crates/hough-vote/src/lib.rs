@@ -34,7 +34,7 @@ mod geometry;
 pub mod testing;
 
 pub use accumulate::{ClassVotes, HoughSpace, accumulate};
-pub use config::{HoughConfig, Selection, SubpixelRefinement};
+pub use config::{HoughConfig, MaximaSelection, SubpixelRefinement};
 pub use detect::{Detection, try_vote, vote};
 pub use error::{Error, Result};
 pub use field::{CameraIntrinsics, MAX_IMAGE_SIDE, VoteField};

@@ -2,7 +2,7 @@
 
 use crate::reference::{self, Input};
 use hough_vote::{
-    CameraIntrinsics, Detection, HoughConfig, Selection, VoteField, accumulate, try_vote,
+    CameraIntrinsics, Detection, HoughConfig, MaximaSelection, VoteField, accumulate, try_vote,
 };
 use proptest::prelude::*;
 
@@ -24,12 +24,12 @@ fn ln_depth() -> impl Strategy<Value = f32> {
     ]
 }
 
-fn selection() -> impl Strategy<Value = Selection> {
+fn selection() -> impl Strategy<Value = MaximaSelection> {
     prop_oneof![
-        Just(Selection::GlobalArgmax),
+        Just(MaximaSelection::GlobalArgmax),
         (0.0f32..4.0, 0usize..4, 0.0f32..0.3).prop_map(
             |(vote_threshold, nms_radius_px, min_vote_fraction)| {
-                Selection::LocalMaxima {
+                MaximaSelection::LocalMaxima {
                     vote_threshold,
                     nms_radius_px,
                     min_vote_fraction,

@@ -4,7 +4,7 @@ use hough_vote::testing::{
     ObjectCentre, YCB_VIDEO_CAMERA, YCB_VIDEO_EXTENTS_M, ground_truth_vertex, synthetic_frame,
 };
 use hough_vote::{
-    Detection, HoughConfig, Selection, SubpixelRefinement, VoteField, accumulate, vote,
+    Detection, HoughConfig, MaximaSelection, SubpixelRefinement, VoteField, accumulate, vote,
 };
 
 fn detection_of(detections: &[Detection], class_id: u8) -> &Detection {
@@ -23,14 +23,14 @@ fn presets_carry_the_source_values() {
     assert_eq!(cfg.label_threshold, 500);
     assert_eq!(cfg.skip_pixels, 10);
     assert_eq!(cfg.window_factor, 0.6);
-    assert_eq!(cfg.selection, Selection::GlobalArgmax);
+    assert_eq!(cfg.selection, MaximaSelection::GlobalArgmax);
     assert_eq!(cfg.roi_scale, 0.05);
     assert_eq!(cfg.max_detections, 128);
     assert_eq!(cfg.subpixel, None);
     let multi = HoughConfig::posecnn_multi_instance();
     assert_eq!(
         multi.selection,
-        Selection::LocalMaxima {
+        MaximaSelection::LocalMaxima {
             vote_threshold: 10.0,
             nms_radius_px: 3,
             min_vote_fraction: 0.02
@@ -38,7 +38,7 @@ fn presets_carry_the_source_values() {
     );
     assert_eq!(
         HoughConfig {
-            selection: Selection::GlobalArgmax,
+            selection: MaximaSelection::GlobalArgmax,
             ..multi
         },
         cfg

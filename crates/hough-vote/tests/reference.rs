@@ -1,6 +1,6 @@
 //! A literal, cell-by-cell port of the TF PoseCNN Hough kernel, used as the ground truth.
 
-use hough_vote::{CameraIntrinsics, Detection, HoughConfig, Selection};
+use hough_vote::{CameraIntrinsics, Detection, HoughConfig, MaximaSelection};
 
 /// Raw inputs of one image, in the crate's planar vertex layout.
 pub(crate) struct Input<'a> {
@@ -175,7 +175,7 @@ pub(crate) fn detections(input: &Input<'_>) -> Vec<Detection> {
         }
         let mut maxima = Vec::new();
         match input.cfg.selection {
-            Selection::GlobalArgmax => {
+            MaximaSelection::GlobalArgmax => {
                 let mut best = 0;
                 for (i, d) in data.iter().enumerate() {
                     if d.votes > data[best].votes {
@@ -186,7 +186,7 @@ pub(crate) fn detections(input: &Input<'_>) -> Vec<Detection> {
                     maxima.push(best);
                 }
             }
-            Selection::LocalMaxima {
+            MaximaSelection::LocalMaxima {
                 vote_threshold,
                 nms_radius_px,
                 min_vote_fraction,

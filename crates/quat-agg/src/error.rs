@@ -14,6 +14,12 @@ pub enum AggError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A comma-separated list of aggregations that names none.
+    #[error("invalid aggregation list `{list}`: names no aggregation")]
+    EmptyList {
+        /// The text that was parsed.
+        list: String,
+    },
     /// A pruning fraction outside [0, 1).
     #[error("drop fraction {value} is outside [0, 1)")]
     InvalidDropFraction {

@@ -104,6 +104,46 @@ impl AggSpec {
         }
         specs
     }
+
+    /// Parses `all` ([`AggSpec::paper_set`]) or a comma-separated list of specs such as
+    /// `markley-norm,pruned(0.75),wransac(0.2)`; commas inside parentheses do not split.
+    pub fn parse_list(list: &str) -> Result<Vec<AggSpec>> {
+        if list.trim() == "all" {
+            return Ok(AggSpec::paper_set());
+        }
+        let specs = split_outside_parentheses(list)
+            .into_iter()
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(str::parse)
+            .collect::<Result<Vec<AggSpec>>>()?;
+        if specs.is_empty() {
+            return Err(AggError::EmptyList {
+                list: list.to_owned(),
+            });
+        }
+        Ok(specs)
+    }
+}
+
+/// Splits `list` at the commas outside parentheses.
+fn split_outside_parentheses(list: &str) -> Vec<&str> {
+    let mut parts = Vec::new();
+    let mut depth = 0i32;
+    let mut start = 0;
+    for (i, c) in list.char_indices() {
+        match c {
+            '(' => depth += 1,
+            ')' => depth -= 1,
+            ',' if depth == 0 => {
+                parts.push(&list[start..i]);
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    parts.push(&list[start..]);
+    parts
 }
 
 impl fmt::Display for AggSpec {

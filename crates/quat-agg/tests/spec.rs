@@ -98,3 +98,13 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn aggregation_lists_split_outside_parentheses() {
+    let specs = AggSpec::parse_list("markley, pruned(0.75),wransac(0.2)").unwrap();
+    let names: Vec<String> = specs.iter().map(ToString::to_string).collect();
+    assert_eq!(names, ["markley", "pruned(0.75)", "wransac(0.2)"]);
+    assert_eq!(AggSpec::parse_list("all").unwrap(), AggSpec::paper_set());
+    assert!(AggSpec::parse_list("markley,bogus").is_err());
+    assert!(AggSpec::parse_list(" , ").is_err());
+}

@@ -1,0 +1,243 @@
+//! One training step, shared by `train` and `bench` so that the benchmark times the step that
+//! trains: the forward pass, the loss terms, the gradients with the run's warm-up and clipping, and
+//! the momentum-SGD update.
+
+use crate::error::{Error, Result};
+use crate::frames::target_tensors;
+use crate::network::{Network, model_err, padded};
+use crate::options::RotLoss;
+use candle_core::backprop::GradStore;
+use candle_core::{Tensor, Var};
+use convposecnn_model::{LossConfig, ModelOutput, RotationLoss, SgdMomentum, ShapeMatchObject};
+use image::RgbImage;
+use ycb_data::{Dataset, Sample, TrainingTargets};
+
+/// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
+const SHAPE_MATCH_POINTS: usize = 500;
+
+pub(crate) fn rotation_loss(r: RotLoss) -> RotationLoss {
+    match r {
+        RotLoss::L2 => RotationLoss::L2,
+        RotLoss::Qloss => RotationLoss::Qloss,
+        RotLoss::Shape => RotationLoss::ShapeMatch,
+        RotLoss::ShapePosecnn => RotationLoss::ShapeMatchPosecnn,
+    }
+}
+
+/// One training or validation example: the network's input image and its targets.
+pub(crate) struct Example {
+    pub(crate) color: RgbImage,
+    pub(crate) targets: TrainingTargets,
+}
+
+impl From<Sample> for Example {
+    fn from(sample: Sample) -> Self {
+        Self {
+            color: sample.image,
+            targets: sample.targets,
+        }
+    }
+}
+
+/// Loss terms as numbers.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Losses {
+    pub(crate) total: f64,
+    pub(crate) seg: f64,
+    pub(crate) vertex: f64,
+    pub(crate) rot: f64,
+}
+
+fn scalar(t: &Tensor) -> Result<f64> {
+    t.to_dtype(candle_core::DType::F64)
+        .and_then(|t| t.to_scalar::<f64>())
+        .map_err(model_err("reading a loss"))
+}
+
+/// Everything a step needs besides the batch: the network, its losses and its optimiser.
+pub(crate) struct Trainer {
+    pub(crate) net: Network,
+    loss: LossConfig,
+    /// Per class id: ShapeMatch points `[N, 3]` in metres; empty unless a ShapeMatch loss is used.
+    shape_points: Vec<Option<Tensor>>,
+    /// The trained variables, whose gradients are scaled and clipped together.
+    vars: Vec<(String, Var)>,
+    pub(crate) optimizer: SgdMomentum,
+    /// Steps of linear learning-rate warm-up (0: none).
+    warmup_steps: u64,
+    /// The global gradient norm is clipped to this (`None`: never).
+    max_grad_norm: Option<f64>,
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StepOutcome {
+    /// The loss terms of the batch, before the update.
+    pub(crate) losses: Losses,
+    /// The learning rate of the update.
+    pub(crate) lr: f64,
+    /// The global gradient norm before warm-up scaling and clipping.
+    pub(crate) grad_norm: f64,
+}
+
+impl Trainer {
+    /// A trainer of `net` with `loss`, updating every trainable variable with `optimizer`.
+    pub(crate) fn new(
+        net: Network,
+        loss: LossConfig,
+        shape_points: Vec<Option<Tensor>>,
+        optimizer: SgdMomentum,
+        warmup_steps: u64,
+        max_grad_norm: Option<f64>,
+    ) -> Self {
+        Self {
+            vars: convposecnn_model::trainable_vars(&net.varmap, &[]),
+            net,
+            loss,
+            shape_points,
+            optimizer,
+            warmup_steps,
+            max_grad_norm,
+        }
+    }
+
+    /// One update on `batch`; `done` steps came before it (the warm-up counts from them).
+    pub(crate) fn step(&mut self, batch: &[Example], done: u64) -> Result<StepOutcome> {
+        let lr = self.optimizer.current_learning_rate();
+        let (losses, terms, _) = self.losses(batch, true)?;
+        if !losses.total.is_finite() {
+            return Err(Error::invalid(
+                "training loss",
+                losses.total,
+                format!("diverged at step {}; lower --lr", done + 1),
+            ));
+        }
+        let (grads, grad_norm) = scaled_gradients(
+            &terms.total,
+            &self.vars,
+            done,
+            self.warmup_steps,
+            self.max_grad_norm,
+        )
+        .map_err(model_err("computing the gradients"))?;
+        self.optimizer
+            .step(&grads)
+            .map_err(model_err("updating the weights"))?;
+        Ok(StepOutcome {
+            losses,
+            lr,
+            grad_norm,
+        })
+    }
+
+    /// The loss terms of `batch`, with dropout when `train`, and the network's output.
+    pub(crate) fn losses(
+        &self,
+        batch: &[Example],
+        train: bool,
+    ) -> Result<(Losses, convposecnn_model::LossTerms, ModelOutput)> {
+        let images: Vec<&RgbImage> = batch.iter().map(|e| &e.color).collect();
+        let out = self.net.forward(&images, train)?;
+        let (pw, ph) = images.first().map_or((0, 0), |i| {
+            (padded(i.width() as usize), padded(i.height() as usize))
+        });
+        let targets: Vec<&TrainingTargets> = batch.iter().map(|e| &e.targets).collect();
+        let tt = target_tensors(&targets, pw, ph, &self.net.device)?;
+        let mut objects = Vec::new();
+        if matches!(
+            self.loss.rotation,
+            RotationLoss::ShapeMatch | RotationLoss::ShapeMatchPosecnn
+        ) {
+            for (i, e) in batch.iter().enumerate() {
+                for o in &e.targets.objects {
+                    if let Some(Some(points)) = self.shape_points.get(o.class_id.index()) {
+                        objects.push(ShapeMatchObject {
+                            batch_index: i,
+                            class_id: u32::from(o.class_id.0),
+                            gt_wxyz: o.wxyz,
+                            points: points.clone(),
+                            // YCB-Video's extents.txt; `None` (not a model class) gives 0, which
+                            // the PoseCNN variant refuses and the paper's ignores.
+                            max_extent_m: o
+                                .class_id
+                                .extents_m()
+                                .map_or(0.0, |e| e.into_iter().fold(0.0f64, f64::max) as f32),
+                            symmetric: o.class_id.is_symmetric(),
+                        });
+                    }
+                }
+            }
+        }
+        let terms = convposecnn_model::compute_losses(&out, &tt, &objects, &self.loss)
+            .map_err(model_err("computing the losses"))?;
+        let losses = Losses {
+            total: scalar(&terms.total)?,
+            seg: scalar(&terms.segmentation)?,
+            vertex: scalar(&terms.vertex)?,
+            rot: scalar(&terms.rotation)?,
+        };
+        Ok((losses, terms, out))
+    }
+}
+
+/// The ShapeMatch point tensors of every class: up to [`SHAPE_MATCH_POINTS`] evenly spaced model
+/// points, in metres (the PoseCNN variant of the loss rescales them itself).
+pub(crate) fn shape_points(dataset: &Dataset, net: &Network) -> Result<Vec<Option<Tensor>>> {
+    let mut out = vec![None];
+    for model in dataset.models()? {
+        let stride = model.points.len().div_ceil(SHAPE_MATCH_POINTS).max(1);
+        let flat: Vec<f32> = model
+            .points
+            .iter()
+            .step_by(stride)
+            .flat_map(|p| [p.x, p.y, p.z])
+            .collect();
+        let n = flat.len() / 3;
+        out.push(Some(
+            Tensor::from_vec(flat, (n, 3), &net.device)
+                .map_err(model_err("building model points"))?,
+        ));
+    }
+    Ok(out)
+}
+
+/// The gradients of `loss`, scaled by the run's warm-up factor at `step` and clipped to its
+/// `max_grad_norm`, when it has them; also returns the unscaled global norm.
+fn scaled_gradients(
+    loss: &Tensor,
+    vars: &[(String, Var)],
+    step: u64,
+    warmup_steps: u64,
+    max_grad_norm: Option<f64>,
+) -> candle_core::Result<(GradStore, f64)> {
+    let mut grads = loss.backward()?;
+    let mut squares = 0.0;
+    for (_, var) in vars {
+        if let Some(g) = grads.get(var.as_tensor()) {
+            squares += g
+                .sqr()?
+                .sum_all()?
+                .to_dtype(candle_core::DType::F64)?
+                .to_scalar::<f64>()?;
+        }
+    }
+    let norm = squares.sqrt();
+    let warm_up = if warmup_steps > 0 {
+        ((step + 1) as f64 / warmup_steps as f64).min(1.0)
+    } else {
+        1.0
+    };
+    let clip = match max_grad_norm {
+        Some(max) if norm > max => max / norm,
+        _ => 1.0,
+    };
+    let factor = warm_up * clip;
+    if factor < 1.0 {
+        for (_, var) in vars {
+            if let Some(g) = grads.remove(var.as_tensor()) {
+                grads.insert(var.as_tensor(), (g * factor)?);
+            }
+        }
+    }
+    Ok((grads, norm))
+}
