@@ -101,7 +101,7 @@ fn benches(c: &mut Criterion) {
     bench_preset(
         c,
         "ycb_video",
-        &ModelConfig::ycb_video(),
+        &ModelConfig::full(),
         (480, 640),
         step_size(),
     );

@@ -2,6 +2,9 @@
 //!
 //! Layout: each variable under its own name; each momentum buffer under
 //! `optimizer.momentum.<name>`; metadata `format`, `preset`, `config` (JSON) and `step`.
+//! The preset is spelt as when the format was fixed: metadata `preset` is `small` or `ycb_video`
+//! (the full network) and the config JSON's `preset` is `"Small"` or `"YcbVideo"`; both are
+//! file-format tags, and messages speak of `small` and `full`.
 //! Tensors are stored as raw little-endian values, so a round trip is bit-identical.
 //! The config JSON holds the input normalisation the weights were trained with
 //! (`input_normalisation`); a checkpoint without it was written when PoseCNN's was the only one.
@@ -113,7 +116,10 @@ pub fn checkpoint_to_bytes(
     })?;
     let metadata = HashMap::from([
         ("format".to_string(), CHECKPOINT_FORMAT.to_string()),
-        ("preset".to_string(), config.preset.name().to_string()),
+        (
+            "preset".to_string(),
+            config.preset.checkpoint_tag().to_string(),
+        ),
         ("config".to_string(), config_json),
         ("step".to_string(), step.to_string()),
     ]);

@@ -1,23 +1,99 @@
 //! Network hyper-parameters and the named presets.
 
+use crate::error::Error;
 use serde::{Deserialize, Serialize};
+use std::str::FromStr;
 
-/// The named configuration a [`ModelConfig`] was built from; recorded in checkpoints.
+/// The network size, the named configuration a [`ModelConfig`] was built from.
+///
+/// Spelt `small` and `full` wherever a person reads or writes it: [`Display`](std::fmt::Display),
+/// [`FromStr`], serde (so a run's `run.json` stores `"small"` or `"full"`) and error messages.
+/// Checkpoints keep the spellings they were first written with: the metadata's `preset` is
+/// `small` or `ycb_video`, and [`ModelConfig::preset`] in their `config` JSON is `"Small"` or
+/// `"YcbVideo"` (see [`crate::checkpoint`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Preset {
-    /// The paper's widths ([`ModelConfig::ycb_video`]).
-    YcbVideo,
-    /// A quarter of the channels ([`ModelConfig::small`]).
+    /// A quarter of the channels and no dropout, for CPU training ([`ModelConfig::small`]).
     Small,
+    /// The paper's ConvPoseCNN: VGG16 widths, 64/128 head units ([`ModelConfig::full`]).
+    Full,
 }
 
 impl Preset {
-    /// The name used in checkpoint metadata and error messages.
+    /// The user-facing name, `small` or `full`.
     pub fn name(self) -> &'static str {
         match self {
-            Preset::YcbVideo => "ycb_video",
             Preset::Small => "small",
+            Preset::Full => "full",
         }
+    }
+
+    /// File format: the checkpoint metadata's `preset` value. The full network is stored as
+    /// `ycb_video`, its name when checkpoints were first written, so that a checkpoint stays
+    /// byte-identical across the rename; nothing reads it back.
+    pub(crate) fn checkpoint_tag(self) -> &'static str {
+        match self {
+            Preset::Small => "small",
+            Preset::Full => "ycb_video",
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s {
+            "small" => Ok(Preset::Small),
+            "full" => Ok(Preset::Full),
+            _ => Err(Error::InvalidPreset {
+                value: s.to_string(),
+            }),
+        }
+    }
+}
+
+/// File format: [`ModelConfig::preset`] inside a checkpoint's `config` JSON keeps serde's
+/// spelling of the enum in which checkpoints were first written (`"YcbVideo"`, `"Small"`), so
+/// that old checkpoints load and new ones are byte-identical; [`Preset`]'s own serde spelling
+/// is `full`/`small`.
+mod checkpoint_config_tag {
+    use super::Preset;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// The stored variants, named and ordered as `Preset`'s were.
+    #[derive(Serialize, Deserialize)]
+    #[serde(rename = "Preset")]
+    enum Stored {
+        YcbVideo,
+        Small,
+    }
+
+    pub(super) fn serialize<S: Serializer>(
+        preset: &Preset,
+        serializer: S,
+    ) -> Result<S::Ok, S::Error> {
+        match preset {
+            Preset::Full => Stored::YcbVideo,
+            Preset::Small => Stored::Small,
+        }
+        .serialize(serializer)
+    }
+
+    pub(super) fn deserialize<'de, D: Deserializer<'de>>(
+        deserializer: D,
+    ) -> Result<Preset, D::Error> {
+        Ok(match Stored::deserialize(deserializer)? {
+            Stored::YcbVideo => Preset::Full,
+            Stored::Small => Preset::Small,
+        })
     }
 }
 
@@ -66,7 +142,9 @@ pub const INPUT_MULTIPLE: usize = 16;
 /// Every width of the network; build one with a preset and adjust fields if needed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
-    /// The preset these values started from.
+    /// The preset these values started from; serialised as `"YcbVideo"` or `"Small"`, the
+    /// checkpoint format's spelling.
+    #[serde(with = "checkpoint_config_tag")]
     pub preset: Preset,
     /// Number of classes including background (YCB-Video: 21 objects + background = 22).
     pub num_classes: usize,
@@ -91,10 +169,18 @@ pub struct ModelConfig {
 }
 
 impl ModelConfig {
+    /// The configuration of `preset`: [`ModelConfig::small`] or [`ModelConfig::full`].
+    pub fn for_preset(preset: Preset) -> Self {
+        match preset {
+            Preset::Small => Self::small(),
+            Preset::Full => Self::full(),
+        }
+    }
+
     /// The paper's network: torchvision VGG16 widths, 64/128/64 head units, 22 classes.
-    pub fn ycb_video() -> Self {
+    pub fn full() -> Self {
         Self {
-            preset: Preset::YcbVideo,
+            preset: Preset::Full,
             num_classes: 22,
             backbone_width_divisor: 1,
             seg_units: 64,
@@ -117,7 +203,7 @@ impl ModelConfig {
             vertex_units: 32,
             quat_units: 16,
             dropout_keep: 1.0,
-            ..Self::ycb_video()
+            ..Self::full()
         }
     }
 

@@ -1,6 +1,6 @@
-//! The errors of the weight-loading and checkpoint boundaries.
+//! The errors of the weight-loading and checkpoint boundaries, and of parsing a preset name.
 
-/// What can go wrong when tensors or checkpoint bytes enter the model.
+/// What can go wrong when tensors, checkpoint bytes or a preset name enter the model.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// A backbone tensor set lacks tensors or has tensors of the wrong shape.
@@ -24,6 +24,12 @@ pub enum Error {
         expected_config: String,
         /// The checkpoint's full configuration, as JSON.
         found_config: String,
+    },
+    /// A preset name other than `small` or `full`.
+    #[error("invalid preset `{value}`: expected `small` or `full`")]
+    InvalidPreset {
+        /// The name as given.
+        value: String,
     },
     /// The bytes are not a checkpoint of this crate.
     #[error("invalid checkpoint: {reason}")]

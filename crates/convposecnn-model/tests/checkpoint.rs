@@ -78,13 +78,10 @@ fn checkpoint_of_another_preset_is_refused() -> Result<()> {
     let cfg = ModelConfig::small();
     let (varmap, _) = seeded_model(&cfg, 3)?;
     let bytes = checkpoint_to_bytes(&varmap, None, 0, &cfg).map_err(candle_core::Error::wrap)?;
-    match checkpoint_from_bytes(&bytes, &ModelConfig::ycb_video(), &Device::Cpu) {
+    match checkpoint_from_bytes(&bytes, &ModelConfig::full(), &Device::Cpu) {
         Err(e @ Error::PresetMismatch { .. }) => {
             let msg = e.to_string();
-            assert!(
-                msg.contains("`small`") && msg.contains("`ycb_video`"),
-                "{msg}"
-            );
+            assert!(msg.contains("`small`") && msg.contains("`full`"), "{msg}");
         }
         other => panic!("expected a preset mismatch, got {other:?}"),
     }
@@ -144,5 +141,45 @@ fn a_checkpoint_with_a_flipped_data_byte_is_refused_as_damaged() -> Result<()> {
     assert_ne!(data_checksum(&[1, 0, 0]), data_checksum(&[1, 0]));
     assert_ne!(data_checksum(&[0; 9]), data_checksum(&[0; 8]));
     assert!(checkpoint_from_bytes(&bytes, &cfg, &Device::Cpu).is_ok());
+    Ok(())
+}
+
+#[test]
+fn presets_are_spelt_small_and_full_but_checkpoints_keep_their_stored_tags() -> Result<()> {
+    use convposecnn_model::Preset;
+    for (preset, name) in [(Preset::Small, "small"), (Preset::Full, "full")] {
+        assert_eq!(preset.to_string(), name);
+        assert_eq!(name.parse::<Preset>().ok(), Some(preset));
+        assert_eq!(
+            serde_json::to_string(&preset).map_err(candle_core::Error::wrap)?,
+            format!("\"{name}\"")
+        );
+        assert_eq!(ModelConfig::for_preset(preset).preset, preset);
+    }
+    match "ycb_video".parse::<Preset>() {
+        Err(e @ Error::InvalidPreset { .. }) => {
+            assert!(e.to_string().contains("expected `small` or `full`"), "{e}");
+        }
+        other => panic!("expected an invalid preset, got {other:?}"),
+    }
+    // The file format: metadata `preset` and the config JSON's `preset` as first written. The
+    // varmap is empty: only the header matters here, and an empty one loads into an empty one.
+    for (cfg, tag, config_tag) in [
+        (ModelConfig::small(), "small", "\"preset\":\"Small\""),
+        (ModelConfig::full(), "ycb_video", "\"preset\":\"YcbVideo\""),
+    ] {
+        let varmap = candle_nn::VarMap::new();
+        let bytes =
+            checkpoint_to_bytes(&varmap, None, 0, &cfg).map_err(candle_core::Error::wrap)?;
+        let (_, header) =
+            safetensors::SafeTensors::read_metadata(&bytes).map_err(candle_core::Error::wrap)?;
+        let metadata = header.metadata().clone().unwrap_or_default();
+        assert_eq!(metadata.get("preset").map(String::as_str), Some(tag));
+        let config = metadata.get("config").cloned().unwrap_or_default();
+        assert!(config.starts_with(&format!("{{{config_tag},")), "{config}");
+        let back =
+            checkpoint_from_bytes(&bytes, &cfg, &Device::Cpu).map_err(candle_core::Error::wrap)?;
+        assert_eq!(back.config, cfg);
+    }
     Ok(())
 }

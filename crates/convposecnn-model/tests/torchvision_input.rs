@@ -39,7 +39,7 @@ fn max_abs_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
 /// `load_backbone`, the path `Network::load_vgg16` takes; every other backbone tensor is the
 /// model's own seeded value, which conv1_2's output does not depend on.
 fn model_with_fixture_conv1(fixture: &HashMap<String, Tensor>) -> Result<ConvPoseCnn> {
-    let (varmap, model) = seeded_model(&ModelConfig::ycb_video(), 1)?;
+    let (varmap, model) = seeded_model(&ModelConfig::full(), 1)?;
     let mut tensors: BTreeMap<String, Tensor> = {
         let data = varmap.data().lock().expect("no poisoning in tests");
         data.iter()
@@ -134,7 +134,7 @@ fn posecnn_normalisation_is_bgr_minus_pixel_means_over_255() -> Result<()> {
         "the presets keep PoseCNN's normalisation"
     );
     assert_eq!(
-        ModelConfig::ycb_video().input_normalisation,
+        ModelConfig::full().input_normalisation,
         InputNormalisation::PoseCnn
     );
     assert_eq!(bits(&normalise_rgb_u8(&rgb)?)?, bits(&before)?);

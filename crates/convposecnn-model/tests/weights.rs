@@ -113,7 +113,7 @@ fn variable_names_and_shapes_match_the_snapshot() -> Result<()> {
             include_str!("snapshots/small_variables.txt"),
         ),
         (
-            ModelConfig::ycb_video(),
+            ModelConfig::full(),
             include_str!("snapshots/ycb_video_variables.txt"),
         ),
     ] {

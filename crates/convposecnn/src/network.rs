@@ -17,7 +17,7 @@ pub const NUM_CLASSES: usize = 22;
 pub fn model_config(preset: Preset) -> ModelConfig {
     match preset {
         Preset::Small => ModelConfig::small(),
-        Preset::Full => ModelConfig::ycb_video(),
+        Preset::Full => ModelConfig::full(),
     }
 }
 
