@@ -291,6 +291,9 @@ impl DenseQuaternionStats {
     }
 
     /// The pooled figures; empty sets and undefined correlations are `None`.
+    ///
+    /// `per_class` is empty: this accumulator pools whatever pixels it is given. A caller that
+    /// keeps one accumulator per class fills it with [`ClassDenseSummary::new`].
     pub fn summary(&self) -> DenseSummary {
         let pairs = &self.pairs;
         let mean = |sum: f64, n: usize| (n > 0).then(|| sum / n as f64);
@@ -307,18 +310,26 @@ impl DenseQuaternionStats {
             norm_interior: mean(self.interior_sum, self.interior_pixels),
             interior_pixels: self.interior_pixels,
             boundary_radius_px: self.boundary_radius_px,
+            per_class: Vec::new(),
         }
     }
 }
 
-/// The dense quaternion diagnostics of a test set.
+/// The dense quaternion diagnostics of a test set, pooled over its ground-truth object pixels:
+/// `report.json`'s `dense` (see `docs/results.md`).
+///
+/// ConvPoseCNN's "Final Results" observe that the raw norm is lower where the error is higher, near
+/// boundaries between objects; these figures measure both, and `per_class` separates the effect
+/// within an object from the differences between classes that the pooled correlation mixes in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DenseSummary {
     /// Ground-truth object pixels measured, over all frames.
     pub pixels: usize,
-    /// Spearman's rank correlation between raw norm and angular error; negative when the norm is
-    /// lower where the error is higher. `None` with fewer than two pixels or when either side is
-    /// constant (for example the oracle, whose norms are all 1 and errors all 0).
+    /// Spearman's rank correlation (average ranks for ties) between a pixel's raw norm and its
+    /// angular error in degrees, 2·acos(|q̂·g|), to its object's ground-truth rotation; negative when
+    /// the norm is lower where the error is higher. `None` with fewer than two pixels or when either
+    /// side is constant (for example the oracle, whose norms are all 1 and errors all 0).
     pub norm_error_spearman: Option<f64>,
     /// Pixels behind the correlation: those with a finite, nonzero norm and a usable ground truth.
     pub spearman_pixels: usize,
@@ -330,6 +341,44 @@ pub struct DenseSummary {
     pub norm_interior: Option<f64>,
     /// The other pixels (finite norms only).
     pub interior_pixels: usize,
-    /// The boundary band's half-width in pixels (Chebyshev metric, see [`boundary_mask`]).
+    /// The boundary band's half-width in pixels (Chebyshev metric, see [`boundary_mask`]): a pixel
+    /// is a boundary pixel when the square of this half-width around it holds another label
+    /// (background or another object) or leaves the image.
     pub boundary_radius_px: usize,
+    /// The same figures within each class present, by class id; empty from
+    /// [`DenseQuaternionStats::summary`].
+    pub per_class: Vec<ClassDenseSummary>,
+}
+
+/// The dense diagnostics of one class's pixels: one entry of [`DenseSummary::per_class`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassDenseSummary {
+    /// The class id (1..=21 for YCB-Video).
+    pub class_id: u8,
+    /// The class name from the caller's class table (YCB-Video's `classes.txt`).
+    pub name: String,
+    /// Ground-truth pixels of this class measured.
+    pub pixels: usize,
+    /// Spearman's correlation of raw norm and angular error over this class's pixels, or `None`.
+    pub norm_error_spearman: Option<f64>,
+    /// Mean raw norm of this class's boundary pixels, or `None` when there are none.
+    pub norm_boundary: Option<f64>,
+    /// Mean raw norm of this class's other pixels, or `None` when there are none.
+    pub norm_interior: Option<f64>,
+}
+
+impl ClassDenseSummary {
+    /// The entry of class `class_id`, named `name`, from the summary of an accumulator that was
+    /// given only that class's pixels.
+    pub fn new(class_id: u8, name: impl Into<String>, summary: &DenseSummary) -> Self {
+        Self {
+            class_id,
+            name: name.into(),
+            pixels: summary.pixels,
+            norm_error_spearman: summary.norm_error_spearman,
+            norm_boundary: summary.norm_boundary,
+            norm_interior: summary.norm_interior,
+        }
+    }
 }

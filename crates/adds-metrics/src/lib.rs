@@ -2,9 +2,13 @@
 //!
 //! ADD (Hinterstoisser et al., ACCV 2012), ADD-S and the area under the accuracy–threshold curve
 //! capped at 0.1 m (PoseCNN, RSS 2018; the toolbox's `VOCap`), rotation and translation errors,
-//! segmentation IoU, the multi-method [`EvalReport`] of the ConvPoseCNN tables (Capellen, Schwarz
-//! and Behnke, VISAPP 2020), the paper's dense quaternion diagnostics ([`DenseQuaternionStats`]:
-//! raw norm against angular error and near boundaries), and rows of the BOP19 results CSV.
+//! segmentation IoU, the matching of estimates to ground-truth instances ([`match_by_class`]), the
+//! multi-method [`EvalReport`] of the ConvPoseCNN tables (Capellen, Schwarz and Behnke, VISAPP
+//! 2020), the paper's dense quaternion diagnostics ([`DenseQuaternionStats`]: raw norm against
+//! angular error and near boundaries), and rows of the BOP19 results CSV.
+//!
+//! [`MethodReport`], [`ClassReport`] and [`DenseSummary`] are the method, class and dense entries
+//! of the `report.json` schema that `convposecnn eval` writes.
 //!
 //! Lengths are metres everywhere except in BOP rows, whose translations are millimetres.
 //! Poses are `cam_from_obj` isometries: x_cam = R·x_obj + t.
@@ -33,6 +37,7 @@ mod bop;
 mod dense;
 mod error;
 mod kdtree;
+mod matching;
 mod pose_error;
 mod report;
 mod segmentation;
@@ -40,16 +45,17 @@ mod segmentation;
 pub use auc::{AUC_MAX_DISTANCE_M, CurvePoint, accuracy_curve, vocap_auc};
 pub use bop::{BOP19_HEADER, BopRow, bop19_csv, bop19_line};
 pub use dense::{
-    DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, DenseSummary, average_ranks,
-    boundary_mask, quaternion_angle_deg, quaternion_norm, spearman,
+    ClassDenseSummary, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, DenseSummary,
+    average_ranks, boundary_mask, quaternion_angle_deg, quaternion_norm, spearman,
 };
 pub use error::{Error, Result};
+pub use matching::match_by_class;
 pub use pose_error::{
     ModelPoints, add, add_rotation_only, add_s, add_s_brute_force, add_s_rotation_only,
     rotation_error_deg, translation_error_m,
 };
 pub use report::{
-    ClassReport, EvalReport, InstanceErrors, InstanceJob, MethodInstances, MethodReport,
-    build_report, instance_errors_batch,
+    ClassFigures, ClassReport, EvalReport, InstanceErrors, InstanceJob, MethodFigures,
+    MethodInstances, MethodReport, build_report, instance_errors_batch,
 };
 pub use segmentation::{SegmentationCounts, frame_mean_iou, segmentation_iou};

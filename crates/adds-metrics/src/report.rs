@@ -1,4 +1,5 @@
-//! Per-instance error records and the multi-method evaluation report of the ConvPoseCNN tables.
+//! Per-instance error records, the multi-method evaluation report of the ConvPoseCNN tables, and the
+//! method and class entries of the `report.json` schema.
 
 use crate::auc::{AUC_MAX_DISTANCE_M, vocap_auc};
 use crate::error::{Error, Result};
@@ -93,7 +94,8 @@ pub fn instance_errors_batch(jobs: &[InstanceJob<'_>]) -> Vec<InstanceErrors> {
         .collect()
 }
 
-/// One method's instances: an aggregation method evaluated on every ground-truth instance.
+/// One method's instances: an aggregation method evaluated on every ground-truth instance, as
+/// [`build_report`] and the accuracy–threshold curves take them.
 #[derive(Debug, Clone, Copy)]
 pub struct MethodInstances<'a> {
     /// The method's name as reports print it, e.g. `wransac(0.2)`.
@@ -104,7 +106,8 @@ pub struct MethodInstances<'a> {
 
 /// The evaluation of several methods on one test set, side by side as in the ConvPoseCNN tables.
 ///
-/// Every AUC is the toolbox's VOCap at [`AUC_MAX_DISTANCE_M`], in percent.
+/// Every AUC is the toolbox's VOCap at [`AUC_MAX_DISTANCE_M`], in percent. It holds more than
+/// `report.json` does; that file's method entries are [`MethodReport`]s made from its `methods`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Frames evaluated.
@@ -119,12 +122,12 @@ pub struct EvalReport {
     /// The class ids treated as symmetric for `sym_auc_adds` and `nonsym_auc_add`.
     pub symmetric_class_ids: Vec<u8>,
     /// One entry per method, in input order.
-    pub methods: Vec<MethodReport>,
+    pub methods: Vec<MethodFigures>,
 }
 
-/// One method's figures.
+/// One method's figures; [`MethodReport`] is the part of them that `report.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MethodReport {
+pub struct MethodFigures {
     /// The method's name.
     pub name: String,
     /// "Total" ADD AUC: all instances pooled, as the toolbox's "All 21 objects".
@@ -150,12 +153,12 @@ pub struct MethodReport {
     /// Instances with a pose.
     pub detected: usize,
     /// One entry per class present, by ascending class id.
-    pub per_class: Vec<ClassReport>,
+    pub per_class: Vec<ClassFigures>,
 }
 
-/// One class's figures under one method.
+/// One class's figures under one method; [`ClassReport`] is the part of them that `report.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ClassReport {
+pub struct ClassFigures {
     /// Object class.
     pub class_id: u8,
     /// Its name from the caller's class table.
@@ -168,6 +171,77 @@ pub struct ClassReport {
     pub auc_adds: f64,
     /// Instances of this class with a pose.
     pub detected: usize,
+}
+
+/// One entry of `report.json`'s `methods`: the figures of one aggregation method that the contract
+/// holds (see `docs/results.md`). AUCs are the toolbox's VOCap with a 0.1 m cap, in percent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodReport {
+    /// The quat-agg spec, as it parses (`markley`, `pruned(0.75)`, `wransac(0.2)`, …).
+    pub name: String,
+    /// ADD AUC over all instances pooled (VOCap, 0.1 m cap).
+    pub auc_add: f64,
+    /// ADD-S AUC over all instances pooled.
+    pub auc_adds: f64,
+    /// ADD AUC with the translation error removed ("rotation only").
+    pub rot_auc_add: f64,
+    /// ADD-S AUC with the translation error removed.
+    pub rot_auc_adds: f64,
+    /// Mean of the per-class ADD AUCs over the non-symmetric classes present (NonSymC); `null`
+    /// when none is present.
+    pub nonsym_auc_add: Option<f64>,
+    /// Mean of the per-class ADD-S AUCs over the symmetric classes present (SymC); `null` when
+    /// none is present.
+    pub sym_auc_adds: Option<f64>,
+    /// Mean translation error over the detected instances, in metres; `null` when nothing was detected.
+    pub mean_translation_error_m: Option<f64>,
+    /// Per-class figures, by class id, for the classes present.
+    pub per_class: Vec<ClassReport>,
+}
+
+impl From<&MethodFigures> for MethodReport {
+    fn from(m: &MethodFigures) -> Self {
+        Self {
+            name: m.name.clone(),
+            auc_add: m.auc_add,
+            auc_adds: m.auc_adds,
+            rot_auc_add: m.rot_auc_add,
+            rot_auc_adds: m.rot_auc_adds,
+            nonsym_auc_add: m.nonsym_auc_add,
+            sym_auc_adds: m.sym_auc_adds,
+            mean_translation_error_m: (m.detected > 0).then_some(m.mean_translation_error_m),
+            per_class: m.per_class.iter().map(ClassReport::from).collect(),
+        }
+    }
+}
+
+/// One entry of a [`MethodReport`]'s `per_class`: one class's figures for one method.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClassReport {
+    /// The class id (1..=21 for YCB-Video).
+    pub class_id: u8,
+    /// The class name from the caller's class table (YCB-Video's `classes.txt`).
+    pub name: String,
+    /// Ground-truth instances of this class.
+    pub instances: usize,
+    /// ADD AUC of this class.
+    pub auc_add: f64,
+    /// ADD-S AUC of this class.
+    pub auc_adds: f64,
+}
+
+impl From<&ClassFigures> for ClassReport {
+    fn from(c: &ClassFigures) -> Self {
+        Self {
+            class_id: c.class_id,
+            name: c.name.clone(),
+            instances: c.instances,
+            auc_add: c.auc_add,
+            auc_adds: c.auc_adds,
+        }
+    }
 }
 
 /// Builds the report of several methods evaluated on the same `frames` frames.
@@ -236,7 +310,7 @@ fn method_report(
     method: &MethodInstances<'_>,
     class_names: &[&str],
     symmetric: &[u8],
-) -> MethodReport {
+) -> MethodFigures {
     let instances = method.instances;
     let auc_of = |set: &[&InstanceErrors], metric: fn(&InstanceErrors) -> Option<f64>| {
         let errors: Vec<f64> = set
@@ -253,9 +327,9 @@ fn method_report(
             .or_default()
             .push(instance);
     }
-    let per_class: Vec<ClassReport> = by_class
+    let per_class: Vec<ClassFigures> = by_class
         .iter()
-        .map(|(&class_id, set)| ClassReport {
+        .map(|(&class_id, set)| ClassFigures {
             class_id,
             name: class_names[usize::from(class_id)].to_string(),
             instances: set.len(),
@@ -264,12 +338,12 @@ fn method_report(
             detected: set.iter().filter(|i| i.is_detected()).count(),
         })
         .collect();
-    let is_symmetric = |c: &ClassReport| symmetric.binary_search(&c.class_id).is_ok();
+    let is_symmetric = |c: &ClassFigures| symmetric.binary_search(&c.class_id).is_ok();
     let translations: Vec<f64> = instances
         .iter()
         .filter_map(|i| i.translation_error_m)
         .collect();
-    MethodReport {
+    MethodFigures {
         name: method.name.to_string(),
         auc_add: auc_of(&all, |i| i.add_m),
         auc_adds: auc_of(&all, |i| i.add_s_m),

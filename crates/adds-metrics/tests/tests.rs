@@ -1,10 +1,11 @@
-//! API tests of adds-metrics: toolbox golden values, metric laws (proptest), report schema, BOP rows, dense quaternion diagnostics.
+//! API tests of adds-metrics: toolbox golden values, metric laws (proptest), report schema, BOP rows, dense quaternion diagnostics, matching.
 
 mod common;
 
 mod auc;
 mod bop;
 mod dense;
+mod matching;
 mod pose_error;
 mod report;
 mod segmentation;

@@ -304,8 +304,8 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         let r = estimate_poses(&fields, &frame.extents_m, &frame.camera, &cfg, &mut rng);
         hough_s += r.hough_time.as_secs_f64();
         objects = r.detections.len();
-        for (s, t) in agg_s.iter_mut().zip(&r.agg_times) {
-            *s += t.as_secs_f64();
+        for (s, m) in agg_s.iter_mut().zip(&r.methods) {
+            *s += m.time.as_secs_f64();
         }
     }
     let n = f64::from(opts.frames);

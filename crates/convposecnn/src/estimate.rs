@@ -95,12 +95,21 @@ pub struct PoseEstimate {
 pub struct FramePoses {
     /// Detections of the Hough layer, in class order.
     pub detections: Vec<Detection>,
-    /// `poses[k]` are the poses under `aggs[k]`.
-    pub poses: Vec<Vec<PoseEstimate>>,
     /// Time spent in Hough voting.
     pub hough_time: Duration,
-    /// Time spent in each aggregation, over all objects.
-    pub agg_times: Vec<Duration>,
+    /// One record per aggregation of [`EstimateConfig::aggs`], in its order.
+    pub methods: Vec<MethodPoses>,
+}
+
+/// The poses of one image under one aggregation.
+#[derive(Debug, Clone)]
+pub struct MethodPoses {
+    /// The aggregation.
+    pub spec: AggSpec,
+    /// One pose per detection it could aggregate, in detection order.
+    pub poses: Vec<PoseEstimate>,
+    /// Time spent in this aggregation, over all objects.
+    pub time: Duration,
 }
 
 /// Which dense quaternions belong to an object.
@@ -192,11 +201,10 @@ pub fn estimate_poses(
             (d.class_id, samples, t)
         })
         .collect();
-    let mut poses = Vec::with_capacity(cfg.aggs.len());
-    let mut agg_times = Vec::with_capacity(cfg.aggs.len());
+    let mut methods = Vec::with_capacity(cfg.aggs.len());
     for spec in &cfg.aggs {
         let start = Instant::now();
-        let mut set = Vec::new();
+        let mut poses = Vec::new();
         for (class_id, samples, t) in &selected {
             let rotation = quat_agg::aggregate(spec, samples, rng)
                 .filter(|r| r.coords.iter().all(|v| v.is_finite()));
@@ -208,21 +216,23 @@ pub fn estimate_poses(
                 };
                 // A non-finite confidence says nothing; the pose itself is sound.
                 let score = if score.is_finite() { score } else { 0.0 };
-                set.push(PoseEstimate {
+                poses.push(PoseEstimate {
                     class_id: *class_id,
                     cam_from_obj: Isometry3::from_parts(Translation3::from(*t), rotation),
                     score,
                 });
             }
         }
-        agg_times.push(start.elapsed());
-        poses.push(set);
+        methods.push(MethodPoses {
+            spec: *spec,
+            poses,
+            time: start.elapsed(),
+        });
     }
     FramePoses {
         detections,
-        poses,
         hough_time,
-        agg_times,
+        methods,
     }
 }
 
@@ -285,7 +295,8 @@ mod tests {
         };
         let mut rng = rand::rngs::StdRng::seed_from_u64(0);
         let out = estimate_poses(&fields, &frame.extents_m, &frame.camera, &cfg, &mut rng);
-        for set in &out.poses {
+        for method in &out.methods {
+            let set = &method.poses;
             for p in set {
                 let iso = p.cam_from_obj;
                 assert!(

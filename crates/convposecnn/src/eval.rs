@@ -6,16 +6,17 @@ use crate::estimate::{DenseFields, EstimateConfig, FramePoses, estimate_poses, h
 use crate::frames::{camera_of, gt_pose, load_frame, oracle_fields};
 use crate::options::{EvalOptions, EvalSource};
 use crate::progress::Progress;
-use crate::report::{MethodErrors, Report, ReportFiles, bop_file_name, write_report_files};
+use crate::report::{Report, ReportFiles, bop_file_name, write_report_files};
 use crate::run_folder::load_run;
 use adds_metrics::{
-    BopRow, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats, InstanceErrors,
-    InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
+    BopRow, ClassDenseSummary, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats,
+    DenseSummary, InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
 };
+use nalgebra::Isometry3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use std::time::Instant;
-use ycb_data::{CLASS_NAMES, Dataset, FrameId, SYMMETRIC_CLASSES, TrainingTargets};
+use ycb_data::{CLASS_NAMES, Dataset, Frame, FrameId, SYMMETRIC_CLASSES, TrainingTargets};
 
 /// The BOP19 `time` of an image whose time was not measured.
 const BOP_TIME_NOT_MEASURED: f64 = -1.0;
@@ -113,6 +114,53 @@ fn dense_pixels(fields: &DenseFields, targets: &TrainingTargets) -> Result<Vec<D
         .collect())
 }
 
+/// The errors of the ground-truth instances of `frame` under each method of `poses`: entry m
+/// follows `poses.methods[m]` and holds one record per instance with an annotated pose and a model,
+/// in annotation order.
+///
+/// Each instance is scored against the estimate of its class ([`adds_metrics::match_by_class`]);
+/// one whose class has no estimate is missed.
+fn frame_instance_errors(
+    frame: &Frame,
+    points: &[ModelPoints],
+    poses: &FramePoses,
+) -> Vec<Vec<InstanceErrors>> {
+    let instances: Vec<(u8, Isometry3<f32>, &ModelPoints)> = frame
+        .meta
+        .cls_indexes
+        .iter()
+        .enumerate()
+        .filter_map(|(k, class)| {
+            let gt = gt_pose(frame, k)?;
+            let model = points.get(class.index().wrapping_sub(1))?;
+            Some((class.0, gt, model))
+        })
+        .collect();
+    let gt_classes: Vec<u8> = instances.iter().map(|(class, ..)| *class).collect();
+    let jobs: Vec<InstanceJob<'_>> = poses
+        .methods
+        .iter()
+        .flat_map(|method| {
+            let estimate_classes: Vec<u8> = method.poses.iter().map(|p| p.class_id).collect();
+            adds_metrics::match_by_class(&estimate_classes, &gt_classes)
+                .into_iter()
+                .zip(&instances)
+                .map(|(matched, &(class_id, gt, model))| InstanceJob {
+                    model,
+                    class_id,
+                    est: matched.map(|i| method.poses[i].cam_from_obj),
+                    gt,
+                })
+        })
+        .collect();
+    // One batch for all methods, so that rayon spreads the whole frame; jobs are method-major.
+    let errors = adds_metrics::instance_errors_batch(&jobs);
+    let n = instances.len();
+    (0..poses.methods.len())
+        .map(|m| errors[m * n..(m + 1) * n].to_vec())
+        .collect()
+}
+
 /// Evaluates as `opts` says and writes the report files into `opts.out`.
 pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalOutcome> {
     let aggs = &opts.aggs;
@@ -190,12 +238,12 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         let time_s = if opts.timings {
             forward_s
                 + poses.hough_time.as_secs_f64()
-                + poses.agg_times.first().map_or(0.0, |t| t.as_secs_f64())
+                + poses.methods.first().map_or(0.0, |m| m.time.as_secs_f64())
         } else {
             BOP_TIME_NOT_MEASURED
         };
-        if let Some(first) = poses.poses.first() {
-            for p in first {
+        if let Some(first) = poses.methods.first() {
+            for p in &first.poses {
                 bop_rows.push(BopRow::from_pose(
                     scene,
                     image,
@@ -206,32 +254,11 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
                 ));
             }
         }
-        for (k, class) in frame.meta.cls_indexes.iter().enumerate() {
-            let Some(gt) = gt_pose(&frame, k) else {
-                continue;
-            };
-            let Some(model) = points.get(class.index().wrapping_sub(1)) else {
-                continue;
-            };
-            let jobs: Vec<InstanceJob<'_>> = poses
-                .poses
-                .iter()
-                .map(|set| InstanceJob {
-                    model,
-                    class_id: class.0,
-                    est: set
-                        .iter()
-                        .find(|p| p.class_id == class.0)
-                        .map(|p| p.cam_from_obj),
-                    gt,
-                })
-                .collect();
-            for (m, errors) in adds_metrics::instance_errors_batch(&jobs)
-                .into_iter()
-                .enumerate()
-            {
-                per_method[m].push(errors);
-            }
+        for (m, errors) in frame_instance_errors(&frame, &points, &poses)
+            .into_iter()
+            .enumerate()
+        {
+            per_method[m].extend(errors);
         }
         progress.update(n as u64 + 1, "");
     }
@@ -246,14 +273,17 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
     let eval =
         adds_metrics::build_report(ids.len(), &segmentation, &CLASS_NAMES, &symmetric, &methods)?;
-    let dense_per_class: Vec<(u8, String, adds_metrics::DenseSummary)> = dense_per_class
-        .iter()
-        .map(|(class, stats)| {
-            let name = CLASS_NAMES.get(usize::from(*class)).copied().unwrap_or("?");
-            (*class, name.to_string(), stats.summary())
-        })
-        .collect();
-    let report = Report::from_eval(&eval, &dense.summary(), &dense_per_class);
+    let dense = DenseSummary {
+        per_class: dense_per_class
+            .iter()
+            .map(|(class, stats)| {
+                let name = CLASS_NAMES.get(usize::from(*class)).copied().unwrap_or("?");
+                ClassDenseSummary::new(*class, name, &stats.summary())
+            })
+            .collect(),
+        ..dense.summary()
+    };
+    let report = Report::from_eval(&eval, dense);
     let dataset_name = opts.data.file_name().map_or_else(
         || "dataset".to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -266,16 +296,11 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         ""
     };
     let title = format!("ConvPoseCNN on {dataset_name}, split {}{mode}", opts.split);
-    let method_errors: Vec<MethodErrors<'_>> = names
-        .iter()
-        .zip(&per_method)
-        .map(|(name, instances)| MethodErrors { name, instances })
-        .collect();
     let files = write_report_files(
         &opts.out,
         &title,
         &report,
-        &method_errors,
+        &methods,
         &bop_rows,
         &bop_file_name(&dataset_name, &opts.split),
     )?;

@@ -187,7 +187,7 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     };
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let mut result = estimate_poses(&fields, &extents, &camera, &cfg, &mut rng);
-    let poses = result.poses.pop().unwrap_or_default();
+    let poses = result.methods.pop().map(|m| m.poses).unwrap_or_default();
     let gt: Vec<(u8, Isometry3<f32>)> = meta.as_ref().map(gt_poses).unwrap_or_default();
 
     let file = PosesFile {

@@ -1,90 +1,17 @@
 //! Writes an evaluation's files: `report.json`, `report.md`, the curve pictures and CSV, and the BOP19 CSV.
 
+use super::Report;
 use super::plot::{PlotSpec, Series, plot_curves};
-use super::{ClassDenseReport, ClassReport, DenseReport, MethodReport, Report};
 use crate::atomic::{remove_if_present, write_atomic, write_atomic_with, write_json_atomic};
 use crate::error::{Error, Result};
 use adds_metrics::{
-    AUC_MAX_DISTANCE_M, BopRow, DenseSummary, EvalReport, InstanceErrors, accuracy_curve, vocap_auc,
+    AUC_MAX_DISTANCE_M, BopRow, InstanceErrors, MethodInstances, accuracy_curve, vocap_auc,
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The largest rotation error on the rotation curve's x axis, in degrees.
 pub const ROTATION_CURVE_MAX_DEG: f64 = 90.0;
-
-impl Report {
-    /// The `report.json` view of an [`EvalReport`] and the dense diagnostics, pooled and per class
-    /// (class id, name, summary): the schema's fields only.
-    pub fn from_eval(
-        report: &EvalReport,
-        dense: &DenseSummary,
-        dense_per_class: &[(u8, String, DenseSummary)],
-    ) -> Self {
-        Self {
-            frames: report.frames,
-            instances: report.instances,
-            segmentation_iou: report.segmentation_iou,
-            methods: report
-                .methods
-                .iter()
-                .map(|m| MethodReport {
-                    name: m.name.clone(),
-                    auc_add: m.auc_add,
-                    auc_adds: m.auc_adds,
-                    rot_auc_add: m.rot_auc_add,
-                    rot_auc_adds: m.rot_auc_adds,
-                    nonsym_auc_add: m.nonsym_auc_add,
-                    sym_auc_adds: m.sym_auc_adds,
-                    mean_translation_error_m: (m.detected > 0)
-                        .then_some(m.mean_translation_error_m),
-                    per_class: m
-                        .per_class
-                        .iter()
-                        .map(|c| ClassReport {
-                            class_id: c.class_id,
-                            name: c.name.clone(),
-                            instances: c.instances,
-                            auc_add: c.auc_add,
-                            auc_adds: c.auc_adds,
-                        })
-                        .collect(),
-                })
-                .collect(),
-            dense: DenseReport {
-                per_class: dense_per_class
-                    .iter()
-                    .map(|(class_id, name, s)| ClassDenseReport {
-                        class_id: *class_id,
-                        name: name.clone(),
-                        pixels: s.pixels,
-                        norm_error_spearman: s.norm_error_spearman,
-                        norm_boundary: s.norm_boundary,
-                        norm_interior: s.norm_interior,
-                    })
-                    .collect(),
-                ..DenseReport::from_summary(dense)
-            },
-        }
-    }
-}
-
-impl DenseReport {
-    /// The `report.json` view of a [`DenseSummary`].
-    pub fn from_summary(s: &DenseSummary) -> Self {
-        Self {
-            pixels: s.pixels,
-            norm_error_spearman: s.norm_error_spearman,
-            spearman_pixels: s.spearman_pixels,
-            norm_boundary: s.norm_boundary,
-            boundary_pixels: s.boundary_pixels,
-            norm_interior: s.norm_interior,
-            interior_pixels: s.interior_pixels,
-            boundary_radius_px: s.boundary_radius_px,
-            per_class: Vec::new(),
-        }
-    }
-}
 
 /// One metric of the accuracy–threshold curves.
 #[derive(Debug, Clone, Copy)]
@@ -128,15 +55,6 @@ const CURVES: [CurveMetric; 4] = [
     },
 ];
 
-/// One method's per-instance errors, as fed to the report.
-#[derive(Debug, Clone, Copy)]
-pub struct MethodErrors<'a> {
-    /// The method's spec name.
-    pub name: &'a str,
-    /// One record per ground-truth instance.
-    pub instances: &'a [InstanceErrors],
-}
-
 /// Everything an evaluation writes, and where.
 #[derive(Debug, Clone)]
 pub struct ReportFiles {
@@ -176,7 +94,7 @@ pub fn write_report_files(
     dir: &Path,
     title: &str,
     report: &Report,
-    methods: &[MethodErrors<'_>],
+    methods: &[MethodInstances<'_>],
     bop_rows: &[BopRow],
     bop_name: &str,
 ) -> Result<ReportFiles> {

@@ -1,6 +1,7 @@
 //! `report.md`: the paper's tables (weighting, pruning, clustering, the summary and class-wise AUC) from a [`Report`].
 
-use super::{DenseReport, MethodReport, Report};
+use super::Report;
+use adds_metrics::{DenseSummary, MethodReport};
 use std::fmt::Write;
 
 /// The table of the paper a method belongs in, decided by its spec name.
@@ -69,7 +70,7 @@ fn percent(v: Option<f64>) -> String {
 
 /// The one line of the dense quaternion diagnostics, with the pixel count behind each figure; a
 /// figure that is undefined (`null` in `report.json`) is a dash.
-fn dense_line(d: &DenseReport) -> String {
+fn dense_line(d: &DenseSummary) -> String {
     let figure = |v: Option<f64>| v.map_or_else(|| "–".into(), |v| format!("{v:.3}"));
     format!(
         "dense quaternions: Spearman(norm, error) = {} ({} px), mean norm boundary {} ({} px within {} px of a label change or the image edge) / interior {} ({} px); raw norms on ground-truth object pixels.",
@@ -191,7 +192,7 @@ pub fn render(report: &Report, title: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::ClassReport;
+    use adds_metrics::ClassReport;
 
     fn method(name: &str, auc: f64) -> MethodReport {
         MethodReport {
@@ -224,7 +225,7 @@ mod tests {
                 method("pruned(0.75)", 51.0),
                 method("wransac(0.2)", 52.0),
             ],
-            dense: DenseReport {
+            dense: DenseSummary {
                 pixels: 120,
                 norm_error_spearman: Some(-0.4121),
                 spearman_pixels: 118,
