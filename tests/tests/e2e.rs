@@ -1,5 +1,7 @@
 //! End-to-end tests: one binary, one module per boundary.
 
+/// The copies of YCB-Video tables kept by math crates.
+mod copies;
 /// The fuzz seed corpus and the fuzzers' regression inputs.
 mod fuzz_corpus;
 /// Hough voting on the real sample frame's ground-truth fields.

@@ -14,8 +14,9 @@ use clap::parser::ValueSource;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::{
-    AggSpec, BenchOptions, CountRange, DeviceKind, EvalOptions, EvalSource, ImageSize,
-    InferOptions, Intrinsics, Preset, Recipe, RotLoss, SynthOptions, TrainOptions,
+    AggSpec, BenchOptions, DeviceKind, EvalOptions, EvalSource, ImageSize, InferOptions,
+    Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss, SynthOptions, TrainOptions,
+    parse_intrinsics,
 };
 use convposecnn::run_folder::RunConfig;
 use std::path::PathBuf;
@@ -71,7 +72,7 @@ struct SynthArgs {
     height: u32,
     /// Objects per frame, an inclusive range `A..B`.
     #[arg(long, value_name = "A..B", default_value = "3..6")]
-    objects_per_frame: CountRange,
+    objects_per_frame: ObjectsPerFrame,
     /// The object classes to draw scenes from: comma-separated ids or names
     /// (`2,004_sugar_box,13`), or `all`. Fewer classes make a dataset that a network learns from
     /// scratch sooner; the models folder still holds all 21 objects.
@@ -281,7 +282,7 @@ struct InferArgs {
     /// Camera intrinsics of the image in pixels at its own size, `fx,fy,cx,cy` (negative principal
     /// points are allowed). Defaults to the image's `-meta.mat` sibling, else YCB-Video's first
     /// camera scaled to the image size.
-    #[arg(long, value_name = "fx,fy,cx,cy", allow_hyphen_values = true)]
+    #[arg(long, value_name = "fx,fy,cx,cy", allow_hyphen_values = true, value_parser = parse_intrinsics)]
     intrinsics: Option<Intrinsics>,
     /// The largest network input, `WxH`: a larger image is shrunk, keeping its aspect ratio, until
     /// its long side is at most the larger and its short side at most the smaller of W and H. The

@@ -1,23 +1,14 @@
-//! Atomic file output: every artefact is written to a temporary sibling, synced and renamed into place.
+//! Atomic file output for the commands: every artefact is written to a temporary sibling, synced and
+//! renamed into place by `ycb_data::files`, and interrupted writes are cleaned up.
 
 use crate::error::{Error, Result};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// The temporary sibling of `path` used while it is being written (`.name.tmp`, ignored by git).
-fn temp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
-}
-
-/// Writes `bytes` to `path` atomically: readers see the old file or the complete new one, never a part.
-///
-/// The parent folder is created when missing. On error the temporary file is removed.
+/// Writes `bytes` to `path` atomically and durably (see [`ycb_data::files::write_atomic`], the one
+/// implementation).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic_with(path, |w| w.write_all(bytes))
+    Ok(ycb_data::files::write_atomic(path, bytes)?)
 }
 
 /// Like [`write_atomic`], with the content produced by `fill` into a buffered writer.
@@ -25,26 +16,7 @@ pub fn write_atomic_with(
     path: &Path,
     fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<()> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    }
-    let tmp = temp_path(path);
-    let written = (|| {
-        let file = std::fs::File::create(&tmp)?;
-        let mut w = std::io::BufWriter::new(file);
-        fill(&mut w)?;
-        let file = w
-            .into_inner()
-            .map_err(std::io::IntoInnerError::into_error)?;
-        file.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = written {
-        // The temporary file may not exist when creation failed; that is not a second error.
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
-    }
-    Ok(())
+    Ok(ycb_data::files::write_atomic_with(path, fill)?)
 }
 
 /// Creates the output folder `dir` when missing and checks that files can be created in it, so that
@@ -55,7 +27,7 @@ pub fn prepare_output_dir(dir: &Path) -> Result<()> {
         source,
     };
     std::fs::create_dir_all(dir).map_err(fail)?;
-    let probe = temp_path(&dir.join("write-probe"));
+    let probe = ycb_data::files::temporary_path(&dir.join("write-probe"));
     std::fs::File::create(&probe).map_err(fail)?;
     std::fs::remove_file(&probe).map_err(fail)
 }
@@ -81,7 +53,7 @@ pub fn remove_interrupted_writes(dir: &Path) -> Result<()> {
     for entry in entries.flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
-        if name.starts_with('.') && name.ends_with(".tmp") {
+        if ycb_data::files::is_interrupted_write(&name) {
             let path = entry.path();
             std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
         }

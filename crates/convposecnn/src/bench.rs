@@ -4,10 +4,11 @@
 use crate::error::{Error, Result};
 use crate::estimate::QuaternionSelection;
 use crate::estimate::{DenseFields, EstimateConfig, estimate_poses};
-use crate::network::{Network, device, fields_from_output, model_config, model_err};
+use crate::network::{Network, device, fields_from_output, model_err};
 use crate::options::{BenchOptions, check_batch, check_network_size};
 use crate::progress::Progress;
 use crate::step::{Example, Trainer};
+use convposecnn_model::ModelConfig;
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
 use image::RgbImage;
 use rand::rngs::StdRng;
@@ -196,7 +197,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     check_batch(opts.batch)?;
     let aggs = &opts.aggs;
     let dev = device(opts.device)?;
-    let net = Network::new(&model_config(opts.preset), &dev, opts.seed)?;
+    let net = Network::new(&ModelConfig::for_preset(opts.preset), &dev, opts.seed)?;
     let mut rng = StdRng::seed_from_u64(opts.seed);
     let image = RgbImage::from_fn(w as u32, h as u32, |_, _| {
         image::Rgb([rng.random(), rng.random(), rng.random()])

@@ -15,10 +15,8 @@ use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use ycb_data::{CLASS_NAMES, EXTENTS_M, FrameMeta};
+use ycb_data::{CLASS_NAMES, EXTENTS_M, FrameMeta, Intrinsics};
 
-/// YCB-Video's first colour camera at 640×480 (fx, fy, cx, cy), used when an image comes without intrinsics.
-const YCB_CAMERA: [f64; 4] = [1066.778, 1067.487, 312.9869, 241.3109];
 /// The predicted boxes' colour.
 const GREEN: Rgb<u8> = Rgb([0, 220, 0]);
 /// The ground-truth boxes' colour.
@@ -150,7 +148,10 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let full = match (&opts.intrinsics, &meta) {
         (Some(k), _) => [k.fx, k.fy, k.cx, k.cy],
         (None, Some(m)) => m.fx_fy_cx_cy(),
-        (None, None) => scaled_intrinsics(YCB_CAMERA, (640, 480), (w0, h0)),
+        (None, None) => {
+            let k = Intrinsics::ycb_first_camera(w0 as usize, h0 as usize);
+            [k.fx, k.fy, k.cx, k.cy]
+        }
     };
     let scaled = scaled_intrinsics(full, (w0, h0), size);
     let camera = CameraIntrinsics {
@@ -324,14 +325,10 @@ fn network_size((w, h): (u32, u32), max: ImageSize, factor: u32) -> Option<(u32,
 /// So a pose estimated from the resized image with these intrinsics is the pose in the original
 /// image's camera.
 fn scaled_intrinsics(k: [f64; 4], from: (u32, u32), to: (u32, u32)) -> [f64; 4] {
-    let sx = f64::from(to.0) / f64::from(from.0);
-    let sy = f64::from(to.1) / f64::from(from.1);
-    [
-        k[0] * sx,
-        k[1] * sy,
-        (k[2] + 0.5) * sx - 0.5,
-        (k[3] + 0.5) * sy - 0.5,
-    ]
+    let [fx, fy, cx, cy] = k;
+    let size = |(w, h): (u32, u32)| (w as usize, h as usize);
+    let s = Intrinsics { fx, fy, cx, cy }.scaled(size(from), size(to));
+    [s.fx, s.fy, s.cx, s.cy]
 }
 
 fn gt_poses(meta: &FrameMeta) -> Vec<(u8, Isometry3<f32>)> {

@@ -3,23 +3,12 @@
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
 use crate::estimate::DenseFields;
-use crate::options::{DeviceKind, Preset};
+use crate::options::DeviceKind;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use convposecnn_model::{ConvPoseCnn, InputNormalisation, ModelConfig, ModelOutput, SgdMomentum};
 use image::RgbImage;
 use std::path::Path;
-
-/// Classes of YCB-Video including background; network channel k is class id k.
-pub const NUM_CLASSES: usize = 22;
-
-/// The model configuration of a preset.
-pub fn model_config(preset: Preset) -> ModelConfig {
-    match preset {
-        Preset::Small => ModelConfig::small(),
-        Preset::Full => ModelConfig::full(),
-    }
-}
 
 /// The candle device of a [`DeviceKind`].
 pub fn device(kind: DeviceKind) -> Result<Device> {

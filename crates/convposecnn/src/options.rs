@@ -8,35 +8,8 @@ pub use quat_agg::AggSpec;
 use std::path::PathBuf;
 use std::str::FromStr;
 
-/// The network size: the paper's widths, or a narrow variant for CPU training at reduced resolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Preset {
-    /// A width multiplier on every layer, for CPU training.
-    Small,
-    /// The paper's ConvPoseCNN (VGG16 backbone, 64/128 head units).
-    Full,
-}
-
-impl FromStr for Preset {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "small" => Ok(Self::Small),
-            "full" => Ok(Self::Full),
-            _ => Err(Error::invalid("preset", s, "expected `small` or `full`")),
-        }
-    }
-}
-
-impl std::fmt::Display for Preset {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::Small => "small",
-            Self::Full => "full",
-        })
-    }
-}
+/// The network size, `small` or `full` (the model crate's one spelling).
+pub use convposecnn_model::Preset;
 
 /// The orientation loss of the dense quaternion branch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -175,73 +148,34 @@ impl FromStr for ImageSize {
     }
 }
 
-/// Camera intrinsics in pixels, parsed from `fx,fy,cx,cy`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along u, in pixels.
-    pub fx: f64,
-    /// Focal length along v, in pixels.
-    pub fy: f64,
-    /// Principal point column, in pixels.
-    pub cx: f64,
-    /// Principal point row, in pixels.
-    pub cy: f64,
-}
+/// Camera intrinsics in pixels (`infer --intrinsics`).
+pub use ycb_data::Intrinsics;
+/// The inclusive range of objects per frame (`synth --objects-per-frame A..B`).
+pub use ycb_synth::ObjectsPerFrame;
 
-impl FromStr for Intrinsics {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        let bad = |reason: &str| Error::invalid("intrinsics", s, reason);
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|p| p.trim().parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| bad("expected four numbers `fx,fy,cx,cy`"))?;
-        let [fx, fy, cx, cy] = v[..] else {
-            return Err(bad("expected four numbers `fx,fy,cx,cy`"));
-        };
-        // Hough voting and the drawings use the intrinsics in f32, so that is the range they are checked in.
-        let single = [fx, fy, cx, cy].map(|v| v as f32);
-        if single.iter().any(|v| !v.is_finite()) {
-            return Err(bad(&format!(
-                "every value must be finite in single precision (magnitude at most {:e})",
-                f32::MAX
-            )));
-        }
-        if !(single[0] > 0.0 && single[1] > 0.0) {
-            return Err(bad("focal lengths must be positive"));
-        }
-        Ok(Self { fx, fy, cx, cy })
+/// Parses intrinsics `fx,fy,cx,cy` in pixels: four numbers, finite in the single precision Hough
+/// voting and the drawings use them in, with positive focal lengths; principal points may be negative.
+pub fn parse_intrinsics(s: &str) -> Result<Intrinsics> {
+    let bad = |reason: &str| Error::invalid("intrinsics", s, reason);
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| bad("expected four numbers `fx,fy,cx,cy`"))?;
+    let [fx, fy, cx, cy] = v[..] else {
+        return Err(bad("expected four numbers `fx,fy,cx,cy`"));
+    };
+    let single = [fx, fy, cx, cy].map(|v| v as f32);
+    if single.iter().any(|v| !v.is_finite()) {
+        return Err(bad(&format!(
+            "every value must be finite in single precision (magnitude at most {:e})",
+            f32::MAX
+        )));
     }
-}
-
-/// An inclusive range `A..B` of object counts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CountRange {
-    /// The smallest count.
-    pub min: usize,
-    /// The largest count.
-    pub max: usize,
-}
-
-impl FromStr for CountRange {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        let bad = || {
-            Error::invalid(
-                "range",
-                s,
-                "expected `A..B` with 1 ≤ A ≤ B, for example `3..6`",
-            )
-        };
-        let (a, b) = s.split_once("..").ok_or_else(bad)?;
-        let min: usize = a.trim().parse().map_err(|_| bad())?;
-        let max: usize = b.trim().parse().map_err(|_| bad())?;
-        if min == 0 || min > max {
-            return Err(bad());
-        }
-        Ok(Self { min, max })
+    if !(single[0] > 0.0 && single[1] > 0.0) {
+        return Err(bad("focal lengths must be positive"));
     }
+    Ok(Intrinsics { fx, fy, cx, cy })
 }
 
 /// `convposecnn synth`.
@@ -258,7 +192,7 @@ pub struct SynthOptions {
     /// Image height in pixels.
     pub height: u32,
     /// Objects per frame.
-    pub objects_per_frame: CountRange,
+    pub objects_per_frame: ycb_synth::ObjectsPerFrame,
     /// The object classes scenes are drawn from.
     pub classes: ycb_synth::ClassSubset,
     /// A folder of JPG/PNG backgrounds; procedural backgrounds when `None`.
@@ -400,7 +334,7 @@ mod tests {
 
     #[test]
     fn intrinsics_parse_and_reject_malformed_values() {
-        let k: Intrinsics = "1066.778, 1067.487,312.9869,241.3109".parse().unwrap();
+        let k = parse_intrinsics("1066.778, 1067.487,312.9869,241.3109").unwrap();
         assert_eq!(k.fx, 1066.778);
         assert_eq!(k.cy, 241.3109);
         for bad in [
@@ -411,10 +345,10 @@ mod tests {
             "1,2,nan,4",
             "-100,100,80,64",
         ] {
-            let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
+            let err = parse_intrinsics(bad).unwrap_err().to_string();
             assert!(err.contains(bad), "{err}");
         }
-        let k: Intrinsics = "100,100,-80,-64".parse().unwrap();
+        let k = parse_intrinsics("100,100,-80,-64").unwrap();
         assert_eq!(
             (k.cx, k.cy),
             (-80.0, -64.0),
@@ -426,10 +360,10 @@ mod tests {
     fn intrinsics_are_checked_in_the_single_precision_they_are_used_in() {
         // Finite in f64, infinite or zero in f32.
         for bad in ["1e308,1e308,80,64", "100,100,1e39,64", "1e-50,100,80,64"] {
-            let err = bad.parse::<Intrinsics>().unwrap_err().to_string();
+            let err = parse_intrinsics(bad).unwrap_err().to_string();
             assert!(err.contains(bad), "{err}");
         }
-        assert!("1e30,1e30,80,64".parse::<Intrinsics>().is_ok());
+        assert!(parse_intrinsics("1e30,1e30,80,64").is_ok());
     }
 
     #[test]
@@ -454,17 +388,6 @@ mod tests {
         assert!(err.contains("65") && err.contains("64"), "{err}");
         assert!(check_batch(0).is_err());
         assert!(check_batch(64).is_ok());
-    }
-
-    #[test]
-    fn ranges_parse_and_reject_malformed_values() {
-        assert_eq!(
-            "3..6".parse::<CountRange>().unwrap(),
-            CountRange { min: 3, max: 6 }
-        );
-        for bad in ["6..3", "0..2", "3", "a..b"] {
-            assert!(bad.parse::<CountRange>().is_err(), "{bad}");
-        }
     }
 }
 

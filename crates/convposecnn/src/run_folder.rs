@@ -6,8 +6,9 @@
 
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::{Error, Result};
-use crate::network::{Network, device, model_config};
+use crate::network::{Network, device};
 use crate::options::{DeviceKind, Preset, RotLoss};
+use convposecnn_model::ModelConfig;
 use convposecnn_model::SgdMomentum;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -231,6 +232,21 @@ pub(crate) struct RunLock {
 pub const LOCK_FILE: &str = "run.lock";
 
 impl RunLock {
+    /// Fails, naming the holder, when another process holds the lock of `run`; creates nothing, so
+    /// that a fresh run checks this before anything else without leaving a lock file in a folder it
+    /// then refuses.
+    pub(crate) fn refuse_if_held(run: &Path) -> Result<()> {
+        let path = run.join(LOCK_FILE);
+        let Ok(file) = std::fs::OpenOptions::new().read(true).open(&path) else {
+            return Ok(());
+        };
+        match file.try_lock() {
+            Ok(()) => Ok(()),
+            Err(std::fs::TryLockError::WouldBlock) => Err(in_use(run, &path)),
+            Err(std::fs::TryLockError::Error(e)) => Err(Error::io(&path, e)),
+        }
+    }
+
     /// Takes the lock of `run` (which must exist), or fails naming the process that holds it.
     pub(crate) fn acquire(run: &Path) -> Result<Self> {
         let path = run.join(LOCK_FILE);
@@ -243,16 +259,7 @@ impl RunLock {
             .map_err(|e| Error::io(&path, e))?;
         match file.try_lock() {
             Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                return Err(Error::Run {
-                    path: run.to_path_buf(),
-                    reason: format!(
-                        "is in use by another training process ({}); wait for it to end or choose another --out",
-                        holder.trim()
-                    ),
-                });
-            }
+            Err(std::fs::TryLockError::WouldBlock) => return Err(in_use(run, &path)),
             Err(std::fs::TryLockError::Error(e)) => return Err(Error::io(&path, e)),
         }
         use std::io::{Seek, Write as _};
@@ -262,6 +269,18 @@ impl RunLock {
             .and_then(|()| file.write_all(holder.as_bytes()))
             .map_err(|e| Error::io(&path, e))?;
         Ok(Self { file })
+    }
+}
+
+/// The error of a run folder whose lock file `path` another process holds; it names the holder.
+fn in_use(run: &Path, path: &Path) -> Error {
+    let holder = std::fs::read_to_string(path).unwrap_or_default();
+    Error::Run {
+        path: run.to_path_buf(),
+        reason: format!(
+            "is in use by another training process ({}); wait for it to end or choose another --out",
+            holder.trim()
+        ),
     }
 }
 
@@ -382,7 +401,11 @@ pub fn load_run(path: &Path, kind: DeviceKind) -> Result<LoadedRun> {
     let checkpoint = resolve_checkpoint(path)?;
     let folder = checkpoint.parent().unwrap_or(Path::new("."));
     let config = read_run_config(folder)?;
-    let network = Network::new(&model_config(config.preset), &device(kind)?, config.seed)?;
+    let network = Network::new(
+        &ModelConfig::for_preset(config.preset),
+        &device(kind)?,
+        config.seed,
+    )?;
     let step = network
         .load_checkpoint(&checkpoint, None)
         .map_err(|e| match e {
@@ -449,4 +472,32 @@ pub(crate) fn state_for_checkpoint(run: &Path, step: u64) -> Result<TrainState> 
         path: state_path,
         reason: format!("holds no training state for the checkpoint's step {step}"),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_held_run_folder_is_reported_in_use_before_anything_else() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path();
+        assert!(RunLock::refuse_if_held(run).is_ok(), "no lock file yet");
+        assert!(!run.join(LOCK_FILE).exists(), "the check creates nothing");
+        // A run in progress: its checkpoint exists and it holds the lock.
+        std::fs::write(run.join(CHECKPOINT_FILE), b"").unwrap();
+        let lock = RunLock::acquire(run).unwrap();
+        let err = RunLock::refuse_if_held(run).unwrap_err().to_string();
+        assert!(
+            err.contains("in use by another training process")
+                && err.contains(&format!("process {}", std::process::id())),
+            "{err}"
+        );
+        drop(lock);
+        assert!(RunLock::refuse_if_held(run).is_ok());
+        assert!(
+            refuse_existing_run(run).is_err(),
+            "a finished run still holds a run"
+        );
+    }
 }

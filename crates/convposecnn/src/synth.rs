@@ -43,14 +43,12 @@ fn frames_per_video(frames: usize) -> usize {
 
 /// Renders a dataset as [`SynthOptions`] describe it; `data_syn/` gets half as many frames as `data/`.
 pub fn synth(opts: &SynthOptions, progress: &mut dyn Progress) -> Result<SynthSummary> {
-    let objects =
-        ycb_synth::ObjectsPerFrame::new(opts.objects_per_frame.min, opts.objects_per_frame.max)?;
     let cfg = ycb_synth::SynthConfig {
         frames: opts.frames,
         frames_per_video: frames_per_video(opts.frames),
         syn_frames: opts.frames / 2,
         seed: opts.seed,
-        objects_per_frame: objects,
+        objects_per_frame: opts.objects_per_frame,
         classes: opts.classes,
         backgrounds: opts.backgrounds.clone(),
         ..ycb_synth::SynthConfig::small(&opts.out)

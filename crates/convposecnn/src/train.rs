@@ -12,7 +12,7 @@
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::{Error, Result};
 use crate::frames::load_frame;
-use crate::network::{Network, device, fields_from_output, model_config};
+use crate::network::{Network, device, fields_from_output};
 use crate::options::{RotLoss, TrainOptions};
 use crate::progress::Progress;
 use crate::run_folder::{
@@ -21,6 +21,7 @@ use crate::run_folder::{
     truncate_log,
 };
 use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
+use convposecnn_model::ModelConfig;
 use convposecnn_model::{LossConfig, SgdConfig, SgdMomentum};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -112,8 +113,11 @@ fn evenly_spaced<T: Clone>(ids: &[T], n: usize) -> Vec<T> {
     (0..n).map(|i| ids[i * ids.len() / n].clone()).collect()
 }
 
+/// How a resumed run prints one of its settings, for the warning that names ignored options.
+type ShowSetting = fn(&RunConfig) -> String;
+
 /// The flags a resumed run's saved settings override, each with how it prints a setting.
-const RESUMED_SETTINGS: [(&str, fn(&RunConfig) -> String); 19] = [
+const RESUMED_SETTINGS: [(&str, ShowSetting); 19] = [
     ("--preset", |c| c.preset.to_string()),
     ("--rot-loss", |c| c.rot_loss.to_string()),
     ("--lr", |c| c.lr.to_string()),
@@ -197,6 +201,8 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         c.data = opts.run.data.clone();
         c
     } else {
+        // A folder another process trains into is named as in use, before it is named as a run.
+        RunLock::refuse_if_held(run)?;
         refuse_existing_run(run)?;
         opts.run.check()?;
         opts.run.clone()
@@ -232,7 +238,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     let sampler = BatchSampler::new(dataset.clone(), loader_config(&config)?)?;
 
     let dev = device(opts.device)?;
-    let net = Network::new(&model_config(config.preset), &dev, config.seed)?;
+    let net = Network::new(&ModelConfig::for_preset(config.preset), &dev, config.seed)?;
     let sgd = SgdConfig {
         learning_rate: config.lr,
         lr_step: config.lr_step,

@@ -1,6 +1,6 @@
 //! Shared fixtures: a tiny synthetic dataset generated once per test binary.
 
-use convposecnn::options::{CountRange, SynthOptions};
+use convposecnn::options::{ObjectsPerFrame, SynthOptions};
 use convposecnn::progress::Silent;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -20,7 +20,7 @@ fn synthesize(
             seed: 7,
             width,
             height,
-            objects_per_frame: CountRange { min: 2, max: 3 },
+            objects_per_frame: ObjectsPerFrame::new(2, 3).expect("a valid range"),
             classes: convposecnn::ClassSubset::all(),
             backgrounds: None,
         };

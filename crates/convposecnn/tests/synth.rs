@@ -1,7 +1,7 @@
 //! `synth` with a class subset: every frame shows only the chosen objects.
 
 use convposecnn::ClassSubset;
-use convposecnn::options::{CountRange, SynthOptions};
+use convposecnn::options::{ObjectsPerFrame, SynthOptions};
 use convposecnn::progress::Silent;
 use std::collections::BTreeSet;
 use ycb_data::Dataset;
@@ -17,7 +17,7 @@ fn a_class_subset_limits_every_frame_to_its_classes() {
         seed: 11,
         width: 80,
         height: 64,
-        objects_per_frame: CountRange { min: 1, max: 2 },
+        objects_per_frame: ObjectsPerFrame::new(1, 2).expect("a valid range"),
         classes: subset,
         backgrounds: None,
     };

@@ -115,20 +115,37 @@ pub(crate) fn read_text_limited(
     })
 }
 
-/// Writes `bytes` to a temporary file next to `path`, then renames it into place, so that no
-/// reader ever sees a half-written file, even when the writing process is killed.
+/// Writes `bytes` to `path` atomically and durably: readers see the old file or the complete new
+/// one, never a part, even when the writing process is killed, and the data is on disk before the
+/// rename (the file is synced), so a power loss cannot leave an empty file under the final name.
 ///
-/// There is no fsync: dataset files are cheap to write again after a power loss, and syncing every
-/// frame would make dataset generation disk-bound. Checkpoints, which are not, are synced by their writer.
+/// The parent folder is created when missing. On error the temporary file is removed. This is the
+/// project's one atomic write; every artefact of every command goes through it.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// Like [`write_atomic`], with the content produced by `fill` into a buffered writer.
+pub fn write_atomic_with(
+    path: &Path,
+    fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<()> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
     let tmp = temporary_path(path);
-    let result = (|| {
-        let mut file = std::fs::File::create(&tmp)?;
-        file.write_all(bytes)?;
+    let written = (|| {
+        let file = std::fs::File::create(&tmp)?;
+        let mut w = std::io::BufWriter::new(file);
+        fill(&mut w)?;
+        let file = w
+            .into_inner()
+            .map_err(std::io::IntoInnerError::into_error)?;
+        file.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
-    result.map_err(|e| {
-        // Best effort: the temporary file is garbage once the write failed.
+    written.map_err(|e| {
+        // The temporary file may not exist when creation failed; that is not a second error.
         let _ = std::fs::remove_file(&tmp);
         Error::io(path, e)
     })
@@ -142,13 +159,19 @@ pub fn remove_if_present(path: &Path) -> Result<()> {
     }
 }
 
-fn temporary_path(path: &Path) -> PathBuf {
-    let mut name = path
+/// The temporary sibling of `path` while it is being written: `.name.<pid>.tmp`, hidden, and
+/// recognisable by [`is_interrupted_write`] after a kill.
+pub fn temporary_path(path: &Path) -> PathBuf {
+    let name = path
         .file_name()
-        .map(|n| n.to_os_string())
+        .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    name.push(format!(".tmp{}", std::process::id()));
-    path.with_file_name(name)
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+/// Whether a file name is that of a write a killed process left behind (see [`temporary_path`]).
+pub fn is_interrupted_write(name: &str) -> bool {
+    name.starts_with('.') && name.ends_with(".tmp")
 }
 
 /// Encodes pixels as PNG and writes them atomically.

@@ -6,6 +6,7 @@
 //! The layout itself is described in `docs/ycb-video-format.md`.
 
 pub mod augment;
+pub mod camera;
 pub mod classes;
 pub mod dataset;
 pub mod error;
@@ -16,6 +17,7 @@ pub mod meta;
 pub mod resize;
 pub mod targets;
 
+pub use camera::Intrinsics;
 pub use classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, NUM_OBJECTS, SYMMETRIC_CLASSES};
 pub use dataset::{BoxAnnotation, Dataset, Frame, FrameId, FrameOptions, ObjectModel};
 pub use error::{Error, Result};
