@@ -23,6 +23,12 @@ fn a_run_folder_held_by_another_process_is_refused_and_left_as_it_was() {
         &strs(&resume),
         &[arg(&out), "in use by another training process"],
     );
+    // A fresh run into the held folder hears that it is in use, not that it holds a run.
+    let fresh = train_small_args(small_dataset(), &out, "2", &[]);
+    assert_clean_failure(
+        &strs(&fresh),
+        &[arg(&out), "in use by another training process"],
+    );
     assert_eq!(std::fs::read(&checkpoint).unwrap(), before);
     drop(lock);
     // Released, the same command continues the run.
