@@ -1,5 +1,9 @@
 //! The 21 procedural stand-ins for the YCB-Video objects: their meshes, surface samples and textures.
 //!
+//! [`OBJECTS`] has one entry per object, in class-id order, with its shape and its texture side by
+//! side; the shapes and textures particular to one object follow the table, object by object, and
+//! the parts shared by several (cans, printed boxes, clamps, lettering) come last.
+//!
 //! Each mesh is assembled from primitives, centred on its bounding box and scaled per axis so that
 //! 2·max|coordinate| equals the dataset's extents. The bowl keeps equal x and y scales so that it stays
 //! a solid of revolution.
@@ -10,7 +14,7 @@ use std::sync::OnceLock;
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use ycb_data::{ClassId, EXTENTS_M};
+use ycb_data::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_OBJECTS};
 
 use crate::mesh::{Mesh, MeshBuilder, cuboid, cylinder, extrude, lathe, tube};
 
@@ -27,7 +31,12 @@ const TUBE_SEGMENTS: usize = 16;
 /// Meshes are built once and shared.
 pub fn object_mesh(class: ClassId) -> Option<&'static Mesh> {
     static MESHES: OnceLock<Vec<Mesh>> = OnceLock::new();
-    let meshes = MESHES.get_or_init(|| ClassId::objects().map(build_mesh).collect());
+    let meshes = MESHES.get_or_init(|| {
+        ClassId::objects()
+            .zip(&OBJECTS)
+            .map(|(class, object)| build_mesh(class, object))
+            .collect()
+    });
     meshes.get(class.index().checked_sub(1)?)
 }
 
@@ -39,6 +48,713 @@ pub fn object_points(class: ClassId) -> Option<Vec<Point3<f32>>> {
     let mut rng = ChaCha8Rng::seed_from_u64(0x5eed_0000 + u64::from(class.0));
     Some(mesh.sample_surface(POINTS_PER_MODEL, &mut rng))
 }
+
+/// Albedo (linear RGB in 0..=1) of `class` at the model-space surface point `p`.
+///
+/// The five symmetric classes depend on `p` only through quantities their symmetries keep
+/// (|x|, |z|, the radius); the others carry labels, stripes and lettering-like marks that make their
+/// orientation visible.
+pub fn albedo(class: ClassId, p: Point3<f32>) -> [f32; 3] {
+    let Some(object) = class.index().checked_sub(1).and_then(|k| OBJECTS.get(k)) else {
+        return [0.5, 0.5, 0.5];
+    };
+    let e = EXTENTS_M[class.index()];
+    let surface = SurfacePoint {
+        p,
+        h: [e[0] as f32 / 2.0, e[1] as f32 / 2.0, e[2] as f32 / 2.0],
+        seed: u32::from(class.0),
+    };
+    match object.texture {
+        Texture::Can { body, stripe, ink } => can_texture(surface, body, stripe, ink),
+        Texture::PrintedBox { base, logo, ink } => box_texture(surface, base, logo, ink),
+        Texture::Painted(paint) => paint(surface),
+    }
+}
+
+/// Linear RGB in 0..=1.
+type Rgb = [f32; 3];
+
+/// One object: how its raw shape is built, how that is fitted to the dataset's extents, and how its
+/// surface is painted.
+struct ObjectSpec {
+    /// The YCB-Video name, checked at compile time against [`CLASS_NAMES`].
+    name: &'static str,
+    shape: Shape,
+    fit: ExtentFit,
+    texture: Texture,
+}
+
+/// The raw, unscaled shape of an object, in metres.
+enum Shape {
+    /// A can with bevelled rims ([`can`]).
+    Can { radius_m: f32, height_m: f32 },
+    /// A box of exactly the dataset's extents.
+    Cuboid,
+    /// A clamp whose cross bar is twice `bar_half_width_m` wide ([`clamp`]).
+    Clamp { bar_half_width_m: f32 },
+    /// Built by a function of the object's own.
+    Built(fn() -> MeshBuilder),
+}
+
+/// How a raw shape is scaled to the dataset's extents.
+enum ExtentFit {
+    /// Every axis by its own factor.
+    PerAxis,
+    /// x and y by one factor (their extent-weighted mean), so that a solid of revolution about z
+    /// stays one; its x and y extents then match the dataset's only roughly.
+    RoundAboutZ,
+}
+
+/// How an object's surface is painted.
+enum Texture {
+    /// A can or bottle body ([`can_texture`]).
+    Can { body: Rgb, stripe: Rgb, ink: Rgb },
+    /// A printed box ([`box_texture`]).
+    PrintedBox { base: Rgb, logo: Rgb, ink: Rgb },
+    /// Painted by a function of the object's own.
+    Painted(fn(SurfacePoint) -> Rgb),
+}
+
+/// A model-space surface point of an object, with what its texture may depend on besides.
+#[derive(Clone, Copy)]
+struct SurfacePoint {
+    /// The point, in metres.
+    p: Point3<f32>,
+    /// Half the object's extents from the dataset, in metres.
+    h: [f32; 3],
+    /// The class id, which seeds the object's lettering and specks.
+    seed: u32,
+}
+
+/// The 21 objects in class-id order: entry k is class k + 1.
+const OBJECTS: [ObjectSpec; NUM_OBJECTS] = [
+    ObjectSpec {
+        name: "002_master_chef_can",
+        shape: Shape::Can {
+            radius_m: 0.0525,
+            height_m: 0.147,
+        },
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Can {
+            body: [0.12, 0.28, 0.7],
+            stripe: [0.95, 0.8, 0.15],
+            ink: [0.97, 0.97, 0.95],
+        },
+    },
+    ObjectSpec {
+        name: "003_cracker_box",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::PrintedBox {
+            base: [0.8, 0.15, 0.1],
+            logo: [0.98, 0.85, 0.2],
+            ink: [0.98, 0.98, 0.98],
+        },
+    },
+    ObjectSpec {
+        name: "004_sugar_box",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::PrintedBox {
+            base: [0.95, 0.88, 0.35],
+            logo: [0.8, 0.12, 0.1],
+            ink: [0.15, 0.15, 0.15],
+        },
+    },
+    ObjectSpec {
+        name: "005_tomato_soup_can",
+        shape: Shape::Can {
+            radius_m: 0.034,
+            height_m: 0.1185,
+        },
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(tomato_soup_can_albedo),
+    },
+    ObjectSpec {
+        name: "006_mustard_bottle",
+        shape: Shape::Built(mustard_bottle_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(mustard_bottle_albedo),
+    },
+    ObjectSpec {
+        name: "007_tuna_fish_can",
+        shape: Shape::Can {
+            radius_m: 0.043,
+            height_m: 0.042,
+        },
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Can {
+            body: [0.92, 0.82, 0.25],
+            stripe: [0.15, 0.45, 0.2],
+            ink: [0.1, 0.2, 0.6],
+        },
+    },
+    ObjectSpec {
+        name: "008_pudding_box",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::PrintedBox {
+            base: [0.5, 0.32, 0.18],
+            logo: [0.95, 0.95, 0.9],
+            ink: [0.95, 0.85, 0.4],
+        },
+    },
+    ObjectSpec {
+        name: "009_gelatin_box",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::PrintedBox {
+            base: [0.85, 0.25, 0.35],
+            logo: [0.98, 0.98, 0.98],
+            ink: [0.2, 0.1, 0.4],
+        },
+    },
+    ObjectSpec {
+        name: "010_potted_meat_can",
+        shape: Shape::Built(potted_meat_can_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Can {
+            body: [0.2, 0.3, 0.75],
+            stripe: [0.95, 0.85, 0.2],
+            ink: [0.95, 0.95, 0.95],
+        },
+    },
+    ObjectSpec {
+        name: "011_banana",
+        shape: Shape::Built(banana_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(banana_albedo),
+    },
+    ObjectSpec {
+        name: "019_pitcher_base",
+        shape: Shape::Built(pitcher_base_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(pitcher_base_albedo),
+    },
+    ObjectSpec {
+        name: "021_bleach_cleanser",
+        shape: Shape::Built(bleach_cleanser_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(bleach_cleanser_albedo),
+    },
+    ObjectSpec {
+        name: "024_bowl",
+        shape: Shape::Built(bowl_shape),
+        fit: ExtentFit::RoundAboutZ,
+        texture: Texture::Painted(bowl_albedo),
+    },
+    ObjectSpec {
+        name: "025_mug",
+        shape: Shape::Built(mug_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(mug_albedo),
+    },
+    ObjectSpec {
+        name: "035_power_drill",
+        shape: Shape::Built(power_drill_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(power_drill_albedo),
+    },
+    ObjectSpec {
+        name: "036_wood_block",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(wood_block_albedo),
+    },
+    ObjectSpec {
+        name: "037_scissors",
+        shape: Shape::Built(scissors_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(scissors_albedo),
+    },
+    ObjectSpec {
+        name: "040_large_marker",
+        shape: Shape::Built(large_marker_shape),
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(large_marker_albedo),
+    },
+    ObjectSpec {
+        name: "051_large_clamp",
+        shape: Shape::Clamp {
+            bar_half_width_m: 0.065,
+        },
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(clamp_albedo),
+    },
+    ObjectSpec {
+        name: "052_extra_large_clamp",
+        shape: Shape::Clamp {
+            bar_half_width_m: 0.1,
+        },
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(clamp_albedo),
+    },
+    ObjectSpec {
+        name: "061_foam_brick",
+        shape: Shape::Cuboid,
+        fit: ExtentFit::PerAxis,
+        texture: Texture::Painted(foam_brick_albedo),
+    },
+];
+
+// Entry k of the table is class k + 1: the names must follow the class table.
+const _: () = {
+    let mut k = 0;
+    while k < NUM_OBJECTS {
+        assert!(
+            same_str(OBJECTS[k].name, CLASS_NAMES[k + 1]),
+            "OBJECTS is not in class-id order"
+        );
+        k += 1;
+    }
+};
+
+const fn same_str(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    let mut i = 0;
+    while i < a.len() {
+        if a[i] != b[i] {
+            return false;
+        }
+        i += 1;
+    }
+    true
+}
+
+/// The raw shape of `class`, centred on its bounding box and scaled to the dataset's extents.
+fn build_mesh(class: ClassId, object: &ObjectSpec) -> Mesh {
+    let extents_m = EXTENTS_M[class.index()];
+    let raw = match object.shape {
+        Shape::Can { radius_m, height_m } => can(radius_m, height_m),
+        Shape::Cuboid => cuboid(extents_m.map(|e| e as f32 / 2.0)),
+        Shape::Clamp { bar_half_width_m } => clamp(bar_half_width_m),
+        Shape::Built(build) => build(),
+    };
+    let (lo, hi) = raw.bounds();
+    let centre = (lo.coords + hi.coords) / 2.0;
+    let size = hi - lo;
+    let extents = extents_m.map(|e| e as f32);
+    let mut s = [0.0f32; 3];
+    for axis in 0..3 {
+        s[axis] = extents[axis] / size[axis];
+    }
+    match object.fit {
+        ExtentFit::PerAxis => {}
+        ExtentFit::RoundAboutZ => {
+            let mean = (s[0] * size[0] + s[1] * size[1]) / (size[0] + size[1]);
+            s[0] = mean;
+            s[1] = mean;
+        }
+    }
+    let linear = scale(s[0], s[1], s[2]);
+    raw.transformed(linear, -(linear * centre)).finish()
+}
+
+// The shapes and textures of single objects, in class-id order. An object missing here is built
+// and painted from the shared parts below alone.
+
+// 005_tomato_soup_can: a red upper half.
+
+fn tomato_soup_can_albedo(s: SurfacePoint) -> Rgb {
+    let base = if s.p.z > 0.0 {
+        [0.8, 0.1, 0.08]
+    } else {
+        [0.95, 0.95, 0.92]
+    };
+    can_texture(s, base, [0.85, 0.7, 0.25], [0.1, 0.1, 0.1])
+}
+
+// 006_mustard_bottle
+
+fn mustard_bottle_shape() -> MeshBuilder {
+    let mut body = lathe(
+        &[
+            [0.0, 0.0],
+            [0.045, 0.0],
+            [0.045, 0.0],
+            [0.048, 0.02],
+            [0.048, 0.11],
+            [0.04, 0.15],
+            [0.018, 0.17],
+            [0.018, 0.17],
+            [0.016, 0.2],
+            [0.0, 0.2],
+        ],
+        ROUND_SEGMENTS,
+    )
+    .transformed(scale(1.0, 0.72, 1.0), Vector3::zeros());
+    let nozzle = cylinder(0.006, 0.0, 0.03, TUBE_SEGMENTS)
+        .transformed(rot_y(0.6), Vector3::new(0.006, 0.0, 0.19));
+    body.append(nozzle);
+    body
+}
+
+fn mustard_bottle_albedo(s: SurfacePoint) -> Rgb {
+    if s.p.z > 0.55 * s.h[2] {
+        [0.85, 0.15, 0.1]
+    } else {
+        can_texture(s, [0.95, 0.8, 0.1], [0.85, 0.15, 0.1], [0.1, 0.1, 0.1])
+    }
+}
+
+// 010_potted_meat_can: a rounded box with a tab on its lid, painted as a can.
+
+fn potted_meat_can_shape() -> MeshBuilder {
+    let mut b = extrude(&rounded_rect(0.053, 0.03, 0.012), -0.045, 0.04);
+    b.append(cuboid([0.012, 0.004, 0.003]).translated(Vector3::new(0.035, 0.0, 0.042)));
+    b
+}
+
+// 011_banana
+
+fn banana_shape() -> MeshBuilder {
+    let n = 40;
+    let (radius, half_angle) = (0.1f32, 1.5f32);
+    let centres: Vec<Point3<f32>> = (0..n)
+        .map(|i| {
+            let a = -half_angle + 2.0 * half_angle * i as f32 / (n - 1) as f32;
+            Point3::new(radius * a.cos(), radius * a.sin(), 0.0)
+        })
+        .collect();
+    let half_sizes: Vec<[f32; 2]> = (0..n)
+        .map(|i| {
+            let s = i as f32 / (n - 1) as f32;
+            let w = 0.019 * (PI * (0.06 + 0.88 * s)).sin().powf(0.6);
+            [w, 0.9 * w]
+        })
+        .collect();
+    let mut b = tube(&centres, &half_sizes, Vector3::z(), TUBE_SEGMENTS, false);
+    let tip = centres[n - 1];
+    let stalk = [tip, tip + Vector3::new(-0.012, 0.012, 0.0)];
+    b.append(tube(&stalk, &[[0.004, 0.004]; 2], Vector3::z(), 8, false));
+    b
+}
+
+fn banana_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    let stalk_end = p.y > 0.8 * h[1] || p.y < -0.93 * h[1];
+    let speck =
+        hash3(cell(p.x, 0.008), cell(p.y, 0.008), cell(p.z, 0.008), seed).is_multiple_of(23);
+    if stalk_end || speck {
+        [0.35, 0.25, 0.1]
+    } else if p.x < -0.2 * h[0] && p.z > 0.0 {
+        [0.75, 0.8, 0.25]
+    } else {
+        [0.95, 0.85, 0.2]
+    }
+}
+
+// 019_pitcher_base
+
+fn pitcher_base_shape() -> MeshBuilder {
+    let mut b = lathe(
+        &[
+            [0.0, 0.0],
+            [0.066, 0.0],
+            [0.066, 0.0],
+            [0.073, 0.05],
+            [0.075, 0.12],
+            [0.068, 0.2],
+            [0.056, 0.25],
+            [0.058, 0.262],
+            [0.058, 0.262],
+            [0.052, 0.262],
+            [0.052, 0.262],
+            [0.0, 0.255],
+        ],
+        ROUND_SEGMENTS,
+    );
+    let handle = arc_xz([-0.065, 0.15], [0.05, 0.085], PI / 2.0, 1.5 * PI, 20);
+    b.append(tube(
+        &handle,
+        &[[0.012, 0.018]; 20],
+        Vector3::y(),
+        TUBE_SEGMENTS,
+        false,
+    ));
+    b.append(
+        cylinder(0.02, 0.0, 0.04, TUBE_SEGMENTS)
+            .transformed(rot_y(1.0), Vector3::new(0.045, 0.0, 0.235)),
+    );
+    b
+}
+
+fn pitcher_base_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, seed, .. } = s;
+    let band = (p.z * 40.0).rem_euclid(1.0) < 0.3;
+    if p.y < 0.0 && band {
+        [0.95, 0.95, 0.95]
+    } else if p.y > 0.0 && p.x > 0.0 && glyphs(p.y, p.z, 0.01, seed) {
+        [0.05, 0.1, 0.3]
+    } else {
+        [0.25, 0.45, 0.8]
+    }
+}
+
+// 021_bleach_cleanser
+
+fn bleach_cleanser_shape() -> MeshBuilder {
+    let mut b = lathe(
+        &[
+            [0.0, 0.0],
+            [0.05, 0.0],
+            [0.05, 0.0],
+            [0.055, 0.02],
+            [0.055, 0.18],
+            [0.045, 0.22],
+            [0.02, 0.245],
+            [0.02, 0.245],
+            [0.018, 0.245],
+            [0.018, 0.245],
+            [0.018, 0.275],
+            [0.018, 0.275],
+            [0.0, 0.275],
+        ],
+        ROUND_SEGMENTS,
+    )
+    .transformed(scale(1.0, 0.66, 1.0), Vector3::zeros());
+    b.append(
+        cylinder(0.006, 0.0, 0.03, TUBE_SEGMENTS)
+            .transformed(rot_y(PI / 2.0), Vector3::new(0.012, 0.0, 0.266)),
+    );
+    b
+}
+
+fn bleach_cleanser_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    if p.z > 0.72 * h[2] {
+        [0.15, 0.3, 0.8]
+    } else if p.x > 0.0 && p.z.abs() < 0.4 * h[2] {
+        if glyphs(p.y, p.z, 0.008, seed) {
+            [0.95, 0.95, 0.95]
+        } else {
+            [0.15, 0.35, 0.8]
+        }
+    } else {
+        [0.92, 0.92, 0.9]
+    }
+}
+
+// 024_bowl: a solid of revolution about z, fitted with ExtentFit::RoundAboutZ.
+
+fn bowl_shape() -> MeshBuilder {
+    lathe(
+        &[
+            [0.0, 0.0],
+            [0.045, 0.0],
+            [0.06, 0.004],
+            [0.075, 0.025],
+            [0.081, 0.06],
+            [0.081, 0.06],
+            [0.077, 0.061],
+            [0.077, 0.061],
+            [0.071, 0.03],
+            [0.055, 0.009],
+            [0.0, 0.007],
+        ],
+        ROUND_SEGMENTS,
+    )
+}
+
+/// Two rings, so the bowl's texture is as round as its shape.
+fn bowl_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, .. } = s;
+    let r = p.x.hypot(p.y) / h[0];
+    if (0.45..0.52).contains(&r) || (0.9..0.95).contains(&r) {
+        [0.95, 0.9, 0.85]
+    } else {
+        [0.8, 0.2, 0.15]
+    }
+}
+
+// 025_mug
+
+fn mug_shape() -> MeshBuilder {
+    let mut b = lathe(
+        &[
+            [0.0, 0.0],
+            [0.04, 0.0],
+            [0.04, 0.0],
+            [0.041, 0.085],
+            [0.041, 0.085],
+            [0.037, 0.085],
+            [0.037, 0.085],
+            [0.036, 0.008],
+            [0.036, 0.008],
+            [0.0, 0.008],
+        ],
+        ROUND_SEGMENTS,
+    );
+    let handle = arc_xz([0.039, 0.042], [0.034, 0.028], -PI / 2.0, PI / 2.0, 20);
+    b.append(tube(
+        &handle,
+        &[[0.006, 0.008]; 20],
+        Vector3::y(),
+        TUBE_SEGMENTS,
+        false,
+    ));
+    b
+}
+
+fn mug_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    let theta = p.y.atan2(p.x);
+    if theta.abs() > 2.0 && p.z.abs() < 0.35 * h[2] && glyphs(theta * 0.04, p.z, 0.007, seed) {
+        [0.98, 0.98, 0.98]
+    } else if p.z > 0.75 * h[2] && theta > 0.0 {
+        [0.95, 0.9, 0.2]
+    } else {
+        [0.75, 0.1, 0.1]
+    }
+}
+
+// 035_power_drill
+
+fn power_drill_shape() -> MeshBuilder {
+    // The body's lathe axis z is turned onto x.
+    let along_x = rot_y(PI / 2.0);
+    let mut b = cylinder(0.028, -0.09, 0.07, ROUND_SEGMENTS)
+        .transformed(along_x, Vector3::new(0.0, 0.06, 0.0));
+    b.append(
+        cylinder(0.012, 0.07, 0.11, TUBE_SEGMENTS)
+            .transformed(along_x, Vector3::new(0.0, 0.06, 0.0)),
+    );
+    b.append(
+        cuboid([0.02, 0.06, 0.022]).transformed(rot_z(-0.25), Vector3::new(-0.035, -0.01, 0.0)),
+    );
+    b.append(cuboid([0.045, 0.02, 0.03]).translated(Vector3::new(-0.045, -0.085, 0.0)));
+    b
+}
+
+fn power_drill_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    if p.y > 0.1 * h[1] {
+        if p.x > 0.65 * h[0] {
+            [0.6, 0.6, 0.62]
+        } else if p.z > 0.0 && glyphs(p.x, p.y, 0.009, seed) {
+            [0.95, 0.95, 0.95]
+        } else {
+            [0.1, 0.5, 0.6]
+        }
+    } else if p.y < -0.55 * h[1] && p.x > 0.0 {
+        [0.8, 0.15, 0.1]
+    } else {
+        [0.12, 0.12, 0.12]
+    }
+}
+
+// 036_wood_block: a cuboid.
+
+/// Grain from |x|, |y| and |z| alone, so that the block's symmetries keep it.
+fn wood_block_albedo(s: SurfacePoint) -> Rgb {
+    let p = s.p;
+    let (ax, ay, az) = (p.x.abs(), p.y.abs(), p.z.abs());
+    let grain = (90.0 * (ax + 0.6 * ay) + 12.0 * (az * 20.0).sin()).sin();
+    let shade = 0.85 + 0.12 * grain;
+    [0.78 * shade, 0.6 * shade, 0.38 * shade]
+}
+
+// 037_scissors
+
+fn scissors_shape() -> MeshBuilder {
+    let mut b = extrude(
+        &[[-0.009, 0.0], [0.006, 0.0], [0.002, 0.13], [-0.002, 0.13]],
+        -0.002,
+        0.002,
+    );
+    b.append(
+        extrude(
+            &[[-0.006, 0.0], [0.009, 0.0], [0.003, 0.125], [0.0, 0.125]],
+            -0.002,
+            0.002,
+        )
+        .transformed(rot_z(0.06), Vector3::new(0.0, 0.0, 0.003)),
+    );
+    b.append(cylinder(0.007, -0.005, 0.005, TUBE_SEGMENTS));
+    let ring_a = loop_xy([-0.026, -0.045], [0.02, 0.03], 24);
+    let ring_b = loop_xy([0.022, -0.04], [0.017, 0.017], 24);
+    b.append(tube(&ring_a, &[[0.004, 0.007]; 24], Vector3::z(), 8, true));
+    b.append(tube(&ring_b, &[[0.004, 0.007]; 24], Vector3::z(), 8, true));
+    b.append(cuboid([0.004, 0.012, 0.006]).translated(Vector3::new(-0.012, -0.012, 0.0)));
+    b.append(cuboid([0.004, 0.012, 0.006]).translated(Vector3::new(0.012, -0.014, 0.0)));
+    b
+}
+
+fn scissors_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    if p.y < -0.1 * h[1] {
+        if p.x < 0.0 {
+            [0.1, 0.2, 0.7]
+        } else {
+            [0.9, 0.45, 0.1]
+        }
+    } else if p.z > 0.0 && p.x < 0.0 && glyphs(p.x, p.y, 0.004, seed) {
+        [0.25, 0.25, 0.25]
+    } else {
+        [0.75, 0.75, 0.78]
+    }
+}
+
+// 040_large_marker
+
+fn large_marker_shape() -> MeshBuilder {
+    lathe(
+        &[
+            [0.0, -0.062],
+            [0.004, -0.058],
+            [0.004, -0.058],
+            [0.0095, -0.05],
+            [0.0095, -0.05],
+            [0.0095, 0.03],
+            [0.0095, 0.03],
+            [0.0105, 0.03],
+            [0.0105, 0.03],
+            [0.0105, 0.062],
+            [0.0105, 0.062],
+            [0.0, 0.062],
+        ],
+        TUBE_SEGMENTS * 2,
+    )
+    // The lathe axis z is turned onto y.
+    .transformed(rot_x(-PI / 2.0), Vector3::zeros())
+}
+
+fn large_marker_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
+    if p.y > 0.45 * h[1] {
+        [0.1, 0.25, 0.85]
+    } else if p.y < -0.85 * h[1] {
+        [0.05, 0.05, 0.05]
+    } else if p.z > 0.0 && glyphs(p.y, p.x, 0.004, seed) {
+        [0.1, 0.1, 0.1]
+    } else {
+        [0.95, 0.95, 0.95]
+    }
+}
+
+// 061_foam_brick: a cuboid.
+
+/// Pores hashed from |x|, |y| and |z|, so that the brick's symmetries keep them.
+fn foam_brick_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, seed, .. } = s;
+    let pore = hash3(
+        cell(p.x.abs(), 0.004),
+        cell(p.y.abs(), 0.004),
+        cell(p.z.abs(), 0.004),
+        seed,
+    )
+    .is_multiple_of(7);
+    if pore {
+        [0.6, 0.12, 0.1]
+    } else {
+        [0.88, 0.22, 0.15]
+    }
+}
+
+// Shared shapes: cans, clamps and the helpers of the shapes above.
 
 fn rot_x(angle: f32) -> Matrix3<f32> {
     *Rotation3::from_axis_angle(&Vector3::x_axis(), angle).matrix()
@@ -142,482 +858,26 @@ fn clamp(bar_half_x: f32) -> MeshBuilder {
     b
 }
 
-/// The raw, unscaled shape of each object, in metres.
-fn raw_shape(class: ClassId) -> MeshBuilder {
-    let segs = ROUND_SEGMENTS;
-    match class.0 {
-        1 => can(0.0525, 0.147),
-        4 => can(0.034, 0.1185),
-        6 => can(0.043, 0.042),
-        2 | 3 | 7 | 8 | 16 | 21 => {
-            let e = EXTENTS_M[class.index()];
-            cuboid([e[0] as f32 / 2.0, e[1] as f32 / 2.0, e[2] as f32 / 2.0])
-        }
-        5 => {
-            let body = lathe(
-                &[
-                    [0.0, 0.0],
-                    [0.045, 0.0],
-                    [0.045, 0.0],
-                    [0.048, 0.02],
-                    [0.048, 0.11],
-                    [0.04, 0.15],
-                    [0.018, 0.17],
-                    [0.018, 0.17],
-                    [0.016, 0.2],
-                    [0.0, 0.2],
-                ],
-                segs,
-            )
-            .transformed(scale(1.0, 0.72, 1.0), Vector3::zeros());
-            let nozzle = cylinder(0.006, 0.0, 0.03, TUBE_SEGMENTS)
-                .transformed(rot_y(0.6), Vector3::new(0.006, 0.0, 0.19));
-            let mut b = body;
-            b.append(nozzle);
-            b
-        }
-        9 => {
-            let mut b = extrude(&rounded_rect(0.053, 0.03, 0.012), -0.045, 0.04);
-            b.append(cuboid([0.012, 0.004, 0.003]).translated(Vector3::new(0.035, 0.0, 0.042)));
-            b
-        }
-        10 => {
-            let n = 40;
-            let (radius, half_angle) = (0.1f32, 1.5f32);
-            let centres: Vec<Point3<f32>> = (0..n)
-                .map(|i| {
-                    let a = -half_angle + 2.0 * half_angle * i as f32 / (n - 1) as f32;
-                    Point3::new(radius * a.cos(), radius * a.sin(), 0.0)
-                })
-                .collect();
-            let half_sizes: Vec<[f32; 2]> = (0..n)
-                .map(|i| {
-                    let s = i as f32 / (n - 1) as f32;
-                    let w = 0.019 * (PI * (0.06 + 0.88 * s)).sin().powf(0.6);
-                    [w, 0.9 * w]
-                })
-                .collect();
-            let mut b = tube(&centres, &half_sizes, Vector3::z(), TUBE_SEGMENTS, false);
-            let tip = centres[n - 1];
-            let stalk = [tip, tip + Vector3::new(-0.012, 0.012, 0.0)];
-            b.append(tube(&stalk, &[[0.004, 0.004]; 2], Vector3::z(), 8, false));
-            b
-        }
-        11 => {
-            let mut b = lathe(
-                &[
-                    [0.0, 0.0],
-                    [0.066, 0.0],
-                    [0.066, 0.0],
-                    [0.073, 0.05],
-                    [0.075, 0.12],
-                    [0.068, 0.2],
-                    [0.056, 0.25],
-                    [0.058, 0.262],
-                    [0.058, 0.262],
-                    [0.052, 0.262],
-                    [0.052, 0.262],
-                    [0.0, 0.255],
-                ],
-                segs,
-            );
-            let handle = arc_xz([-0.065, 0.15], [0.05, 0.085], PI / 2.0, 1.5 * PI, 20);
-            b.append(tube(
-                &handle,
-                &[[0.012, 0.018]; 20],
-                Vector3::y(),
-                TUBE_SEGMENTS,
-                false,
-            ));
-            b.append(
-                cylinder(0.02, 0.0, 0.04, TUBE_SEGMENTS)
-                    .transformed(rot_y(1.0), Vector3::new(0.045, 0.0, 0.235)),
-            );
-            b
-        }
-        12 => {
-            let mut b = lathe(
-                &[
-                    [0.0, 0.0],
-                    [0.05, 0.0],
-                    [0.05, 0.0],
-                    [0.055, 0.02],
-                    [0.055, 0.18],
-                    [0.045, 0.22],
-                    [0.02, 0.245],
-                    [0.02, 0.245],
-                    [0.018, 0.245],
-                    [0.018, 0.245],
-                    [0.018, 0.275],
-                    [0.018, 0.275],
-                    [0.0, 0.275],
-                ],
-                segs,
-            )
-            .transformed(scale(1.0, 0.66, 1.0), Vector3::zeros());
-            b.append(
-                cylinder(0.006, 0.0, 0.03, TUBE_SEGMENTS)
-                    .transformed(rot_y(PI / 2.0), Vector3::new(0.012, 0.0, 0.266)),
-            );
-            b
-        }
-        13 => lathe(
-            &[
-                [0.0, 0.0],
-                [0.045, 0.0],
-                [0.06, 0.004],
-                [0.075, 0.025],
-                [0.081, 0.06],
-                [0.081, 0.06],
-                [0.077, 0.061],
-                [0.077, 0.061],
-                [0.071, 0.03],
-                [0.055, 0.009],
-                [0.0, 0.007],
-            ],
-            segs,
-        ),
-        14 => {
-            let mut b = lathe(
-                &[
-                    [0.0, 0.0],
-                    [0.04, 0.0],
-                    [0.04, 0.0],
-                    [0.041, 0.085],
-                    [0.041, 0.085],
-                    [0.037, 0.085],
-                    [0.037, 0.085],
-                    [0.036, 0.008],
-                    [0.036, 0.008],
-                    [0.0, 0.008],
-                ],
-                segs,
-            );
-            let handle = arc_xz([0.039, 0.042], [0.034, 0.028], -PI / 2.0, PI / 2.0, 20);
-            b.append(tube(
-                &handle,
-                &[[0.006, 0.008]; 20],
-                Vector3::y(),
-                TUBE_SEGMENTS,
-                false,
-            ));
-            b
-        }
-        15 => {
-            // The body's lathe axis z is turned onto x.
-            let along_x = rot_y(PI / 2.0);
-            let mut b = cylinder(0.028, -0.09, 0.07, segs)
-                .transformed(along_x, Vector3::new(0.0, 0.06, 0.0));
-            b.append(
-                cylinder(0.012, 0.07, 0.11, TUBE_SEGMENTS)
-                    .transformed(along_x, Vector3::new(0.0, 0.06, 0.0)),
-            );
-            b.append(
-                cuboid([0.02, 0.06, 0.022])
-                    .transformed(rot_z(-0.25), Vector3::new(-0.035, -0.01, 0.0)),
-            );
-            b.append(cuboid([0.045, 0.02, 0.03]).translated(Vector3::new(-0.045, -0.085, 0.0)));
-            b
-        }
-        17 => {
-            let mut b = extrude(
-                &[[-0.009, 0.0], [0.006, 0.0], [0.002, 0.13], [-0.002, 0.13]],
-                -0.002,
-                0.002,
-            );
-            b.append(
-                extrude(
-                    &[[-0.006, 0.0], [0.009, 0.0], [0.003, 0.125], [0.0, 0.125]],
-                    -0.002,
-                    0.002,
-                )
-                .transformed(rot_z(0.06), Vector3::new(0.0, 0.0, 0.003)),
-            );
-            b.append(cylinder(0.007, -0.005, 0.005, TUBE_SEGMENTS));
-            let ring_a = loop_xy([-0.026, -0.045], [0.02, 0.03], 24);
-            let ring_b = loop_xy([0.022, -0.04], [0.017, 0.017], 24);
-            b.append(tube(&ring_a, &[[0.004, 0.007]; 24], Vector3::z(), 8, true));
-            b.append(tube(&ring_b, &[[0.004, 0.007]; 24], Vector3::z(), 8, true));
-            b.append(cuboid([0.004, 0.012, 0.006]).translated(Vector3::new(-0.012, -0.012, 0.0)));
-            b.append(cuboid([0.004, 0.012, 0.006]).translated(Vector3::new(0.012, -0.014, 0.0)));
-            b
-        }
-        18 => {
-            let mut b = lathe(
-                &[
-                    [0.0, -0.062],
-                    [0.004, -0.058],
-                    [0.004, -0.058],
-                    [0.0095, -0.05],
-                    [0.0095, -0.05],
-                    [0.0095, 0.03],
-                    [0.0095, 0.03],
-                    [0.0105, 0.03],
-                    [0.0105, 0.03],
-                    [0.0105, 0.062],
-                    [0.0105, 0.062],
-                    [0.0, 0.062],
-                ],
-                TUBE_SEGMENTS * 2,
-            );
-            b = b.transformed(rot_x(-PI / 2.0), Vector3::zeros());
-            b
-        }
-        19 => clamp(0.065),
-        20 => clamp(0.1),
-        // `build_mesh` is only called for ClassId::objects(), so every id is matched above;
-        // a small cube keeps this arm total.
-        _ => cuboid([0.01, 0.01, 0.01]),
+/// The clamps' texture: mirror-symmetric in x (through |x|) and free of z, so that a half turn
+/// about y keeps it, as it keeps their shape.
+fn clamp_albedo(s: SurfacePoint) -> Rgb {
+    let SurfacePoint { p, h, .. } = s;
+    let ax = p.x.abs();
+    if p.y < 0.0 && ax < 0.25 * h[0] {
+        [0.08, 0.08, 0.08]
+    } else if ax < 0.1 * h[0] {
+        [0.7, 0.7, 0.72]
+    } else {
+        [0.95, 0.55, 0.1]
     }
 }
 
-/// The raw shape centred on its bounding box and scaled to the dataset's extents.
-fn build_mesh(class: ClassId) -> Mesh {
-    let raw = raw_shape(class);
-    let (lo, hi) = raw.bounds();
-    let centre = (lo.coords + hi.coords) / 2.0;
-    let size = hi - lo;
-    let extents = EXTENTS_M[class.index()].map(|e| e as f32);
-    let mut s = [0.0f32; 3];
-    for axis in 0..3 {
-        s[axis] = extents[axis] / size[axis];
-    }
-    if class.0 == 13 {
-        let mean = (s[0] * size[0] + s[1] * size[1]) / (size[0] + size[1]);
-        s[0] = mean;
-        s[1] = mean;
-    }
-    let linear = scale(s[0], s[1], s[2]);
-    raw.transformed(linear, -(linear * centre)).finish()
-}
-
-/// Albedo (linear RGB in 0..=1) of `class` at the model-space surface point `p`.
-///
-/// The five symmetric classes depend on `p` only through quantities their symmetries keep
-/// (|x|, |z|, the radius); the others carry labels, stripes and lettering-like marks that make their
-/// orientation visible.
-pub fn albedo(class: ClassId, p: Point3<f32>) -> [f32; 3] {
-    let e = EXTENTS_M.get(class.index()).copied().unwrap_or([0.1; 3]);
-    let h = [e[0] as f32 / 2.0, e[1] as f32 / 2.0, e[2] as f32 / 2.0];
-    let seed = u32::from(class.0);
-    match class.0 {
-        1 => can_texture(
-            p,
-            h,
-            [0.12, 0.28, 0.7],
-            [0.95, 0.8, 0.15],
-            [0.97, 0.97, 0.95],
-            seed,
-        ),
-        4 => {
-            let base = if p.z > 0.0 {
-                [0.8, 0.1, 0.08]
-            } else {
-                [0.95, 0.95, 0.92]
-            };
-            can_texture(p, h, base, [0.85, 0.7, 0.25], [0.1, 0.1, 0.1], seed)
-        }
-        6 => can_texture(
-            p,
-            h,
-            [0.92, 0.82, 0.25],
-            [0.15, 0.45, 0.2],
-            [0.1, 0.2, 0.6],
-            seed,
-        ),
-        9 => can_texture(
-            p,
-            h,
-            [0.2, 0.3, 0.75],
-            [0.95, 0.85, 0.2],
-            [0.95, 0.95, 0.95],
-            seed,
-        ),
-        2 => box_texture(
-            p,
-            h,
-            [0.8, 0.15, 0.1],
-            [0.98, 0.85, 0.2],
-            [0.98, 0.98, 0.98],
-            seed,
-        ),
-        3 => box_texture(
-            p,
-            h,
-            [0.95, 0.88, 0.35],
-            [0.8, 0.12, 0.1],
-            [0.15, 0.15, 0.15],
-            seed,
-        ),
-        7 => box_texture(
-            p,
-            h,
-            [0.5, 0.32, 0.18],
-            [0.95, 0.95, 0.9],
-            [0.95, 0.85, 0.4],
-            seed,
-        ),
-        8 => box_texture(
-            p,
-            h,
-            [0.85, 0.25, 0.35],
-            [0.98, 0.98, 0.98],
-            [0.2, 0.1, 0.4],
-            seed,
-        ),
-        5 => {
-            if p.z > 0.55 * h[2] {
-                [0.85, 0.15, 0.1]
-            } else {
-                can_texture(
-                    p,
-                    h,
-                    [0.95, 0.8, 0.1],
-                    [0.85, 0.15, 0.1],
-                    [0.1, 0.1, 0.1],
-                    seed,
-                )
-            }
-        }
-        10 => {
-            let stalk_end = p.y > 0.8 * h[1] || p.y < -0.93 * h[1];
-            let speck = hash3(cell(p.x, 0.008), cell(p.y, 0.008), cell(p.z, 0.008), seed)
-                .is_multiple_of(23);
-            if stalk_end || speck {
-                [0.35, 0.25, 0.1]
-            } else if p.x < -0.2 * h[0] && p.z > 0.0 {
-                [0.75, 0.8, 0.25]
-            } else {
-                [0.95, 0.85, 0.2]
-            }
-        }
-        11 => {
-            let band = (p.z * 40.0).rem_euclid(1.0) < 0.3;
-            if p.y < 0.0 && band {
-                [0.95, 0.95, 0.95]
-            } else if p.y > 0.0 && p.x > 0.0 && glyphs(p.y, p.z, 0.01, seed) {
-                [0.05, 0.1, 0.3]
-            } else {
-                [0.25, 0.45, 0.8]
-            }
-        }
-        12 => {
-            if p.z > 0.72 * h[2] {
-                [0.15, 0.3, 0.8]
-            } else if p.x > 0.0 && p.z.abs() < 0.4 * h[2] {
-                if glyphs(p.y, p.z, 0.008, seed) {
-                    [0.95, 0.95, 0.95]
-                } else {
-                    [0.15, 0.35, 0.8]
-                }
-            } else {
-                [0.92, 0.92, 0.9]
-            }
-        }
-        13 => {
-            let r = p.x.hypot(p.y) / h[0];
-            if (0.45..0.52).contains(&r) || (0.9..0.95).contains(&r) {
-                [0.95, 0.9, 0.85]
-            } else {
-                [0.8, 0.2, 0.15]
-            }
-        }
-        14 => {
-            let theta = p.y.atan2(p.x);
-            if theta.abs() > 2.0
-                && p.z.abs() < 0.35 * h[2]
-                && glyphs(theta * 0.04, p.z, 0.007, seed)
-            {
-                [0.98, 0.98, 0.98]
-            } else if p.z > 0.75 * h[2] && theta > 0.0 {
-                [0.95, 0.9, 0.2]
-            } else {
-                [0.75, 0.1, 0.1]
-            }
-        }
-        15 => {
-            if p.y > 0.1 * h[1] {
-                if p.x > 0.65 * h[0] {
-                    [0.6, 0.6, 0.62]
-                } else if p.z > 0.0 && glyphs(p.x, p.y, 0.009, seed) {
-                    [0.95, 0.95, 0.95]
-                } else {
-                    [0.1, 0.5, 0.6]
-                }
-            } else if p.y < -0.55 * h[1] && p.x > 0.0 {
-                [0.8, 0.15, 0.1]
-            } else {
-                [0.12, 0.12, 0.12]
-            }
-        }
-        16 => {
-            let (ax, ay, az) = (p.x.abs(), p.y.abs(), p.z.abs());
-            let grain = (90.0 * (ax + 0.6 * ay) + 12.0 * (az * 20.0).sin()).sin();
-            let shade = 0.85 + 0.12 * grain;
-            [0.78 * shade, 0.6 * shade, 0.38 * shade]
-        }
-        17 => {
-            if p.y < -0.1 * h[1] {
-                if p.x < 0.0 {
-                    [0.1, 0.2, 0.7]
-                } else {
-                    [0.9, 0.45, 0.1]
-                }
-            } else if p.z > 0.0 && p.x < 0.0 && glyphs(p.x, p.y, 0.004, seed) {
-                [0.25, 0.25, 0.25]
-            } else {
-                [0.75, 0.75, 0.78]
-            }
-        }
-        18 => {
-            if p.y > 0.45 * h[1] {
-                [0.1, 0.25, 0.85]
-            } else if p.y < -0.85 * h[1] {
-                [0.05, 0.05, 0.05]
-            } else if p.z > 0.0 && glyphs(p.y, p.x, 0.004, seed) {
-                [0.1, 0.1, 0.1]
-            } else {
-                [0.95, 0.95, 0.95]
-            }
-        }
-        19 | 20 => {
-            let ax = p.x.abs();
-            if p.y < 0.0 && ax < 0.25 * h[0] {
-                [0.08, 0.08, 0.08]
-            } else if ax < 0.1 * h[0] {
-                [0.7, 0.7, 0.72]
-            } else {
-                [0.95, 0.55, 0.1]
-            }
-        }
-        21 => {
-            let pore = hash3(
-                cell(p.x.abs(), 0.004),
-                cell(p.y.abs(), 0.004),
-                cell(p.z.abs(), 0.004),
-                seed,
-            )
-            .is_multiple_of(7);
-            if pore {
-                [0.6, 0.12, 0.1]
-            } else {
-                [0.88, 0.22, 0.15]
-            }
-        }
-        _ => [0.5, 0.5, 0.5],
-    }
-}
+// Shared textures: cans, printed boxes, and the hashing behind lettering and specks.
 
 /// A can or bottle body: metal lids with an off-centre mark, a label band with a vertical stripe on one
 /// side and lettering on the other.
-fn can_texture(
-    p: Point3<f32>,
-    h: [f32; 3],
-    base: [f32; 3],
-    stripe: [f32; 3],
-    ink: [f32; 3],
-    seed: u32,
-) -> [f32; 3] {
+fn can_texture(s: SurfacePoint, body: Rgb, stripe: Rgb, ink: Rgb) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
     let radius = h[0].max(h[1]);
     let (theta, r) = (p.y.atan2(p.x), p.x.hypot(p.y));
     let on_lid = p.z.abs() > h[2] - 0.002 && r < radius - 0.003;
@@ -641,18 +901,12 @@ fn can_texture(
     if theta < -1.5 && (p.z - 0.5 * h[2]).abs() < 0.08 * h[2] {
         return stripe;
     }
-    base
+    body
 }
 
 /// A printed box: every face has its own tone, the large faces a logo patch in one corner and lettering.
-fn box_texture(
-    p: Point3<f32>,
-    h: [f32; 3],
-    base: [f32; 3],
-    logo: [f32; 3],
-    ink: [f32; 3],
-    seed: u32,
-) -> [f32; 3] {
+fn box_texture(s: SurfacePoint, base: Rgb, logo: Rgb, ink: Rgb) -> Rgb {
+    let SurfacePoint { p, h, seed } = s;
     let rel = [p.x / h[0], p.y / h[1], p.z / h[2]];
     let axis = (0..3)
         .max_by(|&a, &b| rel[a].abs().total_cmp(&rel[b].abs()))
