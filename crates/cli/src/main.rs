@@ -13,6 +13,7 @@ use anyhow::{Context, Result};
 use clap::parser::ValueSource;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use convposecnn::estimate::QuaternionSelection;
+use convposecnn::options::paper;
 use convposecnn::options::{
     AggSpec, BenchOptions, DeviceKind, EvalOptions, EvalSource, ImageSize, InferOptions,
     Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss, SynthOptions, TrainOptions,
@@ -106,7 +107,7 @@ struct TrainArgs {
     #[arg(long, value_name = "N", default_value_t = 2000)]
     iters: u64,
     /// Images per batch (the paper uses 2).
-    #[arg(long, value_name = "B", default_value_t = 2)]
+    #[arg(long, value_name = "B", default_value_t = paper::BATCH)]
     batch: usize,
     /// The paper's training setting as one recipe: `paper` sets the full network, lr 0.001 (momentum
     /// 0.9), batches of 2, synthetic probability 0.8, 300,000 iterations with early stopping,
@@ -151,7 +152,7 @@ struct TrainArgs {
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
     /// Base learning rate of momentum SGD (momentum 0.9, weight decay 1e-4).
-    #[arg(long, value_name = "LR", default_value_t = 0.001)]
+    #[arg(long, value_name = "LR", default_value_t = paper::LEARNING_RATE)]
     lr: f64,
     /// Warm the learning rate up linearly over the first N steps (neither the paper nor PoseCNN
     /// does; it keeps large rates stable from random weights).
@@ -192,7 +193,7 @@ struct TrainArgs {
     #[arg(long, value_name = "N", default_value_t = 250)]
     checkpoint_every: u64,
     /// Probability of a synthetic `data_syn/` frame per sample, when the dataset has any.
-    #[arg(long, value_name = "P", default_value_t = 0.8)]
+    #[arg(long, value_name = "P", default_value_t = paper::SYNTHETIC_PROBABILITY)]
     syn_ratio: f64,
     /// Folder of JPG/PNG pictures composited behind synthetic frames (the paper used SUN2012 and
     /// ObjectNet3D photographs); without it, varied procedural textures. Saved in run.json.
@@ -321,7 +322,7 @@ struct BenchArgs {
     #[arg(long, value_name = "H", default_value_t = 480)]
     height: u32,
     /// Images per training batch, 1 to 64.
-    #[arg(long, value_name = "B", default_value_t = 2)]
+    #[arg(long, value_name = "B", default_value_t = paper::BATCH)]
     batch: usize,
     /// Timed training iterations (after one untimed warm-up).
     #[arg(long, value_name = "N", default_value_t = 3)]
