@@ -9,9 +9,12 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 /// The math crates: no ML framework, no I/O, no other project crate.
-const PURE: [&str; 3] = ["quat-agg", "hough-vote", "adds-metrics"];
+const PURE: [&str; 4] = ["quat-agg", "hough-vote", "adds-metrics", "mesh-raster"];
 /// The crates that know dataset files and never tensors.
-const FILE_CRATES: [&str; 2] = ["ycb-data", "ycb-synth"];
+const FILE_CRATES: [&str; 3] = ["ycb-data", "ycb-synth", "bop-data"];
+/// The project crates a dataset crate may depend on: the YCB-Video reader (its bounded reads and
+/// formats) and the rasteriser.
+const FILE_CRATE_DEPS: [&str; 2] = ["ycb-data", "mesh-raster"];
 const MODEL: &str = "convposecnn-model";
 const ORCHESTRATOR: &str = "convposecnn";
 /// The only crates that print: the two front ends, and the test package that says why a test skips.
@@ -141,12 +144,12 @@ pub(crate) fn check_dependencies(meta: &Value) -> Vec<String> {
                 );
             }
             for dep in &project {
-                if *dep != "ycb-data" {
+                if !FILE_CRATE_DEPS.contains(dep) {
                     forbid(
                         &mut problems,
                         pkg,
                         dep,
-                        "dataset crates depend only on ycb-data",
+                        "dataset crates depend only on ycb-data and mesh-raster",
                     );
                 }
             }
