@@ -34,6 +34,7 @@
 
 mod auc;
 mod bop;
+pub mod bop19;
 mod dense;
 mod error;
 mod kdtree;
