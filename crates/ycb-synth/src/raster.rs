@@ -1,9 +1,12 @@
-//! A small CPU triangle rasterizer with a z-buffer: pinhole projection, perspective-correct
-//! interpolation of model coordinates, and Lambert plus ambient shading.
+//! The synthetic frames: the objects posed, culled and shaded, drawn by `mesh_raster` into
+//! colour, depth, label and vertmap layers (perspective-correct model coordinates, Lambert plus
+//! ambient shading).
 //!
 //! Pixel (u, v) samples the ray through the integer image point (u, v), the convention of K in
-//! YCB-Video, so that back-projecting a pixel with its depth gives exactly the surface point it shows.
+//! YCB-Video ([`Sampling::ImagePoints`]), so that back-projecting a pixel with its depth gives
+//! exactly the surface point it shows.
 
+use mesh_raster::{Pinhole, Sampling, ZBuffer};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use ycb_data::ClassId;
 pub use ycb_data::Intrinsics;
@@ -83,18 +86,11 @@ pub fn render_frame(
     light: &Light,
 ) -> RenderedFrame {
     let n = width * height;
-    let mut depth = vec![f32::INFINITY; n];
+    let camera = Pinhole::new(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy);
+    let mut zbuffer = ZBuffer::new(width, height);
     let mut label = vec![0u8; n];
     let mut vertmap = vec![0f32; 3 * n];
     let mut shade = vec![0f32; n];
-    let mut target = Target {
-        width,
-        height,
-        depth: &mut depth,
-        label: &mut label,
-        vertmap: &mut vertmap,
-        shade: &mut shade,
-    };
     for object in objects {
         let Some(mesh) = object_mesh(object.class) else {
             continue;
@@ -119,15 +115,7 @@ pub fn render_frame(
                     + light.diffuse * (-(rotation * nrm).dot(&light.direction_cam)).max(0.0)
             })
             .collect();
-        let screen: Vec<[f32; 2]> = cam
-            .iter()
-            .map(|p| {
-                [
-                    (intrinsics.fx as f32) * p.x / p.z + intrinsics.cx as f32,
-                    (intrinsics.fy as f32) * p.y / p.z + intrinsics.cy as f32,
-                ]
-            })
-            .collect();
+        let screen: Vec<[f32; 2]> = cam.iter().map(|p| camera.project_f32(p)).collect();
         for &[a, b, c] in &mesh.triangles {
             let (a, b, c) = (a as usize, b as usize, c as usize);
             if cam[a].z < NEAR_PLANE_M || cam[b].z < NEAR_PLANE_M || cam[c].z < NEAR_PLANE_M {
@@ -137,15 +125,30 @@ pub fn render_frame(
             if cam[a].dot(&(cam[b] - cam[a]).cross(&(cam[c] - cam[a]))) >= 0.0 {
                 continue;
             }
-            target.triangle(
+            let z = [cam[a].z, cam[b].z, cam[c].z];
+            let inv_z = z.map(|d| 1.0 / d);
+            // Attributes divided by depth interpolate linearly in screen space.
+            let model = [mesh.positions[a], mesh.positions[b], mesh.positions[c]];
+            let m_over_z: [[f32; 3]; 3] =
+                [0, 1, 2].map(|axis| [0, 1, 2].map(|k| model[k].coords[axis] * inv_z[k]));
+            let corner_brightness = [brightness[a], brightness[b], brightness[c]];
+            let b_over_z: [f32; 3] = [0, 1, 2].map(|k| corner_brightness[k] * inv_z[k]);
+            zbuffer.draw_triangle(
+                Sampling::ImagePoints,
                 [screen[a], screen[b], screen[c]],
-                [cam[a].z, cam[b].z, cam[c].z],
-                [mesh.positions[a], mesh.positions[b], mesh.positions[c]],
-                [brightness[a], brightness[b], brightness[c]],
-                object.class.0,
+                z,
+                |f| {
+                    let i = f.index;
+                    label[i] = object.class.0;
+                    for axis in 0..3 {
+                        vertmap[3 * i + axis] = f.interpolate(m_over_z[axis]);
+                    }
+                    shade[i] = f.interpolate(b_over_z);
+                },
             );
         }
     }
+    let mut depth = zbuffer.into_depth();
     let mut color = vec![0u8; 3 * n];
     for i in 0..n {
         if label[i] == 0 {
@@ -165,92 +168,6 @@ pub fn render_frame(
         depth_m: depth,
         label,
         vertmap,
-    }
-}
-
-/// The z-buffered layers triangles are drawn into.
-struct Target<'a> {
-    width: usize,
-    height: usize,
-    depth: &'a mut [f32],
-    label: &'a mut [u8],
-    vertmap: &'a mut [f32],
-    shade: &'a mut [f32],
-}
-
-fn edge(a: [f32; 2], b: [f32; 2], p: [f32; 2]) -> f32 {
-    (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0])
-}
-
-impl Target<'_> {
-    /// Draws one triangle given its screen corners, camera depths, model points and brightness.
-    fn triangle(
-        &mut self,
-        s: [[f32; 2]; 3],
-        z: [f32; 3],
-        model: [Point3<f32>; 3],
-        brightness: [f32; 3],
-        class: u8,
-    ) {
-        let area = edge(s[0], s[1], s[2]);
-        if area.abs() < 1e-9 {
-            return;
-        }
-        let min_u = s
-            .iter()
-            .map(|p| p[0])
-            .fold(f32::INFINITY, f32::min)
-            .ceil()
-            .max(0.0);
-        let max_u = s
-            .iter()
-            .map(|p| p[0])
-            .fold(f32::NEG_INFINITY, f32::max)
-            .floor()
-            .min(self.width as f32 - 1.0);
-        let min_v = s
-            .iter()
-            .map(|p| p[1])
-            .fold(f32::INFINITY, f32::min)
-            .ceil()
-            .max(0.0);
-        let max_v = s
-            .iter()
-            .map(|p| p[1])
-            .fold(f32::NEG_INFINITY, f32::max)
-            .floor()
-            .min(self.height as f32 - 1.0);
-        if min_u > max_u || min_v > max_v {
-            return;
-        }
-        let inv_area = 1.0 / area;
-        let inv_z = z.map(|d| 1.0 / d);
-        // Attributes divided by depth interpolate linearly in screen space.
-        let m_over_z: [Vector3<f32>; 3] = [0, 1, 2].map(|k| model[k].coords * inv_z[k]);
-        let b_over_z: [f32; 3] = [0, 1, 2].map(|k| brightness[k] * inv_z[k]);
-        for v in (min_v as usize)..=(max_v as usize) {
-            let pv = v as f32;
-            for u in (min_u as usize)..=(max_u as usize) {
-                let p = [u as f32, pv];
-                let l0 = edge(s[1], s[2], p) * inv_area;
-                let l1 = edge(s[2], s[0], p) * inv_area;
-                let l2 = edge(s[0], s[1], p) * inv_area;
-                if l0 < 0.0 || l1 < 0.0 || l2 < 0.0 {
-                    continue;
-                }
-                let iz = l0 * inv_z[0] + l1 * inv_z[1] + l2 * inv_z[2];
-                let depth = 1.0 / iz;
-                let i = v * self.width + u;
-                if depth >= self.depth[i] {
-                    continue;
-                }
-                self.depth[i] = depth;
-                self.label[i] = class;
-                let m = (m_over_z[0] * l0 + m_over_z[1] * l1 + m_over_z[2] * l2) * depth;
-                self.vertmap[3 * i..3 * i + 3].copy_from_slice(m.as_slice());
-                self.shade[i] = (b_over_z[0] * l0 + b_over_z[1] * l1 + b_over_z[2] * l2) * depth;
-            }
-        }
     }
 }
 
