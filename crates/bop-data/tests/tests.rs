@@ -1,0 +1,12 @@
+//! API tests of `bop-data`: the real LM-O sample, and errors on bad files.
+
+// The sample locator and small file writers.
+mod common;
+// JSON annotation files: bad keys, missing keys, wrong kinds.
+mod json;
+// PLY meshes: encodings, layouts, and damaged files.
+mod ply;
+// BOP19 result CSVs: bop_toolkit's checks and ours.
+mod results;
+// The real LM-O sample (scene 2), read where it lies.
+mod sample;
