@@ -42,6 +42,7 @@ pub mod errors;
 pub mod matching;
 pub mod score;
 pub mod symmetry;
+pub mod vsd;
 
 pub use errors::{
     ErrorJob, EvalModel, MSPD_REFERENCE_WIDTH_PX, PoseErrors, mspd, mssd, mssd_bop19,
