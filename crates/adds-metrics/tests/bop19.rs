@@ -75,7 +75,8 @@ fn z_axis() -> ContinuousSymmetry {
     }
 }
 
-/// bop_toolkit's MSSD without any early exit or squared-distance shortcut: a reference.
+/// bop_toolkit's MSSD without any early exit or squared-distance shortcut: a reference, with
+/// numpy's products as OpenBLAS's dgemm accumulates them (fused, k ascending).
 fn mssd_naive(
     r_e: &Matrix3<f64>,
     t_e: &Vector3<f64>,
@@ -84,25 +85,16 @@ fn mssd_naive(
     pts: &[[f64; 3]],
     syms: &[SymmetryTransform],
 ) -> f64 {
+    let dot = |a: [f64; 3], b: [f64; 3]| a[2].mul_add(b[2], a[1].mul_add(b[1], a[0] * b[0]));
+    let row = |m: &Matrix3<f64>, i: usize| [m[(i, 0)], m[(i, 1)], m[(i, 2)]];
+    let col = |m: &Matrix3<f64>, j: usize| [m[(0, j)], m[(1, j)], m[(2, j)]];
     let tf = |r: &Matrix3<f64>, t: &Vector3<f64>, p: &[f64; 3]| {
-        [
-            r[(0, 0)] * p[0] + r[(0, 1)] * p[1] + r[(0, 2)] * p[2] + t.x,
-            r[(1, 0)] * p[0] + r[(1, 1)] * p[1] + r[(1, 2)] * p[2] + t.y,
-            r[(2, 0)] * p[0] + r[(2, 1)] * p[1] + r[(2, 2)] * p[2] + t.z,
-        ]
-    };
-    let mm = |a: &Matrix3<f64>, b: &Matrix3<f64>| {
-        Matrix3::from_fn(|i, j| {
-            a[(i, 0)] * b[(0, j)] + a[(i, 1)] * b[(1, j)] + a[(i, 2)] * b[(2, j)]
-        })
-    };
-    let mv = |a: &Matrix3<f64>, v: &Vector3<f64>| {
-        Vector3::from_fn(|i, _| a[(i, 0)] * v.x + a[(i, 1)] * v.y + a[(i, 2)] * v.z)
+        [0, 1, 2].map(|i| dot(row(r, i), *p) + t[i])
     };
     let mut es = Vec::new();
     for s in syms {
-        let r = mm(r_g, &s.r);
-        let t = mv(r_g, &s.t) + t_g;
+        let r = Matrix3::from_fn(|i, j| dot(row(r_g, i), col(&s.r, j)));
+        let t = Vector3::from_fn(|i, _| dot(row(r_g, i), [s.t.x, s.t.y, s.t.z])) + t_g;
         let mut m = f64::NEG_INFINITY;
         for p in pts {
             let (e, g) = (tf(r_e, t_e, p), tf(&r, &t, p));

@@ -13,15 +13,17 @@
 //! - Before thresholding (`eval_calc_scores.py`), MSSD is divided by the object diameter
 //!   ([`normalise_mssd`]) and MSPD multiplied by `640 / image width` ([`normalise_mspd`]).
 //!
-//! Exactness: each point is transformed as `(R₀·x + R₁·y) + R₂·z + t`, distances are
-//! `sqrt(dx² + dy² + dz²)` summed left to right, and the symmetric ground-truth pose is
-//! `R·R_s`, `R·t_s + t`, as numpy evaluates them; numpy's BLAS may fuse multiply-adds, so
-//! values agree with bop_toolkit to a few ulps (far inside 1e-9 relative), not always to the bit.
-//! The maximum over points is taken on squared distances and the square root once: `sqrt` is
-//! correctly rounded and monotone, so this is the same value. A symmetry is abandoned as soon as
-//! its running maximum exceeds the best value so far, which cannot change the minimum. NaN
-//! follows Python: a NaN distance makes that symmetry's error NaN, and `min` keeps the first
-//! value that no later one is below.
+//! Exactness: numpy computes `R·p` (and `K·[R|t]`, `P·x̃`, `R·R_s`) with BLAS, whose x86-64
+//! kernels (OpenBLAS's, in the wheels bop_toolkit runs on) accumulate each entry with fused
+//! multiply-adds in ascending k: `fma(a₂, b₂, fma(a₁, b₁, a₀·b₀))`. This module does the same
+//! (`f64::mul_add`, hardware FMA where the CPU has it, else the exact software fallback), then
+//! adds `t` and forms `sqrt(dx² + dy² + dz²)` left to right as numpy does; on the LM-O sample
+//! every finite MSSD and MSPD equals bop_toolkit's bit for bit. A numpy on another BLAS may
+//! differ from these values by an ulp or so. The maximum over points is taken on squared
+//! distances and the square root once: `sqrt` is correctly rounded and monotone, so this is the
+//! same value. A symmetry is abandoned as soon as its running maximum exceeds the best value so
+//! far, which cannot change the minimum. NaN follows Python: a NaN distance makes that
+//! symmetry's error NaN, and `min` keeps the first value that no later one is below.
 
 use super::symmetry::{SymmetryTransform, mat_mat, mat_vec};
 use nalgebra::{Matrix3, Vector3};
@@ -30,147 +32,287 @@ use rayon::prelude::*;
 /// bop_toolkit's reference image width for MSPD (`640.0 / im_width` in `eval_calc_scores.py`).
 pub const MSPD_REFERENCE_WIDTH_PX: f64 = 640.0;
 
-/// `R·p + t` for every point, into `out` (cleared first).
-fn transform_into(r: &Matrix3<f64>, t: &Vector3<f64>, pts: &[[f64; 3]], out: &mut Vec<[f64; 3]>) {
-    out.clear();
-    out.extend(pts.iter().map(|p| transform(r, t, p)));
-}
+type Rows3 = [[f64; 3]; 3];
+type Rows34 = [[f64; 4]; 3];
 
-#[inline(always)]
-fn transform(r: &Matrix3<f64>, t: &Vector3<f64>, p: &[f64; 3]) -> [f64; 3] {
+fn rows(r: &Matrix3<f64>) -> Rows3 {
     [
-        r[(0, 0)] * p[0] + r[(0, 1)] * p[1] + r[(0, 2)] * p[2] + t.x,
-        r[(1, 0)] * p[0] + r[(1, 1)] * p[1] + r[(1, 2)] * p[2] + t.y,
-        r[(2, 0)] * p[0] + r[(2, 1)] * p[1] + r[(2, 2)] * p[2] + t.z,
+        [r[(0, 0)], r[(0, 1)], r[(0, 2)]],
+        [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
+        [r[(2, 0)], r[(2, 1)], r[(2, 2)]],
     ]
 }
 
-/// `P = K·[R|t]` (3×4, row-major), entries summed left to right.
-fn projection(k: &Matrix3<f64>, r: &Matrix3<f64>, t: &Vector3<f64>) -> [[f64; 4]; 3] {
-    let m = |row: usize, col: usize| if col < 3 { r[(row, col)] } else { t[row] };
+/// One entry of a BLAS dgemm: `fma(a₂, b₂, fma(a₁, b₁, a₀·b₀))`, the accumulation order of
+/// OpenBLAS's x86-64 kernels that numpy's matmul calls.
+#[inline(always)]
+fn dot3(a: &[f64; 3], b0: f64, b1: f64, b2: f64) -> f64 {
+    a[2].mul_add(b2, a[1].mul_add(b1, a[0] * b0))
+}
+
+/// `R·p + t` (`misc.transform_pts_Rt`: the matmul, then numpy's addition).
+#[inline(always)]
+fn transform(r: &Rows3, t: &[f64; 3], p: &[f64; 3]) -> [f64; 3] {
+    [
+        dot3(&r[0], p[0], p[1], p[2]) + t[0],
+        dot3(&r[1], p[0], p[1], p[2]) + t[1],
+        dot3(&r[2], p[0], p[1], p[2]) + t[2],
+    ]
+}
+
+/// `P = K·[R|t]` (3×4), as the dgemm computes it.
+#[inline(always)]
+fn projection(k: &Rows3, r: &Rows3, t: &[f64; 3]) -> Rows34 {
     let mut p = [[0.0; 4]; 3];
     for (i, prow) in p.iter_mut().enumerate() {
         for (j, v) in prow.iter_mut().enumerate() {
-            *v = k[(i, 0)] * m(0, j) + k[(i, 1)] * m(1, j) + k[(i, 2)] * m(2, j);
+            *v = if j < 3 {
+                dot3(&k[i], r[0][j], r[1][j], r[2][j])
+            } else {
+                dot3(&k[i], t[0], t[1], t[2])
+            };
         }
     }
     p
 }
 
-/// `misc.project_pts` for one point: `(P·[x, y, z, 1]ᵀ)` over its third coordinate.
+/// `misc.project_pts` for one point: `P·[x, y, z, 1]ᵀ` (a dgemm with k = 4), over its third
+/// coordinate.
 #[inline(always)]
-fn project(p: &[[f64; 4]; 3], x: &[f64; 3]) -> [f64; 2] {
-    let h = |row: &[f64; 4]| row[0] * x[0] + row[1] * x[1] + row[2] * x[2] + row[3];
-    let z = h(&p[2]);
-    [h(&p[0]) / z, h(&p[1]) / z]
+fn project(p: &Rows34, x: &[f64; 3]) -> [f64; 2] {
+    let z = dot4h(&p[2], x);
+    [dot4h(&p[0], x) / z, dot4h(&p[1], x) / z]
 }
 
-fn project_into(p: &[[f64; 4]; 3], pts: &[[f64; 3]], out: &mut Vec<[f64; 2]>) {
-    out.clear();
-    out.extend(pts.iter().map(|x| project(p, x)));
+/// `row · [x, y, z, 1]`: the fourth fused step `fma(row₃, 1, acc)` is a plain addition.
+#[inline(always)]
+fn dot4h(row: &[f64; 4], x: &[f64; 3]) -> f64 {
+    dot3(&[row[0], row[1], row[2]], x[0], x[1], x[2]) + row[3]
 }
 
-/// The largest squared distance of one symmetry, or `None` once it exceeds `bound` (the
-/// symmetry cannot lower the minimum then). NaN propagates.
+/// The symmetric ground-truth pose `(R·R_s, R·t_s + t)`.
 #[inline(always)]
-fn max_sq<T: Copy, F: Fn(usize, T) -> f64>(
-    items: impl Iterator<Item = T>,
-    sq: F,
-    bound: f64,
-) -> Option<f64> {
-    let mut m = f64::NEG_INFINITY;
-    for (i, item) in items.enumerate() {
-        let d = sq(i, item);
-        if d > m || d.is_nan() {
-            m = d;
-            if d.is_nan() {
-                return Some(f64::NAN);
-            }
-            if d > bound {
-                return None;
-            }
+fn sym_pose(
+    r_gt: &Matrix3<f64>,
+    t_gt: &Vector3<f64>,
+    sym: &SymmetryTransform,
+) -> (Rows3, [f64; 3]) {
+    let t = mat_vec(r_gt, &sym.t) + t_gt;
+    (rows(&mat_mat(r_gt, &sym.r)), [t.x, t.y, t.z])
+}
+
+/// Python's `min(es)` over the symmetries, fed one symmetry at a time, on squared errors.
+struct MinOverSyms {
+    best: Option<f64>,
+}
+
+impl MinOverSyms {
+    /// The bound above which a symmetry cannot lower the minimum; `None` when nothing can any
+    /// more (the first value was NaN: nothing is below NaN, Python's `min` keeps it).
+    #[inline(always)]
+    fn bound(&self) -> Option<f64> {
+        match self.best {
+            None => Some(f64::INFINITY),
+            Some(b) if b.is_nan() => None,
+            Some(b) => Some(b),
         }
     }
-    Some(m)
-}
 
-/// Python's `min(es)` over the symmetries, with the early exit; `per_sym(s, bound)` returns the
-/// squared error of symmetry `s`, or `None` if it exceeds `bound`.
-fn min_over_syms(
-    syms: &[SymmetryTransform],
-    mut per_sym: impl FnMut(&SymmetryTransform, f64) -> Option<f64>,
-) -> f64 {
-    let mut best: Option<f64> = None;
-    for sym in syms {
-        match best {
-            None => best = per_sym(sym, f64::INFINITY),
-            // Nothing is below NaN: Python's min keeps it.
-            Some(b) if b.is_nan() => break,
-            Some(b) => {
-                if let Some(e) = per_sym(sym, b)
-                    && e < b
-                {
-                    best = Some(e);
-                }
-            }
+    /// One symmetry's squared error, `None` if it was abandoned above the bound.
+    #[inline(always)]
+    fn offer(&mut self, e: Option<f64>) {
+        match (self.best, e) {
+            (None, e) => self.best = e,
+            (Some(b), Some(e)) if e < b => self.best = Some(e),
+            _ => {}
         }
     }
-    // `syms` is never empty here (the callers check).
-    best.map_or(f64::NAN, f64::sqrt)
+
+    fn error(&self) -> f64 {
+        // `syms` is never empty here (the callers check), so `best` is set.
+        self.best.map_or(f64::NAN, f64::sqrt)
+    }
 }
 
-fn mssd_with(
-    pts_est: &[[f64; 3]],
+/// Notes the squared distance `d` in the running maximum `m`; `Err` once the symmetry is
+/// decided: `Err(None)` above `bound` (abandoned), `Err(Some(NaN))` for a NaN (numpy's `max`
+/// propagates it).
+#[inline(always)]
+fn note(m: &mut f64, d: f64, bound: f64) -> Result<(), Option<f64>> {
+    if d > *m {
+        *m = d;
+        if d > bound {
+            return Err(None);
+        }
+    } else if d.is_nan() {
+        return Err(Some(f64::NAN));
+    }
+    Ok(())
+}
+
+#[inline(always)]
+fn mssd_impl(
+    r_est: &Matrix3<f64>,
+    t_est: &Vector3<f64>,
     r_gt: &Matrix3<f64>,
     t_gt: &Vector3<f64>,
     pts: &[[f64; 3]],
     syms: &[SymmetryTransform],
+    pts_est: &mut Vec<[f64; 3]>,
 ) -> f64 {
-    if pts.is_empty() {
+    if syms.is_empty() || pts.is_empty() {
         return f64::NAN;
     }
-    min_over_syms(syms, |sym, bound| {
-        let r = mat_mat(r_gt, &sym.r);
-        let t = mat_vec(r_gt, &sym.t) + t_gt;
-        max_sq(
-            pts.iter(),
-            |i, p| {
-                let g = transform(&r, &t, p);
-                let e = &pts_est[i];
-                let (dx, dy, dz) = (e[0] - g[0], e[1] - g[1], e[2] - g[2]);
-                dx * dx + dy * dy + dz * dz
-            },
-            bound,
-        )
-    })
+    let (re, te) = (rows(r_est), [t_est.x, t_est.y, t_est.z]);
+    pts_est.clear();
+    for p in pts {
+        pts_est.push(transform(&re, &te, p));
+    }
+    let mut min = MinOverSyms { best: None };
+    for sym in syms {
+        let Some(bound) = min.bound() else { break };
+        let (r, t) = sym_pose(r_gt, t_gt, sym);
+        let mut m = f64::NEG_INFINITY;
+        let mut decided = Ok(());
+        for (p, e) in pts.iter().zip(pts_est.iter()) {
+            let g = transform(&r, &t, p);
+            let (dx, dy, dz) = (e[0] - g[0], e[1] - g[1], e[2] - g[2]);
+            decided = note(&mut m, dx * dx + dy * dy + dz * dz, bound);
+            if decided.is_err() {
+                break;
+            }
+        }
+        min.offer(decided.map_or_else(|e| e, |()| Some(m)));
+    }
+    min.error()
 }
 
-fn mspd_with(
-    proj_est: &[[f64; 2]],
+#[inline(always)]
+#[allow(
+    clippy::too_many_arguments,
+    reason = "the private kernel behind `mspd`"
+)]
+fn mspd_impl(
+    r_est: &Matrix3<f64>,
+    t_est: &Vector3<f64>,
     r_gt: &Matrix3<f64>,
     t_gt: &Vector3<f64>,
     k: &Matrix3<f64>,
     pts: &[[f64; 3]],
     syms: &[SymmetryTransform],
+    proj_est: &mut Vec<[f64; 2]>,
 ) -> f64 {
-    if pts.is_empty() {
+    if syms.is_empty() || pts.is_empty() {
         return f64::NAN;
     }
-    min_over_syms(syms, |sym, bound| {
-        let r = mat_mat(r_gt, &sym.r);
-        let t = mat_vec(r_gt, &sym.t) + t_gt;
-        let p = projection(k, &r, &t);
-        max_sq(
-            pts.iter(),
-            |i, x| {
-                let g = project(&p, x);
-                let e = &proj_est[i];
-                let (dx, dy) = (e[0] - g[0], e[1] - g[1]);
-                dx * dx + dy * dy
-            },
-            bound,
+    let k = rows(k);
+    let p_est = projection(&k, &rows(r_est), &[t_est.x, t_est.y, t_est.z]);
+    proj_est.clear();
+    for x in pts {
+        proj_est.push(project(&p_est, x));
+    }
+    let mut min = MinOverSyms { best: None };
+    for sym in syms {
+        let Some(bound) = min.bound() else { break };
+        let (r, t) = sym_pose(r_gt, t_gt, sym);
+        let p = projection(&k, &r, &t);
+        let mut m = f64::NEG_INFINITY;
+        let mut decided = Ok(());
+        for (x, e) in pts.iter().zip(proj_est.iter()) {
+            let g = project(&p, x);
+            let (dx, dy) = (e[0] - g[0], e[1] - g[1]);
+            decided = note(&mut m, dx * dx + dy * dy, bound);
+            if decided.is_err() {
+                break;
+            }
+        }
+        min.offer(decided.map_or_else(|e| e, |()| Some(m)));
+    }
+    min.error()
+}
+
+#[inline(always)]
+fn job_impl(
+    job: &ErrorJob<'_>,
+    pts_buf: &mut Vec<[f64; 3]>,
+    proj_buf: &mut Vec<[f64; 2]>,
+) -> PoseErrors {
+    let m = job.model;
+    let mssd_mm = if spheres_overlap(&job.t_est, &job.t_gt, m.diameter_mm) {
+        mssd_impl(
+            &job.r_est,
+            &job.t_est,
+            &job.r_gt,
+            &job.t_gt,
+            &m.points,
+            &m.symmetries,
+            pts_buf,
         )
-    })
+    } else {
+        f64::INFINITY
+    };
+    let mspd_px = mspd_impl(
+        &job.r_est,
+        &job.t_est,
+        &job.r_gt,
+        &job.t_gt,
+        &job.k,
+        &m.points,
+        &m.symmetries,
+        proj_buf,
+    );
+    PoseErrors { mssd_mm, mspd_px }
+}
+
+/// The kernels compiled with hardware FMA: `mul_add` is exact either way, only faster here.
+#[cfg(target_arch = "x86_64")]
+mod fma {
+    use super::{ErrorJob, PoseErrors, SymmetryTransform, job_impl, mspd_impl, mssd_impl};
+    use nalgebra::{Matrix3, Vector3};
+
+    pub(super) fn available() -> bool {
+        std::is_x86_feature_detected!("fma")
+    }
+
+    #[target_feature(enable = "fma")]
+    pub(super) fn mssd(
+        r_est: &Matrix3<f64>,
+        t_est: &Vector3<f64>,
+        r_gt: &Matrix3<f64>,
+        t_gt: &Vector3<f64>,
+        pts: &[[f64; 3]],
+        syms: &[SymmetryTransform],
+        buf: &mut Vec<[f64; 3]>,
+    ) -> f64 {
+        mssd_impl(r_est, t_est, r_gt, t_gt, pts, syms, buf)
+    }
+
+    #[target_feature(enable = "fma")]
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the private kernel behind `mspd`"
+    )]
+    pub(super) fn mspd(
+        r_est: &Matrix3<f64>,
+        t_est: &Vector3<f64>,
+        r_gt: &Matrix3<f64>,
+        t_gt: &Vector3<f64>,
+        k: &Matrix3<f64>,
+        pts: &[[f64; 3]],
+        syms: &[SymmetryTransform],
+        buf: &mut Vec<[f64; 2]>,
+    ) -> f64 {
+        mspd_impl(r_est, t_est, r_gt, t_gt, k, pts, syms, buf)
+    }
+
+    #[target_feature(enable = "fma")]
+    pub(super) fn job(
+        job: &ErrorJob<'_>,
+        pts_buf: &mut Vec<[f64; 3]>,
+        proj_buf: &mut Vec<[f64; 2]>,
+    ) -> PoseErrors {
+        job_impl(job, pts_buf, proj_buf)
+    }
 }
 
 /// MSSD in millimetres, exactly `pose_error.mssd(R_e, t_e, R_g, t_g, pts, syms)`.
@@ -187,12 +329,13 @@ pub fn mssd(
     pts: &[[f64; 3]],
     syms: &[SymmetryTransform],
 ) -> f64 {
-    if syms.is_empty() {
-        return f64::NAN;
+    let mut buf = Vec::with_capacity(pts.len());
+    #[cfg(target_arch = "x86_64")]
+    if fma::available() {
+        // SAFETY: the CPU has FMA, checked just above.
+        return unsafe { fma::mssd(r_est, t_est, r_gt, t_gt, pts, syms, &mut buf) };
     }
-    let mut pts_est = Vec::with_capacity(pts.len());
-    transform_into(r_est, t_est, pts, &mut pts_est);
-    mssd_with(&pts_est, r_gt, t_gt, pts, syms)
+    mssd_impl(r_est, t_est, r_gt, t_gt, pts, syms, &mut buf)
 }
 
 /// MSPD in pixels, exactly `pose_error.mspd(R_e, t_e, R_g, t_g, K, pts, syms)`, with `k` the
@@ -206,12 +349,13 @@ pub fn mspd(
     pts: &[[f64; 3]],
     syms: &[SymmetryTransform],
 ) -> f64 {
-    if syms.is_empty() {
-        return f64::NAN;
+    let mut buf = Vec::with_capacity(pts.len());
+    #[cfg(target_arch = "x86_64")]
+    if fma::available() {
+        // SAFETY: the CPU has FMA, checked just above.
+        return unsafe { fma::mspd(r_est, t_est, r_gt, t_gt, k, pts, syms, &mut buf) };
     }
-    let mut proj_est = Vec::with_capacity(pts.len());
-    project_into(&projection(k, r_est, t_est), pts, &mut proj_est);
-    mspd_with(&proj_est, r_gt, t_gt, k, pts, syms)
+    mspd_impl(r_est, t_est, r_gt, t_gt, k, pts, syms, &mut buf)
 }
 
 /// `eval_calc_errors.py`'s bounding-sphere test for MSSD (and AD/ADD/ADI):
@@ -288,27 +432,18 @@ pub struct PoseErrors {
 /// in job order. Each worker reuses its point buffers across jobs; the values are those of
 /// [`mssd_bop19`] and [`mspd`] bit for bit.
 pub fn pose_errors_batch(jobs: &[ErrorJob<'_>]) -> Vec<PoseErrors> {
+    #[cfg(target_arch = "x86_64")]
+    let use_fma = fma::available();
     jobs.par_iter()
         .map_init(
             || (Vec::new(), Vec::new()),
             |(pts_buf, proj_buf), job| {
-                let m = job.model;
-                let (pts, syms) = (&m.points[..], &m.symmetries[..]);
-                if syms.is_empty() {
-                    return PoseErrors {
-                        mssd_mm: f64::NAN,
-                        mspd_px: f64::NAN,
-                    };
+                #[cfg(target_arch = "x86_64")]
+                if use_fma {
+                    // SAFETY: the CPU has FMA, checked before the loop.
+                    return unsafe { fma::job(job, pts_buf, proj_buf) };
                 }
-                let mssd_mm = if spheres_overlap(&job.t_est, &job.t_gt, m.diameter_mm) {
-                    transform_into(&job.r_est, &job.t_est, pts, pts_buf);
-                    mssd_with(pts_buf, &job.r_gt, &job.t_gt, pts, syms)
-                } else {
-                    f64::INFINITY
-                };
-                project_into(&projection(&job.k, &job.r_est, &job.t_est), pts, proj_buf);
-                let mspd_px = mspd_with(proj_buf, &job.r_gt, &job.t_gt, &job.k, pts, syms);
-                PoseErrors { mssd_mm, mspd_px }
+                job_impl(job, pts_buf, proj_buf)
             },
         )
         .collect()

@@ -12,9 +12,10 @@
 //! identity included) is composed with every discretised continuous one, discrete-major:
 //! `R = R_c·R_d`, `t = R_c·t_d + t_c`; the discrete ones alone do not appear in the set then.
 //!
-//! The arithmetic follows bop_toolkit's order (`transform.rotation_matrix`, then the products),
-//! so that the transformations agree with numpy's to the last bit in the usual case of an axis
-//! along a coordinate axis, and within an ulp or two otherwise.
+//! The arithmetic follows bop_toolkit's order (`transform.rotation_matrix`, then the products,
+//! fused in ascending k as numpy's BLAS accumulates them; see [`errors`](super::errors)), so that
+//! the transformations agree with numpy's to the last bit in the usual case (no continuous
+//! symmetry, or an axis along a coordinate axis), and within an ulp or two otherwise.
 
 use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::f64::consts::PI;
@@ -161,12 +162,17 @@ fn rotation_matrix(angle: f64, direction: &Vector3<f64>) -> Matrix3<f64> {
     )
 }
 
-/// `a·b` with each entry summed left to right over k, as a plain triple loop does.
+/// `a·b` as a BLAS dgemm accumulates each entry: `fma(a₂, b₂, fma(a₁, b₁, a₀·b₀))`.
 pub(crate) fn mat_mat(a: &Matrix3<f64>, b: &Matrix3<f64>) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| a[(i, 0)] * b[(0, j)] + a[(i, 1)] * b[(1, j)] + a[(i, 2)] * b[(2, j)])
+    Matrix3::from_fn(|i, j| {
+        a[(i, 2)].mul_add(
+            b[(2, j)],
+            a[(i, 1)].mul_add(b[(1, j)], a[(i, 0)] * b[(0, j)]),
+        )
+    })
 }
 
-/// `a·v` with each entry summed left to right.
+/// `a·v`, each entry accumulated as in [`mat_mat`].
 pub(crate) fn mat_vec(a: &Matrix3<f64>, v: &Vector3<f64>) -> Vector3<f64> {
-    Vector3::from_fn(|i, _| a[(i, 0)] * v.x + a[(i, 1)] * v.y + a[(i, 2)] * v.z)
+    Vector3::from_fn(|i, _| a[(i, 2)].mul_add(v.z, a[(i, 1)].mul_add(v.y, a[(i, 0)] * v.x)))
 }
