@@ -26,6 +26,11 @@ impl BopDataset {
         Ok(Self { root })
     }
 
+    /// `camera.json`: the image size and nominal intrinsics.
+    pub fn camera_path(&self) -> PathBuf {
+        self.root.join("camera.json")
+    }
+
     /// The dataset folder.
     pub fn root(&self) -> &Path {
         &self.root

@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 /// scenes with a few dozen objects each, about 200 bytes an instance: under 10 MB.
 pub const MAX_SCENE_JSON_BYTES: u64 = 256 << 20;
 
-/// The longest `models_info.json` or `test_targets_*.json` read: 64 MiB.
+/// The longest `models_info.json`, `test_targets_*.json` or `camera.json` read: 64 MiB.
 ///
 /// A `models_info.json` holds a few hundred bytes per object; the BOP19 target lists hold about
 /// 60 bytes per target and a few thousand targets (LM-O's is 1,445 in 200 images).

@@ -30,6 +30,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod camera;
 pub mod dataset;
 pub mod error;
 pub mod files;
@@ -41,6 +42,7 @@ pub mod results;
 pub mod scene;
 pub mod targets;
 
+pub use camera::{DatasetCamera, parse_camera, read_camera};
 pub use dataset::{BopDataset, BopScene, model_file_name};
 pub use error::{Error, Result};
 pub use images::{DepthImage, read_depth_mm, read_mask};
