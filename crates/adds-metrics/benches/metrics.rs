@@ -1,4 +1,7 @@
-//! Benchmarks: ADD-S over a YCB-sized model (k-d tree vs brute force) and a whole test-set evaluation.
+//! Benchmarks: ADD-S over a YCB-sized model (k-d tree vs brute force), a whole test-set evaluation,
+//! and the BOP19 errors (`bop19.rs`).
+
+mod bop19;
 
 use adds_metrics::{
     InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts, add_s,
@@ -183,5 +186,5 @@ fn bench_test_set(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_adds, bench_test_set);
+criterion_group!(benches, bench_adds, bench_test_set, bop19::bench_bop19);
 criterion_main!(benches);
