@@ -12,6 +12,7 @@ mod memory;
 use anyhow::{Context, Result};
 use clap::parser::ValueSource;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use convposecnn::bop_eval::{BopError, BopEvalOptions};
 use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::paper;
 use convposecnn::options::{
@@ -47,6 +48,7 @@ enum Command {
     Eval(EvalArgs),
     Infer(InferArgs),
     Bench(BenchArgs),
+    BopEval(BopEvalArgs),
 }
 
 /// Render a synthetic dataset in the YCB-Video layout (data/, models/, image_sets/, classes.txt).
@@ -304,6 +306,36 @@ struct InferArgs {
     device: DeviceKind,
 }
 
+/// Score a BOP19 results file as the BOP challenge does (bop_toolkit's eval_bop19_pose.py).
+///
+/// Reads the CSV (`METHOD_DATASET-SPLIT.csv`: scene_id,im_id,obj_id,score,R,t,time), the targets
+/// and the dataset's annotations, models_eval meshes and (for VSD) test depth images; computes
+/// VSD, MSSD and MSPD of the `inst_count` best estimates per target, matches them greedily by
+/// score, and prints the average recalls AR_vsd, AR_mssd, AR_mspd and their mean. VSD renders
+/// the meshes on the CPU, with OpenGL's sampling rules. Writes `scores_bop19.json` and
+/// bop_toolkit's per-estimate error files (`errors/<error>_<scene>.json`) to --out.
+#[derive(Debug, clap::Args)]
+struct BopEvalArgs {
+    /// The BOP dataset folder (camera.json, models_eval/, test/<scene>/).
+    #[arg(long, value_name = "DIR")]
+    dataset: PathBuf,
+    /// The results file, BOP19's CSV format.
+    #[arg(long, value_name = "CSV")]
+    results: PathBuf,
+    /// The targets file; the dataset's test_targets_bop19.json by default.
+    #[arg(long, value_name = "JSON")]
+    targets: Option<PathBuf>,
+    /// The split folder holding the scenes.
+    #[arg(long, value_name = "NAME", default_value = "test")]
+    split: String,
+    /// The errors to compute: `all` (BOP19's score needs the three) or a list of vsd, mssd, mspd.
+    #[arg(long, value_name = "LIST|all", default_value = "all", value_parser = BopError::parse_list)]
+    errors: ::std::vec::Vec<BopError>,
+    /// Folder for scores_bop19.json and the per-estimate errors (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
 /// Time the pipeline as in the paper's timing tables, on random inputs.
 ///
 /// Reports training iterations per second, the inference time per frame split into the forward
@@ -375,6 +407,7 @@ fn run(command: Command, typed: Vec<String>) -> Result<()> {
         Command::Eval(a) => eval(a),
         Command::Infer(a) => infer(a),
         Command::Bench(a) => bench(a),
+        Command::BopEval(a) => bop_eval(a),
     }
 }
 
@@ -495,6 +528,21 @@ fn infer(a: InferArgs) -> Result<()> {
     let outcome = convposecnn::infer(&opts)
         .with_context(|| format!("estimating poses in {}", opts.image.display()))?;
     diagnostics::print(&outcome)?;
+    Ok(())
+}
+
+fn bop_eval(a: BopEvalArgs) -> Result<()> {
+    let opts = BopEvalOptions {
+        dataset: a.dataset,
+        results: a.results,
+        targets: a.targets,
+        split: a.split,
+        errors: a.errors,
+        out: a.out,
+    };
+    let scores = convposecnn::bop_eval(&opts, &mut bars::Bars::default())
+        .with_context(|| format!("evaluating {}", opts.results.display()))?;
+    diagnostics::print(&scores)?;
     Ok(())
 }
 

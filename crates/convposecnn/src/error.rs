@@ -67,6 +67,9 @@ pub enum Error {
     /// An aggregation spec is malformed.
     #[error(transparent)]
     Agg(#[from] quat_agg::AggError),
+    /// A file of a BOP dataset or a BOP results file is unreadable or malformed.
+    #[error(transparent)]
+    Bop(#[from] bop_data::Error),
     /// A run folder or checkpoint is missing something the command needs.
     #[error("{path}: {reason}")]
     Run {

@@ -5,6 +5,7 @@
 
 pub mod atomic;
 pub mod bench;
+pub mod bop_eval;
 pub mod error;
 pub mod estimate;
 pub mod eval;
@@ -20,6 +21,7 @@ pub mod synth;
 pub mod train;
 
 pub use bench::bench;
+pub use bop_eval::bop_eval;
 pub use error::{Error, Result};
 pub use eval::evaluate;
 pub use infer::infer;
