@@ -1,6 +1,6 @@
 //! End-to-end tests: one binary, one module per boundary.
 
-/// BOP19 MSSD and MSPD on the real LM-O sample against bop_toolkit's errors and recalls.
+/// `convposecnn bop-eval` on the real LM-O sample against bop_toolkit's errors and recalls.
 mod bop19;
 /// The copies of YCB-Video tables kept by math crates.
 mod copies;
