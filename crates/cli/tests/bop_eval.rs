@@ -46,7 +46,7 @@ fn bop_eval_prints_the_average_recalls_and_writes_the_scores() {
         arg(out.path()),
     ]);
     assert!(
-        stdout.contains("AR 0.6804") && stdout.contains("AR_mssd 0.7625"),
+        stdout.contains("BOP19 average recall 0.6804") && stdout.contains("mssd   0.7625"),
         "{stdout}"
     );
     let scores: serde_json::Value =

@@ -133,21 +133,51 @@ pub struct BopScores {
 }
 
 impl std::fmt::Display for BopScores {
+    /// A table: per error its average recall and its recall at each threshold (for VSD the
+    /// mean over τ at each threshold), then the BOP19 score and the time per image.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let show = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
         writeln!(
             f,
             "BOP19 on {} targets ({} of {} estimates evaluated) in {:.2} s",
             self.targets, self.estimates_evaluated, self.estimates, self.seconds
         )?;
-        write!(
-            f,
-            "AR {}  AR_vsd {}  AR_mssd {}  AR_mspd {}",
-            show(self.bop19_average_recall),
-            show(self.bop19_average_recall_vsd),
-            show(self.bop19_average_recall_mssd),
-            show(self.bop19_average_recall_mspd)
-        )
+        writeln!(f, "error  AR      recall at thresholds 1..10")?;
+        for (name, scores) in &self.per_error {
+            let per_threshold: Vec<f64> = if name == "vsd" {
+                let n = scores.recalls.len() / 10;
+                (0..10)
+                    .map(|th| {
+                        (0..n).map(|tau| scores.recalls[tau * 10 + th]).sum::<f64>() / n as f64
+                    })
+                    .collect()
+            } else {
+                scores.recalls.clone()
+            };
+            let recalls: Vec<String> = per_threshold.iter().map(|r| format!("{r:.3}")).collect();
+            writeln!(
+                f,
+                "{name:<6} {:.4}  {}{}",
+                scores.average_recall,
+                recalls.join(" "),
+                if name == "vsd" {
+                    "  (mean over τ)"
+                } else {
+                    ""
+                }
+            )?;
+        }
+        match self.bop19_average_recall {
+            Some(ar) => write!(f, "BOP19 average recall {ar:.4}")?,
+            None => write!(f, "BOP19 average recall needs vsd, mssd and mspd")?,
+        }
+        if self.bop19_average_time_per_image >= 0.0 {
+            write!(
+                f,
+                "; {:.3} s per image (the results file's times)",
+                self.bop19_average_time_per_image
+            )?;
+        }
+        Ok(())
     }
 }
 
