@@ -11,3 +11,4 @@ mod limits;
 mod output;
 mod pipeline;
 mod run_folder;
+mod untrusted_weights;

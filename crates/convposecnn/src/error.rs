@@ -70,6 +70,28 @@ pub enum Error {
     /// A file of a BOP dataset or a BOP results file is unreadable or malformed.
     #[error(transparent)]
     Bop(#[from] bop_data::Error),
+    /// A `--vgg16` `.pth` file claims more than it holds: a length, a size or a shape that
+    /// would make candle's reader allocate beyond what the file can back.
+    #[error("reading VGG16 weights {path}: `{entry}` {claim}, but {available}")]
+    PthClaim {
+        /// The `.pth` file.
+        path: PathBuf,
+        /// The zip entry that makes the claim (`archive/data.pkl`).
+        entry: String,
+        /// What it claims, and where (`claims a 4294967295-byte string (BINUNICODE) at byte 812`).
+        claim: String,
+        /// What the file holds instead (`7000 bytes remain`).
+        available: String,
+    },
+    /// A `--vgg16` `.pth` file is not laid out as torch.save writes, or holds what candle's
+    /// reader would misread or panic on.
+    #[error("reading VGG16 weights {path}: {reason}")]
+    PthFormat {
+        /// The `.pth` file.
+        path: PathBuf,
+        /// What is wrong, naming the zip entry and byte where there is one.
+        reason: String,
+    },
     /// A run folder or checkpoint is missing something the command needs.
     #[error("{path}: {reason}")]
     Run {

@@ -19,6 +19,7 @@ pub mod run_folder;
 mod step;
 pub mod synth;
 pub mod train;
+pub mod vgg16_file;
 
 pub use bench::bench;
 pub use bop_eval::bop_eval;

@@ -162,6 +162,8 @@ impl Network {
                 .into_iter()
                 .collect()
         } else {
+            // candle's pickle reader allocates what the file claims; check the claims first.
+            crate::vgg16_file::check_pth(path)?;
             candle_core::pickle::read_all(path).map_err(model_err(context.clone()))?
         };
         let tensors = tensors
