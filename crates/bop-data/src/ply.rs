@@ -418,11 +418,17 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
         reason: format!("the file ends inside {what}"),
     };
     for (element, role) in header.elements.iter().zip(&header.roles) {
-        let min_item: usize = element
+        let mut min_item: usize = element
             .properties
             .iter()
             .map(Property::min_binary_bytes)
             .sum();
+        if let Role::Face(k) = role
+            && let Property::List { item, .. } = &element.properties[*k]
+        {
+            // A face's index list holds exactly three indices.
+            min_item += 3 * item.size();
+        }
         let count = check_fits(element, min_item, body.len() - pos, path, || {
             format!("byte {}", header.body_offset + pos)
         })?;
@@ -579,7 +585,9 @@ fn read_ascii(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
     let mut consumed = 0usize;
     for (element, role) in header.elements.iter().zip(&header.roles) {
         // Each value takes a character and a separator (a space or the newline).
-        let min_item = 2 * element.properties.len();
+        // A face's index list adds its three indices.
+        let values = element.properties.len() + if matches!(role, Role::Face(_)) { 3 } else { 0 };
+        let min_item = 2 * values;
         let count = check_fits(
             element,
             min_item,

@@ -176,7 +176,7 @@ fn a_truncated_binary_ply_is_refused_before_allocating_for_its_counts() {
             .contains("element `vertex` claims 4 items of at least 21 bytes, but 76 bytes follow"),
         "{message}"
     );
-    // Cut so that the counts still fit but a list runs past the end.
+    // A face cut after its first index: three indices are needed, so it is refused unread.
     let mut body = Vec::new();
     for c in [0f32, 0.0, 0.0] {
         body.extend_from_slice(&c.to_le_bytes());
@@ -189,7 +189,7 @@ fn a_truncated_binary_ply_is_refused_before_allocating_for_its_counts() {
     );
     let message = error(&bytes);
     assert!(
-        message.ends_with(": the file ends inside face 0"),
+        message.ends_with("element `face` claims 1 items of at least 13 bytes, but 5 bytes follow"),
         "{message}"
     );
     // A header claiming 2^60 vertices over 12 bytes.
@@ -197,9 +197,9 @@ fn a_truncated_binary_ply_is_refused_before_allocating_for_its_counts() {
         "element vertex 1152921504606846976\nproperty float x\nproperty float y\nproperty float z\n",
         &[0; 12],
     );
-    assert!(
-        error(&huge)
-            .contains("claims 1152921504606846976 items of at least 12 bytes, but 12 bytes follow")
+    assert_eq!(
+        error(&huge),
+        "obj_000001.ply: PLY byte 133: element `vertex` claims 1152921504606846976 items of at least 12 bytes, but 12 bytes follow"
     );
 }
 
@@ -220,7 +220,7 @@ fn non_triangles_bad_indices_and_bad_values_are_refused_naming_the_item() {
             "obj_000001.ply: PLY line 13, face 0: vertex index -1 is not 0..=4294967295",
         ),
         (
-            "3 0 1\n",
+            "3 0 1    \n",
             "obj_000001.ply: PLY line 13, face 0: the line ends before the third vertex index",
         ),
         (
@@ -229,10 +229,10 @@ fn non_triangles_bad_indices_and_bad_values_are_refused_naming_the_item() {
         ),
         (
             "",
-            "obj_000001.ply: PLY line 13: element `face` claims 1 items of at least 2 bytes, but 0 bytes follow",
+            "obj_000001.ply: PLY line 13: element `face` claims 1 items of at least 8 bytes, but 0 bytes follow",
         ),
         (
-            " \n",
+            "        \n",
             "obj_000001.ply: PLY line 13, face 0: the line ends before the count of `vertex_indices`",
         ),
     ];

@@ -4,6 +4,8 @@
 mod common;
 // JSON annotation files: bad keys, missing keys, wrong kinds.
 mod json;
+// Files beyond their limits and endless streams.
+mod limits;
 // PLY meshes: encodings, layouts, and damaged files.
 mod ply;
 // BOP19 result CSVs: bop_toolkit's checks and ours.
