@@ -10,3 +10,5 @@ mod fuzz_corpus;
 mod hough_real;
 /// The sample locator itself.
 mod sample;
+/// VSD's renderer and arithmetic on the real LM-O sample against bop_toolkit's masks and per-pair errors.
+mod vsd;

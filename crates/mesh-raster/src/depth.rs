@@ -5,13 +5,14 @@
 //! in the camera frame, culls nothing, keeps the nearest fragment (`GL_LESS`) and turns the
 //! z-buffer back into camera-frame z, 0 where nothing was drawn. Its window coordinates are
 //! exactly the image points of K, sampled at pixel centres with OpenGL's fill rule, which is
-//! [`Sampling::PixelCentres`]. The near and far planes never cut a triangle, since every vertex
+//! [`Sampling::PixelCentres`](crate::Sampling::PixelCentres). The near and far planes never cut a triangle, since every vertex
 //! lies in the bounding box; they only fail when the box reaches behind the camera, a case this
 //! renderer handles by leaving out the triangles with a corner at z ≤ 0.
 
 use nalgebra::{Matrix3, Point3, Vector3};
 
-use crate::{Pinhole, Sampling, ZBuffer};
+use crate::zbuffer::snap;
+use crate::{Pinhole, ZBuffer};
 
 /// What can be wrong with a mesh.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -88,8 +89,8 @@ pub struct DepthMap {
     zbuffer: ZBuffer,
     /// Bounding rectangle `[u0, v0, u1, v1]` (inclusive) of the pixels the last render drew.
     drawn: Option<[usize; 4]>,
-    screen: Vec<[f32; 2]>,
-    z: Vec<f32>,
+    /// Per vertex of the last mesh: snapped image point and 1/z, `None` if not drawable.
+    corners: Vec<Option<([i64; 2], f64)>>,
 }
 
 impl DepthMap {
@@ -99,8 +100,7 @@ impl DepthMap {
             depth: vec![0.0; width * height],
             zbuffer: ZBuffer::new(width, height),
             drawn: None,
-            screen: Vec::new(),
-            z: Vec::new(),
+            corners: Vec::new(),
         }
     }
 
@@ -128,7 +128,7 @@ impl DepthMap {
 /// Renders the depth of `mesh` posed by x_cam = `rotation`·x + `translation` (the rotation is used
 /// as given, not re-orthonormalised) seen by `camera`, replacing the contents of `out`.
 ///
-/// The sampling is [`Sampling::PixelCentres`], OpenGL's, as bop_toolkit renders for VSD; depths
+/// The sampling is [`Sampling::PixelCentres`](crate::Sampling::PixelCentres), OpenGL's, as bop_toolkit renders for VSD; depths
 /// are in the unit of the mesh and the translation.
 pub fn render_depth(
     mesh: &Mesh,
@@ -145,35 +145,40 @@ pub fn render_depth(
         out.zbuffer.clear_rows(v0, v1, u0, u1);
     }
 
-    out.screen.clear();
-    out.z.clear();
-    for p in &mesh.vertices {
+    // Per vertex: its snapped image point and 1/z, or `None` behind the camera or far off.
+    out.corners.clear();
+    out.corners.extend(mesh.vertices.iter().map(|p| {
         let cam = rotation * p.coords.cast::<f64>() + translation;
-        let [u, v] = camera.project(&cam);
-        out.screen.push([u as f32, v as f32]);
-        out.z.push(cam.z as f32);
-    }
+        if cam.z.is_nan() || cam.z <= 0.0 {
+            return None;
+        }
+        // One reciprocal per vertex: fx·x·(1/z) + cx rather than fx·x/z + cx.
+        let inv_z = 1.0 / cam.z;
+        let image = [
+            camera.fx * cam.x * inv_z + camera.cx,
+            camera.fy * cam.y * inv_z + camera.cy,
+        ];
+        snap(image).map(|s| (s, inv_z))
+    }));
 
-    let (screen, z) = (&out.screen, &out.z);
+    let corners = &out.corners;
     let mut drawn = [usize::MAX, usize::MAX, 0, 0];
     for &[a, b, c] in &mesh.faces {
         // Indices were checked by `Mesh::new`.
-        let (a, b, c) = (a as usize, b as usize, c as usize);
-        let depth = [z[a], z[b], z[c]];
-        if !depth.iter().all(|&d| d > 0.0) {
+        let (Some(a), Some(b), Some(c)) = (
+            corners[a as usize],
+            corners[b as usize],
+            corners[c as usize],
+        ) else {
             continue;
-        }
-        out.zbuffer.draw_triangle(
-            Sampling::PixelCentres,
-            [screen[a], screen[b], screen[c]],
-            depth,
-            |f| {
+        };
+        out.zbuffer
+            .draw_snapped([a.0, b.0, c.0], [a.1, b.1, c.1], |f| {
                 drawn[0] = drawn[0].min(f.u);
                 drawn[1] = drawn[1].min(f.v);
                 drawn[2] = drawn[2].max(f.u);
                 drawn[3] = drawn[3].max(f.v);
-            },
-        );
+            });
     }
     if drawn[0] == usize::MAX {
         return;

@@ -195,11 +195,25 @@ impl ZBuffer {
         &mut self,
         s: [[f32; 2]; 3],
         z: [f32; 3],
+        on_fragment: impl FnMut(&Fragment),
+    ) {
+        let mut snapped = [[0i64; 2]; 3];
+        for k in 0..3 {
+            match snap([f64::from(s[k][0]), f64::from(s[k][1])]) {
+                Some(p) => snapped[k] = p,
+                None => return,
+            }
+        }
+        self.draw_snapped(snapped, z.map(|d| 1.0 / f64::from(d)), on_fragment);
+    }
+
+    /// [`Sampling::PixelCentres`] on corners already snapped ([`snap`]), with their 1/z.
+    pub(crate) fn draw_snapped(
+        &mut self,
+        snapped: [[i64; 2]; 3],
+        inv_z: [f64; 3],
         mut on_fragment: impl FnMut(&Fragment),
     ) {
-        let Some(snapped) = snap(s) else {
-            return;
-        };
         let area = edge_i64(snapped[0], snapped[1], snapped[2]);
         if area == 0 {
             return;
@@ -208,25 +222,29 @@ impl ZBuffer {
         // screen): swap the last two corners of a triangle wound the other way.
         let order = if area > 0 { [0, 1, 2] } else { [0, 2, 1] };
         let p = order.map(|k| snapped[k]);
-        let inv_area = 1.0 / area.unsigned_abs() as f64;
-        let inv_z = order.map(|k| 1.0 / f64::from(z[k]));
 
         let half = SUBPIXEL / 2;
-        let lo = |c: usize| p.iter().map(|q| q[c]).min().unwrap_or(0);
-        let hi = |c: usize| p.iter().map(|q| q[c]).max().unwrap_or(-1);
+        let lo = |c: usize| p[0][c].min(p[1][c]).min(p[2][c]);
+        let hi = |c: usize| p[0][c].max(p[1][c]).max(p[2][c]);
         // Pixel i samples i·256 + 128: the first sample at or after the smallest corner and the
         // last at or before the largest.
         let first_u = (lo(0) - half + SUBPIXEL - 1).div_euclid(SUBPIXEL).max(0);
         let last_u = (hi(0) - half)
             .div_euclid(SUBPIXEL)
             .min(self.width as i64 - 1);
+        if first_u > last_u {
+            return;
+        }
         let first_v = (lo(1) - half + SUBPIXEL - 1).div_euclid(SUBPIXEL).max(0);
         let last_v = (hi(1) - half)
             .div_euclid(SUBPIXEL)
             .min(self.height as i64 - 1);
-        if first_u > last_u || first_v > last_v {
+        if first_v > last_v {
             return;
         }
+        let inv_area = 1.0 / area.unsigned_abs() as f64;
+        // 1/z at a sample is Σₖ eₖ·(1/zₖ)/area over the edge functions eₖ.
+        let iz_per_edge = order.map(|k| inv_z[k] * inv_area);
 
         // Edge k is the one opposite corner k; its function is the weight of corner k times twice
         // the area. A sample on edge k is inside only if that edge is top or left.
@@ -241,16 +259,18 @@ impl ZBuffer {
             let mut e = row;
             for u in first_u as usize..=last_u as usize {
                 if (e[0] | e[1] | e[2]) >= 0 {
-                    // The bias only decides ties; the weights use the true edge functions.
-                    let w = [0, 1, 2].map(|k| (e[k] - bias[k]) as f64 * inv_area);
-                    let iz = w[0] * inv_z[0] + w[1] * inv_z[1] + w[2] * inv_z[2];
+                    // The bias only decides ties; depth and weights use the true edge functions.
+                    let edge = [0, 1, 2].map(|k| (e[k] - bias[k]) as f64);
+                    let iz = edge[0] * iz_per_edge[0]
+                        + edge[1] * iz_per_edge[1]
+                        + edge[2] * iz_per_edge[2];
                     let depth = (1.0 / iz) as f32;
                     let index = v * self.width + u;
                     if depth < self.depth[index] {
                         self.depth[index] = depth;
                         let mut weights = [0.0; 3];
                         for k in 0..3 {
-                            weights[order[k]] = w[k] as f32;
+                            weights[order[k]] = (edge[k] * inv_area) as f32;
                         }
                         on_fragment(&Fragment {
                             index,
@@ -290,17 +310,26 @@ fn owns_boundary(a: [i64; 2], b: [i64; 2]) -> bool {
     (dv == 0 && du > 0) || dv < 0
 }
 
-/// Corners in 1/256 pixel, rounded to nearest; `None` for non-finite or far-off corners.
-fn snap(s: [[f32; 2]; 3]) -> Option<[[i64; 2]; 3]> {
-    let mut out = [[0i64; 2]; 3];
-    for (k, corner) in s.iter().enumerate() {
-        for (c, &x) in corner.iter().enumerate() {
-            let scaled = (f64::from(x) * SUBPIXEL as f64).round();
-            if scaled.is_nan() || scaled.abs() > MAX_SNAPPED {
-                return None;
-            }
-            out[k][c] = scaled as i64;
+/// An image point in 1/256 pixel, rounded to nearest; `None` when it is not finite or too far
+/// off for exact edge functions.
+pub(crate) fn snap(point: [f64; 2]) -> Option<[i64; 2]> {
+    let mut out = [0i64; 2];
+    for (o, &x) in out.iter_mut().zip(&point) {
+        let scaled = x * SUBPIXEL as f64;
+        if scaled.is_nan() || scaled.abs() > MAX_SNAPPED {
+            return None;
         }
+        // `f64::round` (half away from zero) without the libm call: the truncation and the
+        // fraction it leaves are exact at these magnitudes.
+        let whole = scaled as i64;
+        let fraction = scaled - whole as f64;
+        *o = if fraction >= 0.5 {
+            whole + 1
+        } else if fraction <= -0.5 {
+            whole - 1
+        } else {
+            whole
+        };
     }
     Some(out)
 }

@@ -95,34 +95,9 @@ pub fn vsd(depths: &VsdDepths<'_>, k: &Matrix3<f64>, config: &VsdConfig<'_>) -> 
     {
         return None;
     }
-    let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
-    // `Precomputer.precompute_lazy`: (x − cx)/fx and (y − cy)/fy at the integer pixel coordinates.
-    #[allow(clippy::cast_precision_loss, reason = "pixel coordinates below 2^53")]
-    let pre_x: Vec<f64> = (0..width).map(|u| (u as f64 - cx) / fx).collect();
-    #[allow(clippy::cast_precision_loss, reason = "pixel coordinates below 2^53")]
-    let pre_y: Vec<f64> = (0..height).map(|v| (v as f64 - cy) / fy).collect();
-    let distance = |depth: f32, px: f64, py: f64| {
-        let d = f64::from(depth);
-        ((px * d).powi(2) + (py * d).powi(2) + d * d).sqrt()
-    };
-    // numpy compares the float32 differences with the Python float δ in float32.
-    #[allow(
-        clippy::cast_possible_truncation,
-        reason = "numpy's float32 comparison"
-    )]
-    let delta = config.delta_mm as f32;
-    let visible = |model: f64, test: f64| {
-        #[allow(
-            clippy::cast_possible_truncation,
-            reason = "numpy's astype(np.float32)"
-        )]
-        let diff = model as f32 - test as f32;
-        let close = diff <= delta;
-        match config.visibility {
-            Visibility::Bop19 => (close || test == 0.0) && model > 0.0,
-            Visibility::Bop18 => close && test > 0.0 && model > 0.0,
-        }
-    };
+    let rays = Rays::new(k, width, height);
+    let delta = f32_delta(config.delta_mm);
+    let visible = |model: f64, test: f64| visible(model, test, delta, config.visibility);
     let scale = match config.misalignment {
         Misalignment::RelativeToDiameter(diameter_mm) => Some(diameter_mm),
         Misalignment::Millimetres => None,
@@ -131,41 +106,55 @@ pub fn vsd(depths: &VsdDepths<'_>, k: &Matrix3<f64>, config: &VsdConfig<'_>) -> 
     let mut union = 0usize;
     let mut inter = 0usize;
     let mut misaligned = vec![0usize; config.taus.len()];
-    for (v, &py) in pre_y.iter().enumerate() {
+    let mut pixel = |e: f32, g: f32, t: f32, px: f64, py: f64| {
+        let dist_test = distance(t, px, py);
+        let dist_gt = distance(g, px, py);
+        let dist_est = distance(e, px, py);
+        let visib_gt = visible(dist_gt, dist_test);
+        let visib_est = visible(dist_est, dist_test) || (visib_gt && dist_est > 0.0);
+        if !(visib_gt || visib_est) {
+            return;
+        }
+        union += 1;
+        if !(visib_gt && visib_est) {
+            return;
+        }
+        inter += 1;
+        let mut d = (dist_gt - dist_est).abs();
+        if let Some(diameter) = scale {
+            d /= diameter;
+        }
+        for (count, &tau) in misaligned.iter_mut().zip(config.taus) {
+            if d >= tau {
+                *count += 1;
+            }
+        }
+    };
+    // Both masks need a rendered model pixel: runs of pixels where neither render has depth
+    // are skipped a block at a time.
+    const BLOCK: usize = 16;
+    let empty = |d: &[f32]| d.iter().fold(0u32, |acc, x| acc | x.to_bits()) & 0x7fff_ffff == 0;
+    for (v, &py) in rays.y.iter().enumerate() {
         let row = v * width..(v + 1) * width;
         let (est_row, gt_row, test_row) = (
             &depths.estimate[row.clone()],
             &depths.ground_truth[row.clone()],
             &depths.test[row],
         );
-        for (u, &px) in pre_x.iter().enumerate() {
-            let (e, g) = (est_row[u], gt_row[u]);
-            // Both masks need a rendered model pixel.
-            if e == 0.0 && g == 0.0 {
+        let mut u0 = 0;
+        while u0 < width {
+            let u1 = (u0 + BLOCK).min(width);
+            if empty(&est_row[u0..u1]) && empty(&gt_row[u0..u1]) {
+                u0 = u1;
                 continue;
             }
-            let dist_test = distance(test_row[u], px, py);
-            let dist_gt = distance(g, px, py);
-            let dist_est = distance(e, px, py);
-            let visib_gt = visible(dist_gt, dist_test);
-            let visib_est = visible(dist_est, dist_test) || (visib_gt && dist_est > 0.0);
-            if !(visib_gt || visib_est) {
-                continue;
-            }
-            union += 1;
-            if !(visib_gt && visib_est) {
-                continue;
-            }
-            inter += 1;
-            let mut d = (dist_gt - dist_est).abs();
-            if let Some(diameter) = scale {
-                d /= diameter;
-            }
-            for (count, &tau) in misaligned.iter_mut().zip(config.taus) {
-                if d >= tau {
-                    *count += 1;
+            for u in u0..u1 {
+                let (e, g) = (est_row[u], gt_row[u]);
+                if e != 0.0 || g != 0.0 {
+                    pixel(e, g, test_row[u], rays.x[u], py);
                 }
             }
+            u0 = u1;
         }
     }
     if union == 0 {
@@ -178,6 +167,89 @@ pub fn vsd(depths: &VsdDepths<'_>, k: &Matrix3<f64>, config: &VsdConfig<'_>) -> 
         .map(|&m| (m + complement) as f64 / union as f64)
         .collect();
     Some(errors)
+}
+
+/// `visibility.estimate_visib_mask_gt`: where a model rendered at `model_depth` is visible in the
+/// scene of `test_depth` (both row-major millimetres, 0 for no depth; `k` the scene's
+/// intrinsics), as `calc_gt_masks.py` writes `mask_visib`. `None` when an image does not hold
+/// `width·height` values.
+pub fn visible_surface(
+    model_depth: &[f32],
+    test_depth: &[f32],
+    width: usize,
+    height: usize,
+    k: &Matrix3<f64>,
+    delta_mm: f64,
+    visibility: Visibility,
+) -> Option<Vec<bool>> {
+    let n = width.checked_mul(height)?;
+    if model_depth.len() != n || test_depth.len() != n {
+        return None;
+    }
+    let rays = Rays::new(k, width, height);
+    let delta = f32_delta(delta_mm);
+    let mask = (0..n)
+        .map(|i| {
+            let (px, py) = (rays.x[i % width], rays.y[i / width]);
+            model_depth[i] != 0.0
+                && visible(
+                    distance(model_depth[i], px, py),
+                    distance(test_depth[i], px, py),
+                    delta,
+                    visibility,
+                )
+        })
+        .collect();
+    Some(mask)
+}
+
+/// `misc.Precomputer`: (x − cx)/fx per column and (y − cy)/fy per row, at the integer pixel
+/// coordinates.
+struct Rays {
+    x: Vec<f64>,
+    y: Vec<f64>,
+}
+
+impl Rays {
+    fn new(k: &Matrix3<f64>, width: usize, height: usize) -> Rays {
+        let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
+        #[allow(clippy::cast_precision_loss, reason = "pixel coordinates below 2^53")]
+        Rays {
+            x: (0..width).map(|u| (u as f64 - cx) / fx).collect(),
+            y: (0..height).map(|v| (v as f64 - cy) / fy).collect(),
+        }
+    }
+}
+
+/// `misc.depth_im_to_dist_im_fast` at one pixel: √((x̄·d)² + (ȳ·d)² + d²) in f64.
+fn distance(depth: f32, px: f64, py: f64) -> f64 {
+    let d = f64::from(depth);
+    ((px * d).powi(2) + (py * d).powi(2) + d * d).sqrt()
+}
+
+/// δ as numpy compares it with a float32 array: in float32.
+fn f32_delta(delta_mm: f64) -> f32 {
+    #[allow(
+        clippy::cast_possible_truncation,
+        reason = "numpy's float32 comparison"
+    )]
+    let delta = delta_mm as f32;
+    delta
+}
+
+/// `visibility._estimate_visib_mask` at one pixel, from the model's and the scene's distances:
+/// their difference in float32 (`astype(np.float32)`) against δ.
+fn visible(model: f64, test: f64, delta: f32, visibility: Visibility) -> bool {
+    #[allow(
+        clippy::cast_possible_truncation,
+        reason = "numpy's astype(np.float32)"
+    )]
+    let diff = model as f32 - test as f32;
+    let close = diff <= delta;
+    match visibility {
+        Visibility::Bop19 => (close || test == 0.0) && model > 0.0,
+        Visibility::Bop18 => close && test > 0.0 && model > 0.0,
+    }
 }
 
 /// `misc.overlapping_sphere_projections`: whether the image projections of two spheres of
@@ -341,6 +413,30 @@ mod tests {
             height: H,
         };
         assert_eq!(vsd(&depths, &k(), &config), Some(vec![1.0, 0.0]));
+    }
+
+    #[test]
+    fn the_visible_surface_follows_the_bop19_rule() {
+        // Columns 0..4: scene missing; 4..8: model 10 mm behind the scene; 8..12: 20 mm
+        // behind; 12..16: in front. The model covers columns 0..16 of row 0 only.
+        let model = rect(0, 16, 0, 1, 1000.0, 0.0);
+        let mut test = vec![1000.0; W * H];
+        for u in 0..16 {
+            test[u] = [0.0, 990.0, 980.0, 1100.0][u / 4];
+        }
+        let mask = |visibility| {
+            visible_surface(&model, &test, W, H, &k(), VSD_DELTA_MM, visibility)
+                .expect("images of the right size")
+        };
+        let bop19: Vec<usize> = (0..W * H).filter(|&i| mask(Visibility::Bop19)[i]).collect();
+        let expected: Vec<usize> = (0..8).chain(12..16).collect();
+        assert_eq!(bop19, expected);
+        let bop18: Vec<usize> = (0..W * H).filter(|&i| mask(Visibility::Bop18)[i]).collect();
+        assert_eq!(bop18, (4..8).chain(12..16).collect::<Vec<_>>());
+        assert_eq!(
+            visible_surface(&model, &test[1..], W, H, &k(), 15.0, Visibility::Bop19),
+            None
+        );
     }
 
     #[test]
