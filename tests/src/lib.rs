@@ -1,4 +1,5 @@
-//! End-to-end tests of the workspace, and the locator of the real YCB-Video sample frame.
+//! End-to-end tests of the workspace, and the locators of the real YCB-Video sample frame and of
+//! the real LM-O sample in the BOP format.
 //!
 //! The sample is read where it lies (`YCB_SAMPLE_DIR`, default `../shared/data/ycb-video-sample`
 //! relative to the workspace root) and is never copied into the repository.
@@ -44,4 +45,29 @@ pub fn ycb_sample_dir(test: &str) -> Option<PathBuf> {
             None
         }
     }
+}
+
+/// Environment variable that points at the real LM-O sample folder (BOP format).
+pub const BOP_LMO_SAMPLE_ENV: &str = "BOP_LMO_SAMPLE";
+
+/// The real LM-O sample (`BOP_LMO_SAMPLE`, default `../shared/data/bop-lmo-sample` relative to the
+/// workspace root) when it holds the golden files and image 3's depth; `None` after printing why
+/// `test` skips.
+pub fn bop_lmo_sample(test: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os(BOP_LMO_SAMPLE_ENV)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace_root().join("../shared/data/bop-lmo-sample"));
+    if dir.join("golden/expected.json").is_file()
+        && dir.join("test/000002/depth/000003.png").is_file()
+    {
+        return Some(dir);
+    }
+    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
+    {
+        eprintln!(
+            "{test}: skipped, the LM-O sample is not at {} (set {BOP_LMO_SAMPLE_ENV})",
+            dir.display()
+        );
+    }
+    None
 }

@@ -8,12 +8,9 @@
 
 use convposecnn::bop_eval::{BopError, BopEvalOptions, BopScores, bop_eval};
 use convposecnn::progress::Silent;
-use convposecnn_e2e::workspace_root;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// Environment variable that points at the LM-O sample folder.
-const BOP_LMO_SAMPLE_ENV: &str = "BOP_LMO_SAMPLE";
 const MEGAPOSE_CSV: &str = "cnos-fastsammegapose_lmo-test_16ab01bd-f020-4194-9750-d42fc7f875d2.csv";
 /// Relative agreement asked of every per-estimate MSSD and MSPD.
 const REL_TOL: f64 = 1e-9;
@@ -30,23 +27,6 @@ struct PairKey {
     obj_id: u32,
     est_id: usize,
     gt_id: usize,
-}
-
-fn lmo_sample(test: &str) -> Option<PathBuf> {
-    let dir = std::env::var_os(BOP_LMO_SAMPLE_ENV)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace_root().join("../shared/data/bop-lmo-sample"));
-    if dir.join("golden/expected.json").is_file() {
-        return Some(dir);
-    }
-    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
-    {
-        eprintln!(
-            "{test}: skipped, the LM-O sample is not at {} (set {BOP_LMO_SAMPLE_ENV})",
-            dir.display()
-        );
-    }
-    None
 }
 
 fn evaluate(
@@ -125,7 +105,8 @@ fn worst_difference(ours: &Path, golden: &Path, relative: bool) -> f64 {
 
 #[test]
 fn megapose_mssd_and_mspd_match_bop_toolkit() {
-    let Some(root) = lmo_sample("megapose_mssd_and_mspd_match_bop_toolkit") else {
+    let Some(root) = convposecnn_e2e::bop_lmo_sample("megapose_mssd_and_mspd_match_bop_toolkit")
+    else {
         return;
     };
     let golden = root.join("golden");
@@ -168,8 +149,9 @@ fn megapose_mssd_and_mspd_match_bop_toolkit() {
 
 #[test]
 fn perturbed_ground_truth_matches_bop_toolkit_in_all_three_errors() {
-    let Some(root) = lmo_sample("perturbed_ground_truth_matches_bop_toolkit_in_all_three_errors")
-    else {
+    let Some(root) = convposecnn_e2e::bop_lmo_sample(
+        "perturbed_ground_truth_matches_bop_toolkit_in_all_three_errors",
+    ) else {
         return;
     };
     let golden = root.join("golden");

@@ -30,32 +30,11 @@ use bop_data::{
 use mesh_raster::{DepthMap, Mesh, Pinhole, render_depth};
 use nalgebra::{Matrix3, Point3};
 
-/// Environment variable that points at the LM-O sample folder.
-const BOP_LMO_SAMPLE_ENV: &str = "BOP_LMO_SAMPLE";
 const SCENE: u32 = 2;
 const IMAGE: u32 = 3;
 /// Largest allowed difference from bop_toolkit's VSD of a pair (its renderers differ from one
 /// another by about 1e-3; ours differs by one pixel of the union at most on this sample).
 const ERROR_TOLERANCE: f64 = 1e-2;
-
-/// The sample folder, or `None` after printing why the calling test skips.
-fn lmo_sample_dir(test: &str) -> Option<PathBuf> {
-    let dir = std::env::var_os(BOP_LMO_SAMPLE_ENV)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| convposecnn_e2e::workspace_root().join("../shared/data/bop-lmo-sample"));
-    let depth = dir.join(format!("test/{SCENE:06}/depth/{IMAGE:06}.png"));
-    if depth.is_file() && dir.join("golden/errors/pertim3").is_dir() {
-        return Some(dir);
-    }
-    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
-    {
-        eprintln!(
-            "{test}: skipped, the LM-O sample is not at {} (set {BOP_LMO_SAMPLE_ENV})",
-            dir.display()
-        );
-    }
-    None
-}
 
 /// Image 3: its camera, depth and ground truths.
 struct Image3 {
@@ -102,7 +81,8 @@ fn mesh(path: &Path) -> Mesh {
 
 #[test]
 fn ground_truth_silhouettes_and_visible_masks_match_bop_toolkit_pixel_for_pixel() {
-    let Some(dir) = lmo_sample_dir("silhouettes against bop_toolkit's masks") else {
+    let Some(dir) = convposecnn_e2e::bop_lmo_sample("silhouettes against bop_toolkit's masks")
+    else {
         return;
     };
     let image = load(&dir);
@@ -220,7 +200,7 @@ fn golden_error(dir: &Path, tau: f64, obj_id: u32, gt_id: usize) -> f64 {
 
 #[test]
 fn vsd_of_each_pair_matches_bop_toolkit() {
-    let Some(dir) = lmo_sample_dir("VSD against bop_toolkit") else {
+    let Some(dir) = convposecnn_e2e::bop_lmo_sample("VSD against bop_toolkit") else {
         return;
     };
     let image = load(&dir);
