@@ -1,7 +1,7 @@
 //! Generator of synthetic datasets in the exact YCB-Video layout.
 //!
 //! 21 procedural stand-ins for the YCB-Video objects (Xiang et al., PoseCNN, RSS 2018) are rendered by a
-//! small CPU rasterizer, so that training, evaluation and the demo run on a fresh machine without the
+//! CPU rasteriser (`mesh-raster`), so that training, evaluation and the demo run on a fresh machine without the
 //! real dataset.
 //!
 //! - [`object_mesh`], [`object_points`] and [`albedo`]: the objects, in metres, with the dataset's extents.
