@@ -9,62 +9,71 @@ use std::path::Path;
 
 use serde::Deserialize;
 use serde::de::{Deserializer, MapAccess, SeqAccess, Visitor};
+use serde_json::value::RawValue;
 use serde_json::{Map, Value};
 
 use crate::error::{Error, Result};
 
 /// A JSON object read with its keys in file order and repeats kept (serde_json's own map keeps
 /// the last of a repeated key silently, as Python does; a repeated id is an error here).
-pub(crate) struct Entries(pub(crate) Vec<(String, Value)>);
+///
+/// Values stay unparsed text (syntax checked), so that each is turned into a tree and into
+/// its struct one at a time: the whole file's tree, several times the text, is never held.
+pub(crate) struct Entries<'a>(pub(crate) Vec<(String, &'a RawValue)>);
 
-impl<'de> Deserialize<'de> for Entries {
+impl<'de: 'a, 'a> Deserialize<'de> for Entries<'a> {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        struct EntriesVisitor;
-        impl<'de> Visitor<'de> for EntriesVisitor {
-            type Value = Entries;
+        struct EntriesVisitor<'a>(std::marker::PhantomData<&'a ()>);
+        impl<'de: 'a, 'a> Visitor<'de> for EntriesVisitor<'a> {
+            type Value = Entries<'a>;
             fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.write_str("a JSON object keyed by id")
             }
             fn visit_map<A: MapAccess<'de>>(
                 self,
                 mut map: A,
-            ) -> std::result::Result<Entries, A::Error> {
+            ) -> std::result::Result<Entries<'a>, A::Error> {
                 // No capacity from the input: the entries grow as they are read.
                 let mut entries = Vec::new();
-                while let Some((key, value)) = map.next_entry::<String, Value>()? {
+                while let Some((key, value)) = map.next_entry::<String, &'de RawValue>()? {
                     entries.push((key, value));
                 }
                 Ok(Entries(entries))
             }
         }
-        deserializer.deserialize_map(EntriesVisitor)
+        deserializer.deserialize_map(EntriesVisitor(std::marker::PhantomData))
     }
 }
 
-/// A JSON array read element by element.
-pub(crate) struct Items(pub(crate) Vec<Value>);
+/// A JSON list read element by element, each element unparsed text (see [`Entries`]).
+pub(crate) struct Items<'a>(pub(crate) Vec<&'a RawValue>);
 
-impl<'de> Deserialize<'de> for Items {
+impl<'de: 'a, 'a> Deserialize<'de> for Items<'a> {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> std::result::Result<Self, D::Error> {
-        struct ItemsVisitor;
-        impl<'de> Visitor<'de> for ItemsVisitor {
-            type Value = Items;
+        struct ItemsVisitor<'a>(std::marker::PhantomData<&'a ()>);
+        impl<'de: 'a, 'a> Visitor<'de> for ItemsVisitor<'a> {
+            type Value = Items<'a>;
             fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.write_str("a JSON list")
             }
             fn visit_seq<A: SeqAccess<'de>>(
                 self,
                 mut seq: A,
-            ) -> std::result::Result<Items, A::Error> {
+            ) -> std::result::Result<Items<'a>, A::Error> {
                 let mut items = Vec::new();
-                while let Some(value) = seq.next_element::<Value>()? {
+                while let Some(value) = seq.next_element::<&'de RawValue>()? {
                     items.push(value);
                 }
                 Ok(Items(items))
             }
         }
-        deserializer.deserialize_seq(ItemsVisitor)
+        deserializer.deserialize_seq(ItemsVisitor(std::marker::PhantomData))
     }
+}
+
+/// The tree of one value of an [`Entries`] or [`Items`], whose syntax is already checked.
+pub(crate) fn tree(raw: &RawValue, path: &Path) -> Result<Value> {
+    parse(raw.get().as_bytes(), path)
 }
 
 /// Parses `bytes` as `T`, with serde_json's syntax errors placed at their line and column.
@@ -90,7 +99,11 @@ fn strip_position(message: &str) -> String {
 /// A key is an id when it is ASCII digits (leading zeros allowed), as bop_toolkit's
 /// `convert_keys_to_int` takes it, and fits a `u32`. A key given twice (also as `3` and `03`)
 /// is an error naming both spellings. `what` names the id (`image`, `object`).
-pub(crate) fn parse_id_map(bytes: &[u8], path: &Path, what: &str) -> Result<Vec<(u32, Value)>> {
+pub(crate) fn parse_id_map<'a>(
+    bytes: &'a [u8],
+    path: &Path,
+    what: &str,
+) -> Result<Vec<(u32, &'a RawValue)>> {
     let Entries(entries) = parse(bytes, path)?;
     let mut seen = std::collections::BTreeMap::<u32, String>::new();
     let mut out = Vec::with_capacity(entries.len());

@@ -7,7 +7,7 @@ use nalgebra::Matrix4;
 
 use crate::error::Result;
 use crate::files::{MAX_LIST_JSON_BYTES, read_limited};
-use crate::json::{Loc, parse_id_map};
+use crate::json::{Loc, parse_id_map, tree};
 
 /// One object's entry of `models_info.json`.
 #[derive(Debug, Clone, PartialEq)]
@@ -47,7 +47,8 @@ pub fn read_models_info(path: &Path) -> Result<BTreeMap<u32, ModelInfo>> {
 /// [`read_models_info`] on bytes already read; `path` names the file in errors.
 pub fn parse_models_info(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, ModelInfo>> {
     let mut out = BTreeMap::new();
-    for (obj_id, value) in parse_id_map(bytes, path, "object")? {
+    for (obj_id, raw) in parse_id_map(bytes, path, "object")? {
+        let value = tree(raw, path)?;
         let at = || format!("object {obj_id}");
         let loc = Loc { path, at: &at };
         let obj = loc.object(&value)?;

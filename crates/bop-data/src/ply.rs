@@ -409,6 +409,14 @@ fn read_num(bytes: &[u8], ty: Ty) -> Num {
     }
 }
 
+/// An integer value; `None` for a float.
+fn integer(num: Num) -> Option<i64> {
+    match num {
+        Num::Int(i) => Some(i),
+        Num::Float(_) => None,
+    }
+}
+
 fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
     let mut mesh = PlyMesh::default();
     let mut pos = 0usize;
@@ -472,10 +480,9 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
                     } => {
                         let end = pos + cty.size();
                         let slice = body.get(pos..end).ok_or_else(|| cut(pos, what()))?;
-                        let Num::Int(n) = read_num(slice, *cty) else {
-                            unreachable!("list counts are integers (checked in the header)")
-                        };
                         let at = header.body_offset + pos;
+                        // The header admits integer counts only, so `None` cannot occur.
+                        let n = integer(read_num(slice, *cty)).ok_or_else(|| cut(pos, what()))?;
                         pos = end;
                         let is_face_list = *role == Role::Face(k);
                         if n < 0 {
@@ -498,11 +505,9 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
                             let mut tri = [0u32; 3];
                             for (slot, chunk) in tri.iter_mut().zip(items.chunks_exact(ity.size()))
                             {
-                                let Num::Int(i) = read_num(chunk, *ity) else {
-                                    unreachable!(
-                                        "face indices are integers (checked in the header)"
-                                    )
-                                };
+                                // The header admits integer indices only (`role_of`).
+                                let i = integer(read_num(chunk, *ity))
+                                    .ok_or_else(|| cut(pos, what()))?;
                                 *slot = index(i, path, || format!("byte {at}, face {item}"))?;
                             }
                             face = Some(tri);

@@ -12,7 +12,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::error::Result;
 use crate::files::{MAX_SCENE_JSON_BYTES, read_limited};
-use crate::json::{Loc, parse_id_map};
+use crate::json::{Loc, parse_id_map, tree};
 
 /// One ground-truth object instance of `scene_gt.json`.
 #[derive(Debug, Clone, PartialEq)]
@@ -104,7 +104,8 @@ pub fn read_scene_camera(path: &Path) -> Result<BTreeMap<u32, SceneCamera>> {
 /// [`read_scene_camera`] on bytes already read; `path` names the file in errors.
 pub fn parse_scene_camera(bytes: &[u8], path: &Path) -> Result<BTreeMap<u32, SceneCamera>> {
     let mut out = BTreeMap::new();
-    for (im_id, value) in parse_id_map(bytes, path, "image")? {
+    for (im_id, raw) in parse_id_map(bytes, path, "image")? {
+        let value = tree(raw, path)?;
         let at = || format!("image {im_id}");
         let loc = Loc { path, at: &at };
         let obj = loc.object(&value)?;
@@ -132,7 +133,8 @@ fn per_image_lists<T>(
     item: impl Fn(&Loc<'_>, &serde_json::Map<String, serde_json::Value>) -> Result<T>,
 ) -> Result<BTreeMap<u32, Vec<T>>> {
     let mut out = BTreeMap::new();
-    for (im_id, value) in parse_id_map(bytes, path, "image")? {
+    for (im_id, raw) in parse_id_map(bytes, path, "image")? {
+        let value = tree(raw, path)?;
         let at = || format!("image {im_id}");
         let list = Loc { path, at: &at }.list(&value)?;
         let mut items = Vec::with_capacity(list.len());

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use crate::error::Result;
 use crate::files::{MAX_LIST_JSON_BYTES, read_limited};
-use crate::json::{Items, Loc, parse};
+use crate::json::{Items, Loc, parse, tree};
 
 /// One BOP19 target: `inst_count` instances of object `obj_id` in one image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -32,7 +32,8 @@ pub fn read_targets(path: &Path) -> Result<Vec<Target>> {
 pub fn parse_targets(bytes: &[u8], path: &Path) -> Result<Vec<Target>> {
     let Items(items) = parse(bytes, path)?;
     let mut out = Vec::with_capacity(items.len());
-    for (k, value) in items.iter().enumerate() {
+    for (k, raw) in items.iter().enumerate() {
+        let value = &tree(raw, path)?;
         let at = || format!("target {k}");
         let loc = Loc { path, at: &at };
         let obj = loc.object(value)?;

@@ -14,8 +14,8 @@
 use std::collections::BTreeSet;
 
 use bop_data::{
-    BopDataset, check_results_against, read_depth_mm, read_mask, read_models_info, read_ply,
-    read_results_csv, read_scene_camera, read_scene_gt, read_scene_gt_info, read_targets,
+    BopDataset, check_results_against, read_camera, read_depth_mm, read_mask, read_models_info,
+    read_ply, read_results_csv, read_scene_camera, read_scene_gt, read_scene_gt_info, read_targets,
 };
 
 use crate::common::sample_dir;
@@ -56,7 +56,15 @@ fn scene_camera_and_gt_info_give_the_files_values() {
     let Some(dir) = sample_dir("scene_camera") else {
         return;
     };
-    let scene = BopDataset::open(&dir).unwrap().scene("test", 2);
+    let data = BopDataset::open(&dir).unwrap();
+    let sensor = read_camera(&data.camera_path()).unwrap();
+    assert_eq!((sensor.width, sensor.height), (640, 480));
+    assert_eq!(
+        sensor.fx_fy_cx_cy,
+        [572.4114, 573.57043, 325.2611, 242.04899]
+    );
+    assert_eq!(sensor.depth_scale, 1.0);
+    let scene = data.scene("test", 2);
     let cameras = read_scene_camera(&scene.scene_camera_path()).unwrap();
     assert_eq!(cameras.len(), 200);
     let cam = &cameras[&3];
