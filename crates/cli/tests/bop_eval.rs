@@ -14,10 +14,13 @@ fn lmo_sample(test: &str) -> Option<PathBuf> {
     if dir.join("test/000002/scene_gt.json").is_file() {
         return Some(dir);
     }
-    eprintln!(
-        "{test}: skipped, the LM-O sample is not at {}",
-        dir.display()
-    );
+    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
+    {
+        eprintln!(
+            "{test}: skipped, the LM-O sample is not at {}",
+            dir.display()
+        );
+    }
     None
 }
 
