@@ -3,8 +3,8 @@
 //! The limits are far above what the BOP datasets hold (the reasons are at each constant) and
 //! keep a wrong file, or a link to an endless stream, from costing more than that limit.
 
-use std::io::Read;
 use std::path::Path;
+use ycb_data::files::{BoundedReadError, read_at_most};
 
 use crate::error::{Error, Result};
 
@@ -34,33 +34,16 @@ pub const MAX_RESULTS_CSV_BYTES: u64 = 1 << 30;
 /// of 20 million triangles fits.
 pub const MAX_PLY_BYTES: u64 = 1 << 30;
 
-/// Reads a whole file of at most `limit_bytes`; a longer one is refused without reading past
-/// the limit, so a link to an endless stream (`/dev/zero`) costs `limit_bytes` and no more.
-/// `what` names the kind of file in the error (`a scene_gt.json file`).
-///
-/// This is `ycb_data::files::read_limited`, which that crate keeps to itself.
+/// Reads a whole file of at most `limit_bytes` (`ycb_data::files::read_at_most`, which never
+/// reads past the limit, so a link to an endless stream costs `limit_bytes` and no more); `what`
+/// names the kind of file in the error (`a scene_gt.json file`).
 pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
-    let too_large = || Error::FileTooLarge {
-        path: path.to_path_buf(),
-        limit_bytes,
-        what,
-    };
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    // A regular file's length refuses it unread, or sizes the buffer once; a stream's (0) lets
-    // the buffer grow as it is read, up to one byte past the limit.
-    let expected = match file.metadata() {
-        Ok(m) if m.is_file() => m.len(),
-        _ => 0,
-    };
-    if expected > limit_bytes {
-        return Err(too_large());
-    }
-    let mut bytes = Vec::with_capacity(usize::try_from(expected).unwrap_or(0).saturating_add(1));
-    file.take(limit_bytes.saturating_add(1))
-        .read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    if bytes.len() as u64 > limit_bytes {
-        return Err(too_large());
-    }
-    Ok(bytes)
+    read_at_most(path, limit_bytes).map_err(|e| match e {
+        BoundedReadError::Io(e) => Error::io(path, e),
+        BoundedReadError::TooLarge => Error::FileTooLarge {
+            path: path.to_path_buf(),
+            limit_bytes,
+            what,
+        },
+    })
 }

@@ -22,16 +22,23 @@ pub const MAX_IMAGE_DECODED_BYTES: u64 = 512 << 20;
 /// pixels, and a JPEG is always smaller than its pixels, so no decodable image is longer.
 pub const MAX_IMAGE_FILE_BYTES: u64 = MAX_IMAGE_DECODED_BYTES + (MAX_IMAGE_DECODED_BYTES >> 3);
 
+/// Why [`read_at_most`] failed.
+#[derive(Debug)]
+pub enum BoundedReadError {
+    /// The file could not be opened or read.
+    Io(std::io::Error),
+    /// The file holds more than the limit.
+    TooLarge,
+}
+
 /// Reads a whole file of at most `limit_bytes`; a longer one is refused without reading past
 /// the limit, so a link to an endless stream (`/dev/zero`) costs `limit_bytes` and no more.
-/// `what` names the kind of file in the error (`a meta file`).
-pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
-    let too_large = || Error::FileTooLarge {
-        path: path.to_path_buf(),
-        limit_bytes,
-        what,
-    };
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+/// The one bounded read of the dataset crates; each maps the error into its own type.
+pub fn read_at_most(
+    path: &Path,
+    limit_bytes: u64,
+) -> std::result::Result<Vec<u8>, BoundedReadError> {
+    let file = std::fs::File::open(path).map_err(BoundedReadError::Io)?;
     // A regular file's length refuses it unread, or sizes the buffer once; a stream's (0) lets
     // the buffer grow as it is read, up to one byte past the limit.
     let expected = match file.metadata() {
@@ -39,16 +46,28 @@ pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) ->
         _ => 0,
     };
     if expected > limit_bytes {
-        return Err(too_large());
+        return Err(BoundedReadError::TooLarge);
     }
     let mut bytes = Vec::with_capacity(usize::try_from(expected).unwrap_or(0).saturating_add(1));
     file.take(limit_bytes.saturating_add(1))
         .read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
+        .map_err(BoundedReadError::Io)?;
     if bytes.len() as u64 > limit_bytes {
-        return Err(too_large());
+        return Err(BoundedReadError::TooLarge);
     }
     Ok(bytes)
+}
+
+/// [`read_at_most`] with this crate's errors; `what` names the kind of file (`a meta file`).
+pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
+    read_at_most(path, limit_bytes).map_err(|e| match e {
+        BoundedReadError::Io(e) => Error::io(path, e),
+        BoundedReadError::TooLarge => Error::FileTooLarge {
+            path: path.to_path_buf(),
+            limit_bytes,
+            what,
+        },
+    })
 }
 
 /// Whether an optional file is there: `Ok(false)` when nothing is at `path`, `Ok(true)` for a
