@@ -1,4 +1,4 @@
-//! Fuzz target: every BOP text reader (the five JSON files and the BOP19 result CSV) must
+//! Fuzz target: every BOP text reader (the six JSON files and the BOP19 result CSV) must
 //! never panic, whatever the bytes.
 #![no_main]
 
@@ -12,5 +12,6 @@ fuzz_target!(|data: &[u8]| {
     let _ = bop_data::parse_scene_gt_info(data, path);
     let _ = bop_data::parse_models_info(data, path);
     let _ = bop_data::parse_targets(data, path);
+    let _ = bop_data::parse_camera(data, path);
     let _ = bop_data::parse_results_csv(data, path);
 });
