@@ -16,9 +16,9 @@ use convposecnn::bop19::{BopError, BopEvalOptions};
 use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::paper;
 use convposecnn::options::{
-    AggSpec, Architecture, BenchOptions, DatasetFormat, DeviceKind, EvalOptions, EvalSource,
-    ImageSize, InferOptions, Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss, SplitPurpose,
-    SubpixelRefinement, SynthOptions, TrainOptions, parse_intrinsics,
+    AggSpec, Architecture, BenchOptions, ConvAlgorithm, DatasetFormat, DeviceKind, EvalOptions,
+    EvalSource, ImageSize, InferOptions, Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss,
+    SplitPurpose, SubpixelRefinement, SynthOptions, TrainOptions, parse_intrinsics,
 };
 use convposecnn::run_folder::RunConfig;
 use std::path::PathBuf;
@@ -432,6 +432,11 @@ struct BenchArgs {
     /// Seed of the random weights and inputs.
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
+    /// How the CPU computes the 3x3 convolutions: `auto` (Winograd F(4x4, 3x3) where a layer
+    /// has at least 8 input channels and 128 output tiles of 4x4, im2col elsewhere), `winograd`
+    /// (every 3x3 layer) or `im2col` (the direct sum everywhere).
+    #[arg(long, value_name = "auto|winograd|im2col", default_value = "auto")]
+    conv: ConvAlgorithm,
     /// Print the figures as one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -657,6 +662,7 @@ fn bench(a: BenchArgs) -> Result<()> {
         aggs: a.agg,
         device: a.device,
         seed: a.seed,
+        conv: a.conv,
     };
     let report = convposecnn::bench(&opts, &mut bars::Bars::default()).context("benchmarking")?;
     if a.json {

@@ -3,7 +3,7 @@
 
 use crate::common::{max_fd_error, pseudo_random};
 use candle_core::{DType, Result, Tensor, Var};
-use convposecnn_model::conv::{conv2d_gemm, conv2d_im2col};
+use convposecnn_model::conv::{conv2d_gemm, conv2d_im2col, conv2d_winograd};
 
 fn reference(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
     let k = w.dims4()?.2;
@@ -32,51 +32,86 @@ fn value_and_gradients(
     Ok([y, grad(&x), grad(&w), grad(&b)])
 }
 
-/// Checks `got` (f32) against `exact` (f64) element by element within the rounding bound of an f32
-/// sum of `terms` products: |error| ≤ (terms + 2)·u·Σ|products|, u = 2⁻²⁴ (Higham, §3.1). `magnitude`
-/// holds Σ|products| per element. The bound holds for any summation order, so it holds for every
-/// gemm kernel a CPU may pick (AVX-512, AVX2, SSE), not just the one this machine runs.
+/// Checks `got` (f32) against `exact` (f64) element by element within `growth` times the rounding
+/// bound of an f32 sum of `terms` products: |error| ≤ growth·(terms + 2)·u·Σ|products|, u = 2⁻²⁴
+/// (Higham, §3.1). `magnitude` holds Σ|products| per element. With growth 1 the bound holds for
+/// any summation order, so it holds for every gemm kernel a CPU may pick (AVX-512, AVX2, SSE), not
+/// just the one this machine runs; Winograd's transforms need a larger growth.
 fn assert_within_rounding(
     what: &str,
     got: &Tensor,
     exact: &Tensor,
     magnitude: &Tensor,
     terms: usize,
+    growth: f64,
 ) -> Result<()> {
     let u = f64::from(f32::EPSILON) / 2.0;
     let got = got.to_dtype(DType::F64)?.flatten_all()?.to_vec1::<f64>()?;
     let exact = exact.flatten_all()?.to_vec1::<f64>()?;
     let magnitude = magnitude.flatten_all()?.to_vec1::<f64>()?;
     for (i, ((g, e), m)) in got.iter().zip(&exact).zip(&magnitude).enumerate() {
-        let bound = (terms as f64 + 2.0) * u * m + 1e-12;
+        let bound = growth * (terms as f64 + 2.0) * u * m + 1e-12;
         assert!(
             (g - e).abs() <= bound,
-            "{what}[{i}]: {g} against {e}, error {:e} above the bound {bound:e}",
-            (g - e).abs()
+            "{what}[{i}]: {g} against {e}, error {:e} above the bound {bound:e} ({:.2} of it \
+             with growth 1)",
+            (g - e).abs(),
+            (g - e).abs() / (bound / growth)
         );
     }
     Ok(())
 }
 
+/// Kernel, input and output channels, height and width of the im2col cases.
+const IM2COL_CASES: [(usize, usize, usize, usize, usize); 4] = [
+    (3, 3, 5, 7, 9),
+    (1, 4, 6, 5, 3),
+    (3, 2, 3, 1, 4),
+    (5, 2, 2, 6, 6),
+];
+
 #[test]
 fn fused_op_forward_and_gradients_match_candle_conv2d() -> Result<()> {
-    matches_candle_conv2d(conv2d_im2col)
+    matches_candle_conv2d(conv2d_im2col, &IM2COL_CASES, 1.0)
 }
 
 #[test]
 fn tensor_op_form_forward_and_gradients_match_candle_conv2d() -> Result<()> {
-    matches_candle_conv2d(conv2d_gemm)
+    matches_candle_conv2d(conv2d_gemm, &IM2COL_CASES, 1.0)
 }
 
-/// The op in f32 against candle's conv2d in f64, forward and all three gradients, each within the
-/// rounding bound of its sums; Σ|products| is the same computation on |x|, |w|, |b| and |probe|.
-fn matches_candle_conv2d(conv: Conv) -> Result<()> {
-    for (k, c_in, c_out, h, w) in [
-        (3, 3, 5, 7, 9),
-        (1, 4, 6, 5, 3),
-        (3, 2, 3, 1, 4),
-        (5, 2, 2, 6, 6),
-    ] {
+/// Winograd F(4×4, 3×3): sizes that are and are not multiples of the 4×4 tile, images smaller
+/// than one tile, and a band boundary is not reached at these sizes (the module's own tests
+/// cover bands). The growth allows for the transforms' coefficients (up to 8 and 1/24).
+#[test]
+fn winograd_forward_and_gradients_match_candle_conv2d() -> Result<()> {
+    let c = 8;
+    let cases = [
+        (3, 3, 4, 6, 7),
+        (3, c, 5, 8, 12),
+        (3, c + 3, 4, 7, 9),
+        (3, 2 * c, 3, 2, 3),
+        (3, c, 6, 13, 5),
+        // 10 and 16 tiles per row: groups of 8 that overlap, and that do not.
+        (3, c, 3, 5, 37),
+        (3, c + 1, 2, 6, 64),
+    ];
+    matches_candle_conv2d(conv2d_winograd, &cases, WINOGRAD_GROWTH)
+}
+
+/// How far Winograd's rounding error may exceed the direct sum's bound: the largest excess seen
+/// in these cases is 1.38 (a dw element), forward and dx stay within the direct bound.
+const WINOGRAD_GROWTH: f64 = 4.0;
+
+/// The op in f32 against candle's conv2d in f64, forward and all three gradients, each within
+/// `growth` times the rounding bound of its sums; Σ|products| is the same computation on |x|,
+/// |w|, |b| and |probe|.
+fn matches_candle_conv2d(
+    conv: Conv,
+    cases: &[(usize, usize, usize, usize, usize)],
+    growth: f64,
+) -> Result<()> {
+    for &(k, c_in, c_out, h, w) in cases {
         let batch = 2;
         // f32 values, widened: the f64 reference sees exactly the numbers the f32 op sees.
         let input =
@@ -110,7 +145,8 @@ fn matches_candle_conv2d(conv: Conv) -> Result<()> {
             .zip(exact.iter().zip(&magnitude))
             .zip(terms)
         {
-            assert_within_rounding(&format!("{name} k={k}"), ours, exact, magnitude, terms)?;
+            let what = format!("{name} k={k} c_in={c_in} {h}×{w}");
+            assert_within_rounding(&what, ours, exact, magnitude, terms, growth)?;
         }
     }
     Ok(())

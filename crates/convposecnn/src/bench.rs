@@ -30,6 +30,8 @@ pub struct BenchReport {
     pub preset: String,
     /// The rotation branch: `convposecnn` or `posecnn`.
     pub arch: String,
+    /// How the CPU computed the 3×3 convolutions: `auto`, `winograd` or `im2col`.
+    pub conv: String,
     /// PoseCNN: seconds of the RoI head on the Hough layer's boxes of the timing frame (pooling,
     /// fc6–fc8, the move to the CPU); `None` for ConvPoseCNN.
     pub roi_head_s: Option<f64>,
@@ -66,8 +68,8 @@ impl std::fmt::Display for BenchReport {
         writeln!(f, "| --- | ---: |")?;
         writeln!(
             f,
-            "| network | {}, preset {} at {}x{} |",
-            self.arch, self.preset, self.resolution.0, self.resolution.1
+            "| network | {}, preset {} at {}x{}, {} convolutions |",
+            self.arch, self.preset, self.resolution.0, self.resolution.1, self.conv
         )?;
         writeln!(
             f,
@@ -136,6 +138,7 @@ impl BenchReport {
         serde_json::json!({
             "preset": self.preset,
             "arch": self.arch,
+            "conv": self.conv,
             "roi_head_s": self.roi_head_s,
             "width": self.resolution.0,
             "height": self.resolution.1,
@@ -223,6 +226,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     check_network_size("benchmark resolution", opts.resolution.0, opts.resolution.1)?;
     check_batch(opts.batch)?;
     let aggs = &opts.aggs;
+    convposecnn_model::conv::set_conv_algorithm(opts.conv);
     let dev = device(opts.device)?;
     let posecnn = opts.arch == Architecture::PoseCnn;
     let net = Network::new(
@@ -391,6 +395,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     Ok(BenchReport {
         preset: opts.preset.to_string(),
         arch: opts.arch.to_string(),
+        conv: opts.conv.to_string(),
         roi_head_s: posecnn.then_some(roi_s / n),
         resolution: opts.resolution,
         batch: opts.batch,

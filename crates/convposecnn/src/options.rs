@@ -4,6 +4,8 @@ use crate::bop19::BopError;
 use crate::error::{Error, Result};
 use crate::estimate::QuaternionSelection;
 use crate::run_folder::RunConfig;
+/// How the CPU computes the 3×3 convolutions, as `bench --conv` takes it.
+pub use convposecnn_model::conv::ConvAlgorithm;
 /// A Hough centre refinement, as `--refine-centre` takes it ([`parse_refinement`]).
 pub use hough_vote::SubpixelRefinement;
 /// An aggregation spec, as `--agg` takes it (`AggSpec::parse_list` parses a list of them).
@@ -439,6 +441,8 @@ pub struct BenchOptions {
     pub device: DeviceKind,
     /// Seed of the inputs and the weights.
     pub seed: u64,
+    /// How the CPU computes the 3×3 convolutions.
+    pub conv: ConvAlgorithm,
 }
 
 #[cfg(test)]

@@ -9,6 +9,11 @@
 //! - backward: `g = dY ⊙ [y > 0]` (ReLU) or `dY`; `dW = Σ_b g[b] · cols(x[b])ᵀ` (columns
 //!   recomputed, not stored), `db = Σ g`, `dX = col2im(Wᵀ · g)`.
 //!
+//! A 3×3 convolution with at least [`WINOGRAD_MIN_CHANNELS`] input channels and
+//! [`WINOGRAD_MIN_TILES`] output tiles of 4×4 goes through
+//! Winograd F(4×4, 3×3) instead (the `winograd` module), forward and both gradients, unless
+//! [`set_conv_algorithm`] asks for im2col.
+//!
 //! A 1×1 convolution needs no im2col at all. On a non-CPU device, or for non-f32 tensors, the
 //! layer is [`conv2d_gemm`]: the same im2col + gemm written with candle tensor ops, so that its
 //! backward is matrix products and copies rather than candle's direct conv_transpose2d kernel.
@@ -19,6 +24,91 @@ use candle_core::{
 };
 use candle_nn::{Init, VarBuilder};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU8, Ordering};
+
+use super::winograd;
+
+/// The fewest input channels for which a 3×3 convolution uses Winograd: with fewer (conv1_1 has
+/// 3), the products are too thin for the transforms to pay.
+pub const WINOGRAD_MIN_CHANNELS: usize = 8;
+
+/// The fewest 4×4 output tiles per image for which a 3×3 convolution uses Winograd: below it
+/// the 36 products are too short to be efficient, and im2col's single long product is faster
+/// (conv5_2 at a 640×480 input, 80 tiles: forward + backward 160 ms through im2col, 200 ms
+/// through Winograd; conv4_2, 300 tiles: 800 ms and 410 ms; `benches/conv.rs`).
+pub const WINOGRAD_MIN_TILES: usize = 128;
+
+/// How the fused CPU op computes its 3×3 convolutions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConvAlgorithm {
+    /// Winograd F(4×4, 3×3) for 3×3 kernels with at least [`WINOGRAD_MIN_CHANNELS`] input
+    /// channels and [`WINOGRAD_MIN_TILES`] tiles, where it is the faster; im2col + gemm
+    /// otherwise (the default).
+    Auto,
+    /// Winograd F(4×4, 3×3) for every 3×3 kernel, im2col + gemm for other kernels.
+    Winograd,
+    /// im2col + gemm for every kernel: the direct sum, with the smallest rounding error.
+    Im2col,
+}
+
+static CONV_ALGORITHM: AtomicU8 = AtomicU8::new(ConvAlgorithm::Auto as u8);
+
+/// Sets the algorithm of every fused convolution built from now on, in this process.
+pub fn set_conv_algorithm(algorithm: ConvAlgorithm) {
+    CONV_ALGORITHM.store(algorithm as u8, Ordering::Relaxed);
+}
+
+/// The algorithm [`set_conv_algorithm`] last set ([`ConvAlgorithm::Auto`] unless changed).
+pub fn conv_algorithm() -> ConvAlgorithm {
+    [
+        ConvAlgorithm::Auto,
+        ConvAlgorithm::Winograd,
+        ConvAlgorithm::Im2col,
+    ]
+    .into_iter()
+    .find(|a| *a as u8 == CONV_ALGORITHM.load(Ordering::Relaxed))
+    .unwrap_or(ConvAlgorithm::Auto)
+}
+
+impl std::str::FromStr for ConvAlgorithm {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "winograd" => Ok(Self::Winograd),
+            "im2col" => Ok(Self::Im2col),
+            other => Err(format!(
+                "unknown convolution algorithm `{other}` (expected auto, winograd or im2col)"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for ConvAlgorithm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Auto => "auto",
+            Self::Winograd => "winograd",
+            Self::Im2col => "im2col",
+        })
+    }
+}
+
+impl ConvAlgorithm {
+    /// Whether a `kernel`×`kernel` convolution of `c_in` channels on `height × width` images
+    /// goes through Winograd.
+    fn winograd(self, kernel: usize, c_in: usize, height: usize, width: usize) -> bool {
+        let pays = c_in >= WINOGRAD_MIN_CHANNELS
+            && height.div_ceil(4) * width.div_ceil(4) >= WINOGRAD_MIN_TILES;
+        kernel == 3
+            && match self {
+                ConvAlgorithm::Auto => pays,
+                ConvAlgorithm::Winograd => true,
+                ConvAlgorithm::Im2col => false,
+            }
+    }
+}
 
 /// Upper bound on the floats of one im2col band (16 MiB), so full-resolution layers do not need
 /// a column buffer of the whole image.
@@ -243,6 +333,8 @@ pub struct ConvOp {
     pub kernel: usize,
     /// What follows the convolution and its bias.
     pub activation: Activation,
+    /// im2col or Winograd (for 3×3 kernels).
+    pub algorithm: ConvAlgorithm,
 }
 
 fn conv_dims(x: &Layout, w: &Layout, kernel: usize, op: &str) -> Result<(usize, usize, usize)> {
@@ -279,6 +371,12 @@ impl CustomOp3 for ConvOp {
         let bias = contiguous_f32(s3, l3, self.name())?;
         if bias.len() != c_out {
             bail!("{}: bias {:?} is not [{c_out}]", self.name(), l3.shape())
+        }
+        let shape = Shape::from((batch, c_out, height, width));
+        if self.algorithm.winograd(self.kernel, c_in, height, width) {
+            let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
+            let y = winograd::forward(x, weight, bias, self.activation.is_relu(), dims)?;
+            return Ok((CpuStorage::F32(y), shape));
         }
         let g = Geometry {
             kernel: self.kernel,
@@ -325,13 +423,13 @@ impl CustomOp3 for ConvOp {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = activation_grad(grad_res, res, self.activation)?;
-        let kernel = self.kernel;
+        let (kernel, algorithm) = (self.kernel, self.algorithm);
         let dx = if x.track_op() {
-            Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
+            Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel, algorithm })?)
         } else {
             None
         };
-        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel })?;
+        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel, algorithm })?;
         Ok((dx, Some(dw), Some(bias_grad(&grad)?)))
     }
 }
@@ -389,6 +487,7 @@ impl CustomOp2 for ReluGrad {
 /// `dX = col2im(Wᵀ · g)`: arguments g `[B, C_out, H, W]` and w `[C_out, C_in, k, k]`.
 struct ConvInputGrad {
     kernel: usize,
+    algorithm: ConvAlgorithm,
 }
 
 impl CustomOp2 for ConvInputGrad {
@@ -411,6 +510,14 @@ impl CustomOp2 for ConvInputGrad {
         let k_len = c_in * self.kernel * self.kernel;
         let grad = contiguous_f32(s1, l1, self.name())?;
         let weight = contiguous_f32(s2, l2, self.name())?;
+        let shape = Shape::from((batch, c_in, height, width));
+        if self.algorithm.winograd(self.kernel, c_in, height, width) {
+            let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
+            return Ok((
+                CpuStorage::F32(winograd::input_grad(grad, weight, dims)?),
+                shape,
+            ));
+        }
         let g = Geometry {
             kernel: self.kernel,
             height,
@@ -446,6 +553,7 @@ impl CustomOp2 for ConvInputGrad {
 /// `dW = Σ_b g[b] · cols(x[b])ᵀ`: arguments x `[B, C_in, H, W]` and g `[B, C_out, H, W]`.
 struct ConvWeightGrad {
     kernel: usize,
+    algorithm: ConvAlgorithm,
 }
 
 impl CustomOp2 for ConvWeightGrad {
@@ -468,6 +576,14 @@ impl CustomOp2 for ConvWeightGrad {
         let k_len = c_in * self.kernel * self.kernel;
         let x = contiguous_f32(s1, l1, self.name())?;
         let grad = contiguous_f32(s2, l2, self.name())?;
+        let shape = Shape::from((c_out, c_in, self.kernel, self.kernel));
+        if self.algorithm.winograd(self.kernel, c_in, height, width) {
+            let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
+            return Ok((
+                CpuStorage::F32(winograd::weight_grad(x, grad, dims)?),
+                shape,
+            ));
+        }
         let g = Geometry {
             kernel: self.kernel,
             height,
@@ -612,12 +728,24 @@ pub fn conv2d_gemm(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor>
         .contiguous()
 }
 
-/// `x` `[B, C_in, H, W]` → `act([B, C_out, H, W])` through the fused [`ConvOp`] (CPU, f32).
+/// `x` `[B, C_in, H, W]` → `act([B, C_out, H, W])` through the fused [`ConvOp`] (CPU, f32), with
+/// the algorithm of [`conv_algorithm`].
 pub fn conv2d_fused(
     x: &Tensor,
     weight: &Tensor,
     bias: &Tensor,
     activation: Activation,
+) -> Result<Tensor> {
+    conv2d_fused_with(x, weight, bias, activation, conv_algorithm())
+}
+
+/// [`conv2d_fused`] with an explicit algorithm.
+pub fn conv2d_fused_with(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    activation: Activation,
+    algorithm: ConvAlgorithm,
 ) -> Result<Tensor> {
     let (_, _, kh, kw) = weight.dims4()?;
     if kh != kw || kh.is_multiple_of(2) {
@@ -632,13 +760,20 @@ pub fn conv2d_fused(
         ConvOp {
             kernel: kh,
             activation,
+            algorithm,
         },
     )
 }
 
 /// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]` through im2col + gemm (CPU, f32), no activation.
 pub fn conv2d_im2col(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
-    conv2d_fused(x, weight, bias, Activation::Linear)
+    conv2d_fused_with(x, weight, bias, Activation::Linear, ConvAlgorithm::Im2col)
+}
+
+/// `x` `[B, C_in, H, W]` → `[B, C_out, H, W]` through Winograd F(4×4, 3×3) for 3×3 kernels,
+/// im2col otherwise; CPU, f32, no activation.
+pub fn conv2d_winograd(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    conv2d_fused_with(x, weight, bias, Activation::Linear, ConvAlgorithm::Winograd)
 }
 
 impl Module for SameConv2d {
@@ -650,6 +785,26 @@ impl Module for SameConv2d {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_uses_winograd_where_it_pays() {
+        let auto = ConvAlgorithm::Auto;
+        // 16 × 8 = 128 tiles of 4×4.
+        assert!(auto.winograd(3, WINOGRAD_MIN_CHANNELS, 64, 32));
+        assert!(!auto.winograd(3, WINOGRAD_MIN_CHANNELS - 1, 64, 32));
+        assert!(!auto.winograd(3, WINOGRAD_MIN_CHANNELS, 60, 32));
+        assert!(!auto.winograd(1, 64, 480, 640));
+        assert!(ConvAlgorithm::Winograd.winograd(3, 1, 1, 1));
+        assert!(!ConvAlgorithm::Im2col.winograd(3, 64, 480, 640));
+        for a in [
+            ConvAlgorithm::Auto,
+            ConvAlgorithm::Winograd,
+            ConvAlgorithm::Im2col,
+        ] {
+            assert_eq!(a.to_string().parse::<ConvAlgorithm>(), Ok(a));
+        }
+        assert!("fft".parse::<ConvAlgorithm>().unwrap_err().contains("fft"));
+    }
 
     #[test]
     fn shifted_range_clips_to_row() {

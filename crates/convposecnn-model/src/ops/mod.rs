@@ -1,4 +1,4 @@
-//! The kernels: custom candle ops with their own backward passes (im2col convolution, fused
+//! The kernels: custom candle ops with their own backward passes (im2col and Winograd convolution, fused
 //! bias + activation, bilinear upsampling, 2×2 max-pooling, PoseCNN's RoI max-pooling, the loss's
 //! class gather and softmax cross-entropy), kept apart from the network that uses them, as candle
 //! keeps its ops apart from its models and layers.
@@ -9,6 +9,7 @@ pub(crate) mod loss_ops;
 pub mod pool;
 pub mod roi_pool;
 pub mod upsample;
+pub(crate) mod winograd;
 
 /// What follows a convolution or a bias: the non-linearity the fused ops apply and whose
 /// gradient their backward passes take.
