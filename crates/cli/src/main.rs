@@ -8,6 +8,7 @@
 mod bars;
 mod diagnostics;
 mod memory;
+mod threads;
 
 use anyhow::{Context, Result};
 use clap::parser::ValueSource;
@@ -444,6 +445,7 @@ struct BenchArgs {
 
 fn main() -> ExitCode {
     memory::retain_freed_memory();
+    threads::one_candle_thread();
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     // The options typed on the command line, as clap ids (`lr`, `rot_loss`), not defaults.

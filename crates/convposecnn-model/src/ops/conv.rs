@@ -424,12 +424,29 @@ impl CustomOp3 for ConvOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = activation_grad(grad_res, res, self.activation)?;
         let (kernel, algorithm) = (self.kernel, self.algorithm);
+        let (_, c_in, height, width) = x.dims4()?;
+        if algorithm.winograd(kernel, c_in, height, width) {
+            let with_dx = x.track_op();
+            let x = x.contiguous()?;
+            let both =
+                grad.apply_op3_no_bwd(&x, &weight.contiguous()?, &WinogradGrads { with_dx })?;
+            let dx_len = if with_dx { x.elem_count() } else { 0 };
+            let dw = both
+                .narrow(0, dx_len, weight.elem_count())?
+                .reshape(weight.shape())?;
+            let dx = if with_dx {
+                Some(both.narrow(0, 0, dx_len)?.reshape(x.shape())?)
+            } else {
+                None
+            };
+            return Ok((dx, Some(dw), Some(bias_grad(&grad)?)));
+        }
         let dx = if x.track_op() {
-            Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel, algorithm })?)
+            Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
         } else {
             None
         };
-        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel, algorithm })?;
+        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel })?;
         Ok((dx, Some(dw), Some(bias_grad(&grad)?)))
     }
 }
@@ -487,7 +504,6 @@ impl CustomOp2 for ReluGrad {
 /// `dX = col2im(Wᵀ · g)`: arguments g `[B, C_out, H, W]` and w `[C_out, C_in, k, k]`.
 struct ConvInputGrad {
     kernel: usize,
-    algorithm: ConvAlgorithm,
 }
 
 impl CustomOp2 for ConvInputGrad {
@@ -510,14 +526,6 @@ impl CustomOp2 for ConvInputGrad {
         let k_len = c_in * self.kernel * self.kernel;
         let grad = contiguous_f32(s1, l1, self.name())?;
         let weight = contiguous_f32(s2, l2, self.name())?;
-        let shape = Shape::from((batch, c_in, height, width));
-        if self.algorithm.winograd(self.kernel, c_in, height, width) {
-            let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
-            return Ok((
-                CpuStorage::F32(winograd::input_grad(grad, weight, dims)?),
-                shape,
-            ));
-        }
         let g = Geometry {
             kernel: self.kernel,
             height,
@@ -553,7 +561,6 @@ impl CustomOp2 for ConvInputGrad {
 /// `dW = Σ_b g[b] · cols(x[b])ᵀ`: arguments x `[B, C_in, H, W]` and g `[B, C_out, H, W]`.
 struct ConvWeightGrad {
     kernel: usize,
-    algorithm: ConvAlgorithm,
 }
 
 impl CustomOp2 for ConvWeightGrad {
@@ -576,14 +583,6 @@ impl CustomOp2 for ConvWeightGrad {
         let k_len = c_in * self.kernel * self.kernel;
         let x = contiguous_f32(s1, l1, self.name())?;
         let grad = contiguous_f32(s2, l2, self.name())?;
-        let shape = Shape::from((c_out, c_in, self.kernel, self.kernel));
-        if self.algorithm.winograd(self.kernel, c_in, height, width) {
-            let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
-            return Ok((
-                CpuStorage::F32(winograd::weight_grad(x, grad, dims)?),
-                shape,
-            ));
-        }
         let g = Geometry {
             kernel: self.kernel,
             height,
@@ -615,6 +614,41 @@ impl CustomOp2 for ConvWeightGrad {
             CpuStorage::F32(dw),
             Shape::from((c_out, c_in, self.kernel, self.kernel)),
         ))
+    }
+}
+
+/// Both gradients of a 3×3 convolution through Winograd: arguments g `[B, C_out, H, W]`, x
+/// `[B, C_in, H, W]` and w `[C_out, C_in, 3, 3]`; result one vector, dx (when `with_dx`) then dw.
+struct WinogradGrads {
+    with_dx: bool,
+}
+
+impl CustomOp3 for WinogradGrads {
+    fn name(&self) -> &'static str {
+        "same-conv2d-winograd-grads"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (batch, c_out, height, width) = l1.shape().dims4()?;
+        let (c_in, c_out_w, _) = conv_dims(l2, l3, 3, self.name())?;
+        if c_out_w != c_out || l2.shape().dims4()?.0 != batch {
+            bail!("{}: {:?} vs {:?}", self.name(), l1.shape(), l2.shape())
+        }
+        let grad = contiguous_f32(s1, l1, self.name())?;
+        let x = contiguous_f32(s2, l2, self.name())?;
+        let weight = contiguous_f32(s3, l3, self.name())?;
+        let dims = winograd::Dims::new(batch, c_in, c_out, height, width);
+        let out = winograd::gradients(grad, x, weight, dims, self.with_dx)?;
+        let len = out.len();
+        Ok((CpuStorage::F32(out), Shape::from(len)))
     }
 }
 

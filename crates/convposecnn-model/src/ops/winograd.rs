@@ -727,19 +727,22 @@ fn batched_products(
     Ok(())
 }
 
+/// Buffers of one band's transformed tiles.
+type BandBuffers = [Vec<f32>; 3];
+
 thread_local! {
-    /// The two band buffers of the last transform on this thread, kept so that the next one
-    /// neither allocates nor zero-fills them again (every band overwrites them whole).
-    static BAND_BUFFERS: std::cell::RefCell<[Vec<f32>; 2]> = const {
-        std::cell::RefCell::new([Vec::new(), Vec::new()])
+    /// The band buffers of the last convolution on this thread, kept so that the next one
+    /// neither allocates nor zero-fills them again (every band overwrites what it uses).
+    static BAND_BUFFERS: std::cell::RefCell<BandBuffers> = const {
+        std::cell::RefCell::new([Vec::new(), Vec::new(), Vec::new()])
     };
 }
 
-/// Runs `f` with this thread's two band buffers (fresh ones if a caller up the stack holds them).
-fn with_band_buffers<R>(f: impl FnOnce(&mut Vec<f32>, &mut Vec<f32>) -> R) -> R {
-    let [mut first, mut second] = BAND_BUFFERS.with(|b| std::mem::take(&mut *b.borrow_mut()));
-    let result = f(&mut first, &mut second);
-    BAND_BUFFERS.with(|b| *b.borrow_mut() = [first, second]);
+/// Runs `f` with this thread's band buffers (fresh ones if a caller up the stack holds them).
+fn with_band_buffers<R>(f: impl FnOnce(&mut BandBuffers) -> R) -> R {
+    let mut buffers = BAND_BUFFERS.with(|b| std::mem::take(&mut *b.borrow_mut()));
+    let result = f(&mut buffers);
+    BAND_BUFFERS.with(|b| *b.borrow_mut() = buffers);
     result
 }
 
@@ -802,7 +805,7 @@ pub(crate) fn forward(
         bail!("winograd: bias of {} for {} channels", bias.len(), d.c_out)
     }
     let u = transform_filters(weight, d.c_out, d.c_in);
-    with_band_buffers(|v, m| forward_bands(x, &u, bias, relu, d, &mut y, v, m))?;
+    with_band_buffers(|[v, m, _]| forward_bands(x, &u, bias, relu, d, &mut y, v, m))?;
     Ok(y)
 }
 
@@ -848,98 +851,83 @@ fn forward_bands(
     Ok(())
 }
 
-/// `dx` of the 3×3 convolution from the output gradient `[B, C_out, H, W]` and the weights.
-pub(crate) fn input_grad(grad: &[f32], weight: &[f32], d: Dims) -> Result<Vec<f32>> {
-    let t = Tiling::new(d.height, d.width);
-    let n = t.pixels();
-    let mut dx = vec![0f32; d.batch * d.c_in * n];
-    d.check(dx.len(), weight.len(), grad.len())?;
-    let u_t = transform_filters_transposed(weight, d.c_out, d.c_in);
-    with_band_buffers(|yhat, dv| input_grad_bands(grad, &u_t, d, &mut dx, yhat, dv))?;
-    Ok(dx)
-}
-
-/// [`input_grad`]'s bands, with `yhat` and `dv` as the band buffers.
-fn input_grad_bands(
+/// Both gradients of the 3×3 convolution from the output gradient `[B, C_out, H, W]`, the input
+/// and the weights, in one buffer: `dx` (`[B, C_in, H, W]`, when `with_dx`) followed by `dw`
+/// (`[C_out, C_in, 3, 3]`). Each band's `Ŷ` serves both.
+pub(crate) fn gradients(
     grad: &[f32],
-    u_t: &[f32],
-    d: Dims,
-    dx: &mut [f32],
-    yhat: &mut Vec<f32>,
-    dv: &mut Vec<f32>,
-) -> Result<()> {
-    let t = Tiling::new(d.height, d.width);
-    let n = t.pixels();
-    for (grad, dx) in grad.chunks(d.c_out * n).zip(dx.chunks_mut(d.c_in * n)) {
-        for (ty0, ty1) in t.bands(d.c_in.max(d.c_out), d.band_floats) {
-            let tiles = (ty1 - ty0) * t.tiles_x;
-            yhat.resize(d.c_out * XI * tiles, 0.0);
-            dv.resize(d.c_in * XI * tiles, 0.0);
-            yhat.par_chunks_mut(XI * tiles)
-                .zip(grad.par_chunks(n))
-                .for_each(|(yhat, plane)| transform_output_grad(plane, yhat, t, ty0, ty1));
-            // dV[ξ] (C_in × tiles) = U[ξ]ᵀ (C_in × C_out) · Ŷ[ξ] (C_out × tiles).
-            batched_products(
-                (d.c_in, d.c_out, tiles),
-                &u_t,
-                Stack::rows(XI * d.c_out, d.c_out),
-                &yhat,
-                Stack::rows(XI * tiles, tiles),
-                dv,
-                Stack::rows(XI * tiles, tiles),
-                false,
-            )?;
-            dx.par_chunks_mut(n)
-                .zip(dv.par_chunks(XI * tiles))
-                .for_each(|(plane, dv)| add_input_grad(dv, plane, t, ty0, ty1));
-        }
-    }
-    Ok(())
-}
-
-/// `dw` `[C_out, C_in, 3, 3]` of the 3×3 convolution from the input and the output gradient.
-pub(crate) fn weight_grad(x: &[f32], grad: &[f32], d: Dims) -> Result<Vec<f32>> {
-    d.check(x.len(), d.c_out * d.c_in * 9, grad.len())?;
-    let mut du = vec![0f32; d.c_out * XI * d.c_in];
-    with_band_buffers(|v, yhat| weight_grad_bands(x, grad, d, &mut du, v, yhat))?;
-    Ok(filter_grad(&du, d.c_out, d.c_in))
-}
-
-/// [`weight_grad`]'s bands, with `v` and `yhat` as the band buffers; sums into `du`.
-fn weight_grad_bands(
     x: &[f32],
-    grad: &[f32],
+    weight: &[f32],
     d: Dims,
-    du: &mut [f32],
-    v: &mut Vec<f32>,
-    yhat: &mut Vec<f32>,
+    with_dx: bool,
+) -> Result<Vec<f32>> {
+    d.check(x.len(), weight.len(), grad.len())?;
+    let dx_len = if with_dx { x.len() } else { 0 };
+    let mut out = vec![0f32; dx_len + weight.len()];
+    let (dx, dw) = out.split_at_mut(dx_len);
+    let u_t = with_dx.then(|| transform_filters_transposed(weight, d.c_out, d.c_in));
+    let mut du = vec![0f32; d.c_out * XI * d.c_in];
+    with_band_buffers(|[yhat, v, dv]| {
+        gradient_bands(grad, x, u_t.as_deref(), d, (dx, &mut du), (yhat, v, dv))
+    })?;
+    dw.copy_from_slice(&filter_grad(&du, d.c_out, d.c_in));
+    Ok(out)
+}
+
+/// [`gradients`]' bands: adds into `dx` (when `u_t` is given) and sums `dU` into `du`.
+fn gradient_bands(
+    grad: &[f32],
+    x: &[f32],
+    u_t: Option<&[f32]>,
+    d: Dims,
+    (dx, du): (&mut [f32], &mut [f32]),
+    (yhat, v, dv): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
 ) -> Result<()> {
     let t = Tiling::new(d.height, d.width);
     let n = t.pixels();
     let mut first = true;
-    for (image, grad) in x.chunks(d.c_in * n).zip(grad.chunks(d.c_out * n)) {
+    for b in 0..d.batch {
+        let image = &x[b * d.c_in * n..][..d.c_in * n];
+        let grad = &grad[b * d.c_out * n..][..d.c_out * n];
         for (ty0, ty1) in t.bands(d.c_in.max(d.c_out), d.band_floats) {
             let tiles = (ty1 - ty0) * t.tiles_x;
-            v.resize(d.c_in * XI * tiles, 0.0);
             yhat.resize(d.c_out * XI * tiles, 0.0);
-            v.par_chunks_mut(XI * tiles)
-                .zip(image.par_chunks(n))
-                .for_each(|(v, plane)| transform_input(plane, v, t, ty0, ty1));
+            v.resize(d.c_in * XI * tiles, 0.0);
             yhat.par_chunks_mut(XI * tiles)
                 .zip(grad.par_chunks(n))
                 .for_each(|(yhat, plane)| transform_output_grad(plane, yhat, t, ty0, ty1));
+            v.par_chunks_mut(XI * tiles)
+                .zip(image.par_chunks(n))
+                .for_each(|(v, plane)| transform_input(plane, v, t, ty0, ty1));
             // dU[ξ] (C_out × C_in) += Ŷ[ξ] (C_out × tiles) · V[ξ]ᵀ (tiles × C_in).
             batched_products(
                 (d.c_out, tiles, d.c_in),
-                &yhat,
+                yhat,
                 Stack::rows(XI * tiles, tiles),
-                &v,
+                v,
                 Stack::rows(XI * tiles, tiles).t(),
                 du,
                 Stack::rows(XI * d.c_in, d.c_in),
                 !first,
             )?;
             first = false;
+            let Some(u_t) = u_t else { continue };
+            dv.resize(d.c_in * XI * tiles, 0.0);
+            // dV[ξ] (C_in × tiles) = U[ξ]ᵀ (C_in × C_out) · Ŷ[ξ] (C_out × tiles).
+            batched_products(
+                (d.c_in, d.c_out, tiles),
+                u_t,
+                Stack::rows(XI * d.c_out, d.c_out),
+                yhat,
+                Stack::rows(XI * tiles, tiles),
+                dv,
+                Stack::rows(XI * tiles, tiles),
+                false,
+            )?;
+            dx[b * d.c_in * n..][..d.c_in * n]
+                .par_chunks_mut(n)
+                .zip(dv.par_chunks(XI * tiles))
+                .for_each(|(plane, dv)| add_input_grad(dv, plane, t, ty0, ty1));
         }
     }
     Ok(())
@@ -1039,14 +1027,11 @@ mod tests {
             let scale = p.iter().fold(0f32, |m, v| m.max(v.abs()));
             p.iter().zip(q).all(|(a, b)| (a - b).abs() <= 1e-5 * scale)
         };
-        assert!(close(
-            &input_grad(&g, &w, whole).unwrap(),
-            &input_grad(&g, &w, banded).unwrap()
-        ));
-        assert!(close(
-            &weight_grad(&x, &g, whole).unwrap(),
-            &weight_grad(&x, &g, banded).unwrap()
-        ));
+        let both = gradients(&g, &x, &w, whole, true).unwrap();
+        assert!(close(&both, &gradients(&g, &x, &w, banded, true).unwrap()));
+        // Without dx, dw alone, the same numbers.
+        let dw = gradients(&g, &x, &w, whole, false).unwrap();
+        assert_eq!(dw, both[x.len()..]);
     }
 
     #[test]
