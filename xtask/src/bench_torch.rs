@@ -4,7 +4,8 @@
 //! The reference is `xtask/torch/convposecnn_torch.py`; it needs `python3` with `torch`, which
 //! CI does not install. Runs alternate (candle, torch, candle, torch, …) so that load on a shared
 //! machine affects both sides alike; each side's figure is the median over its runs of the
-//! per-run medians.
+//! per-run medians. Peak memory is each process's peak resident set (forward passes and
+//! training steps), the largest over the runs.
 
 use crate::{cargo, describe, project_root, run_checked};
 use anyhow::{Context, Result, bail};
@@ -44,11 +45,12 @@ const CASES: [Case; 2] = [
 /// Images per training step on both sides.
 const BATCH: u32 = 2;
 
-/// Median forward and training-step seconds of one side.
+/// Median forward and training-step seconds of one side, and its process's peak memory.
 #[derive(Debug, Clone, Copy)]
 struct Timing {
     forward_s: f64,
     train_step_s: f64,
+    peak_rss_mib: f64,
 }
 
 struct Options {
@@ -168,6 +170,7 @@ fn candle_run(case: &Case, iters: u32) -> Result<Timing> {
     Ok(Timing {
         forward_s: seconds(&v, "network_forward_s")?,
         train_step_s: seconds(&v, "train_step_s")?,
+        peak_rss_mib: seconds(&v, "peak_rss_mib")?,
     })
 }
 
@@ -193,6 +196,7 @@ fn torch_run(case: &Case, iters: u32) -> Result<Timing> {
     Ok(Timing {
         forward_s: seconds(&v, "forward_s")?,
         train_step_s: seconds(&v, "train_step_s")?,
+        peak_rss_mib: seconds(&v, "peak_rss_mib")?,
     })
 }
 
@@ -210,6 +214,7 @@ fn combine(runs: &[Timing]) -> Timing {
     Timing {
         forward_s: median(runs.iter().map(|t| t.forward_s).collect()),
         train_step_s: median(runs.iter().map(|t| t.train_step_s).collect()),
+        peak_rss_mib: runs.iter().map(|t| t.peak_rss_mib).fold(0.0, f64::max),
     }
 }
 
@@ -245,12 +250,12 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
     );
     println!(
         "| preset @ WxH | forward candle s | forward torch s | ratio | \
-         train step (batch {BATCH}) candle s | torch s | ratio |"
+         train step (batch {BATCH}) candle s | torch s | ratio | peak memory candle MiB | torch MiB |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (case, c, t) in rows {
         println!(
-            "| {} @ {}x{} | {:.3} | {:.3} | {:.2} | {:.3} | {:.3} | {:.2} |",
+            "| {} @ {}x{} | {:.3} | {:.3} | {:.2} | {:.3} | {:.3} | {:.2} | {:.0} | {:.0} |",
             case.preset,
             case.width,
             case.height,
@@ -259,7 +264,9 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             c.forward_s / t.forward_s,
             c.train_step_s,
             t.train_step_s,
-            c.train_step_s / t.train_step_s
+            c.train_step_s / t.train_step_s,
+            c.peak_rss_mib,
+            t.peak_rss_mib
         );
     }
     Ok(())

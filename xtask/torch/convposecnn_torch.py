@@ -23,6 +23,7 @@ of a training step (forward, backward, SGD step) after one untimed warm-up of ea
 
 import argparse
 import json
+import resource
 import math
 import os
 import statistics
@@ -297,6 +298,8 @@ def main():
                 "upsample": args.upsample,
                 "forward_s": statistics.median(forward_samples),
                 "train_step_s": statistics.median(train_samples),
+                # The process's peak resident memory (KiB on Linux): forward, then training.
+                "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "forward_samples_s": forward_samples,
                 "train_step_samples_s": train_samples,
             }

@@ -57,6 +57,9 @@ pub struct BenchReport {
     pub aggregations: Vec<(String, f64)>,
     /// Scalar parameters.
     pub parameters: usize,
+    /// The process's peak resident memory in MiB after the benchmark (the training steps, the
+    /// forward passes and everything before them), where the system reports it (Linux).
+    pub peak_rss_mib: Option<f64>,
     /// Size of a weights-only checkpoint in bytes (f32).
     pub checkpoint_bytes: usize,
 }
@@ -124,6 +127,9 @@ impl std::fmt::Display for BenchReport {
             )?;
         }
         writeln!(f, "| parameters | {} |", self.parameters)?;
+        if let Some(mib) = self.peak_rss_mib {
+            writeln!(f, "| peak resident memory of the process | {mib:.0} MiB |")?;
+        }
         write!(
             f,
             "| checkpoint (weights, f32) | {:.2} MiB |",
@@ -156,8 +162,18 @@ impl BenchReport {
                 .collect::<Vec<_>>(),
             "parameters": self.parameters,
             "checkpoint_bytes": self.checkpoint_bytes,
+            "peak_rss_mib": self.peak_rss_mib,
         })
     }
+}
+
+/// The process's peak resident set (`VmHWM` of `/proc/self/status`) in MiB; `None` where there
+/// is no such file.
+fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// The median of `samples` in seconds; 0 for none.
@@ -413,6 +429,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
             .collect(),
         parameters: net.parameter_count(),
         checkpoint_bytes: bytes.len(),
+        peak_rss_mib: peak_rss_mib(),
     })
 }
 
