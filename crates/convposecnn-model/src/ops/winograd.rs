@@ -17,14 +17,16 @@
 //! transposed matrices: with `Ŷ = A dY Aᵀ` (6×6 from each 4×4 output-gradient tile),
 //! `dV[ξ] = U[ξ]ᵀ · Ŷ[ξ]` and `dx = Σ_t B dV Bᵀ` (overlapping patches added),
 //! `dU[ξ] = Σ_t Ŷ[ξ] · V[ξ]ᵀ` and `dw = Gᵀ dU G`. They compute the exact gradients of the
-//! forward, in exact arithmetic the same numbers as im2col.
+//! forward, in exact arithmetic the same numbers as im2col; [`gradients`] computes both from one
+//! `Ŷ` per band.
 //!
 //! In f32 the transforms' coefficients (up to 8 in Aᵀ, 5 in Bᵀ, 1/24 in G) make the rounding error
-//! larger than the direct sum's; `tests::matches_direct_convolution` bounds it, and the model
-//! crate's README gives the measured errors.
+//! larger than the direct sum's; `tests::matches_direct_convolution` and the model crate's
+//! `tests/conv_op.rs` bound it (the crate's README gives the measured excess).
 //!
 //! The work goes in bands of tile rows so that the transformed tiles of one band stay within
-//! [`BAND_FLOATS`]; the 36 products of a band run in parallel, each single-threaded.
+//! [`BAND_FLOATS`]; the element-wise transforms take [`LANES`] neighbouring tiles at a time, one
+//! per SIMD lane, and the 36 products of a band run in parallel, each single-threaded.
 
 use candle_core::{Result, bail};
 use rayon::prelude::*;
