@@ -6,6 +6,28 @@ use anyhow::Result;
 /// The README's test command; CI runs exactly this.
 pub(crate) const TEST_COMMAND: [&str; 2] = ["test", "--workspace"];
 
+/// The multi-process tests of `--distributed mpi`, in a build with the `mpi` feature.
+pub(crate) const MPI_TEST_COMMAND: [&str; 8] = [
+    "test",
+    "-p",
+    "cli",
+    "--features",
+    "mpi",
+    "--test",
+    "tests",
+    "distributed",
+];
+
+/// Whether an MPI launcher is on the PATH.
+fn mpirun_present() -> bool {
+    std::process::Command::new("mpirun")
+        .arg("--version")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
 pub(crate) fn run() -> Result<()> {
     crate::tidy::run()?;
 
@@ -27,6 +49,33 @@ pub(crate) fn run() -> Result<()> {
         "warnings",
     ]);
     run_checked(clippy)?;
+
+    // `--distributed mpi`: its multi-process tests and its lints, with the `mpi` feature, where
+    // `mpirun` is present (.ci/run installs OpenMPI from Debian's packages when it is not).
+    if mpirun_present() {
+        let mut mpi_test = cargo();
+        mpi_test.args(MPI_TEST_COMMAND);
+        run_checked(mpi_test)?;
+        let mut mpi_clippy = cargo();
+        mpi_clippy.args([
+            "clippy",
+            "-p",
+            "convposecnn",
+            "-p",
+            "cli",
+            "--features",
+            "convposecnn/mpi,cli/mpi",
+            "--all-targets",
+            "--",
+            "-D",
+            "warnings",
+        ]);
+        run_checked(mpi_clippy)?;
+    } else {
+        eprintln!(
+            "xtask ci: no `mpirun` on the PATH; skipping the `--features mpi` tests and lints"
+        );
+    }
 
     let mut doc = cargo();
     doc.args(["doc", "--no-deps", "--workspace"])

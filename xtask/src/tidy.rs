@@ -121,6 +121,14 @@ pub(crate) fn check_dependencies(meta: &Value) -> Vec<String> {
     };
     for pkg in &pkgs {
         let name = pkg.name.as_str();
+        if name != ORCHESTRATOR {
+            forbid(
+                &mut problems,
+                pkg,
+                "mpi",
+                "only convposecnn talks to MPI (behind its `mpi` feature)",
+            );
+        }
         if PURE.contains(&name) {
             for dep in ML_CRATES {
                 forbid(&mut problems, pkg, dep, "math crates use no ML framework");

@@ -13,7 +13,7 @@ pub const BOP19_HEADER: &str = "scene_id,im_id,obj_id,score,R,t,time";
 const TIME_TOLERANCE_S: f64 = 1e-3;
 
 /// One pose estimate in BOP19 form.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BopRow {
     /// BOP scene id (YCB-Video video number, e.g. 48).
     pub scene_id: u32,

@@ -194,7 +194,10 @@ pub struct DensePixel {
 ///
 /// Holds 8 bytes per pixel whose error is defined until [`Self::summary`], which needs about 16
 /// bytes more per such pixel while it ranks them.
-#[derive(Debug, Clone, PartialEq)]
+///
+/// It serialises (serde) so that the processes of a distributed evaluation can send their
+/// accumulators to one that merges them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DenseQuaternionStats {
     /// (raw norm, angular error in degrees) of every pixel whose error is defined.
     pairs: Vec<[f32; 2]>,

@@ -38,7 +38,10 @@ pub fn frame_mean_iou(pred: &[u8], gt: &[u8]) -> Option<f32> {
 /// object class, the pooled intersection over the pooled union across all frames, then the mean
 /// over the object classes that occur (in prediction or ground truth) anywhere in the test set.
 /// Background (0) is left out. Ground-truth segmentation gives exactly 1.
-#[derive(Debug, Clone, PartialEq, Eq)]
+///
+/// It serialises (serde) so that the processes of a distributed evaluation can send their counts
+/// to one that merges them.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct SegmentationCounts {
     intersection: Vec<u64>,
     union: Vec<u64>,

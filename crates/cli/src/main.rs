@@ -7,6 +7,7 @@
 
 mod bars;
 mod diagnostics;
+mod distributed;
 mod memory;
 
 use anyhow::{Context, Result};
@@ -227,6 +228,11 @@ struct TrainArgs {
     /// --resume continues exactly); no limit when omitted.
     #[arg(long, value_name = "MIN")]
     time_limit_min: Option<f64>,
+    /// Train data-parallel over the processes of an MPI job (`mpirun -np N convposecnn train
+    /// --distributed mpi …`, or Slurm's `srun`): --batch is the global batch, split evenly over the
+    /// processes; rank 0 writes the run folder. Needs a build with the `mpi` feature.
+    #[arg(long, value_name = "none|mpi", default_value = "none")]
+    distributed: distributed::Mode,
 }
 
 /// Evaluate a trained network with the YCB-Video toolbox's metrics.
@@ -310,6 +316,11 @@ struct EvalArgs {
     /// measured wall time, so that every file of the report depends only on the inputs and the seed.
     #[arg(long)]
     no_timings: bool,
+    /// Split the frames over the processes of an MPI job (`mpirun -np N convposecnn eval
+    /// --distributed mpi …`): each evaluates a contiguous slice, rank 0 merges them and writes the
+    /// same report as one process. Needs a build with the `mpi` feature.
+    #[arg(long, value_name = "none|mpi", default_value = "none")]
+    distributed: distributed::Mode,
 }
 
 /// Estimate the poses in one image and draw them.
@@ -536,6 +547,9 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
             max_grad_norm: a.max_grad_norm,
             format: a.format,
             objects: None,
+            // The processes that start the run set these.
+            world_size: 1,
+            sampler_version: convposecnn::run_folder::SAMPLER_VERSION,
         },
         out: a.out,
         iters: a.iters,
@@ -548,14 +562,20 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
     if let Some(recipe) = a.recipe {
         recipe.apply(&mut opts)?;
     }
-    let summary = convposecnn::train(&opts, &mut bars::Bars::default()).with_context(|| {
-        format!(
-            "training on {} into {}",
-            opts.run.data.display(),
-            opts.out.display()
-        )
-    })?;
-    diagnostics::print(&summary)?;
+    let comm = distributed::collective(a.distributed)?;
+    let mut bars = distributed::progress(comm.as_ref());
+    let summary =
+        convposecnn::train::train_with(&opts, bars.as_mut(), comm.as_ref()).with_context(|| {
+            format!(
+                "training on {} into {}",
+                opts.run.data.display(),
+                opts.out.display()
+            )
+        });
+    let summary = distributed::settle(comm.as_ref(), summary)?;
+    if comm.is_root() {
+        diagnostics::print(&summary)?;
+    }
     Ok(())
 }
 
@@ -603,14 +623,19 @@ fn eval(a: EvalArgs) -> Result<()> {
         seed: a.seed,
         timings: !a.no_timings,
     };
-    let outcome = convposecnn::evaluate(&opts, &mut bars::Bars::default()).with_context(|| {
-        format!(
-            "evaluating on {} split `{}`",
-            opts.data.display(),
-            opts.split
-        )
-    })?;
-    diagnostics::print(&outcome)?;
+    let comm = distributed::collective(a.distributed)?;
+    let mut bars = distributed::progress(comm.as_ref());
+    let outcome = convposecnn::eval::evaluate_with(&opts, bars.as_mut(), comm.as_ref())
+        .with_context(|| {
+            format!(
+                "evaluating on {} split `{}`",
+                opts.data.display(),
+                opts.split
+            )
+        });
+    if let Some(outcome) = distributed::settle(comm.as_ref(), outcome)? {
+        diagnostics::print(&outcome)?;
+    }
     Ok(())
 }
 

@@ -7,6 +7,7 @@ mod checkpoints;
 mod common;
 mod damaged_data;
 mod determinism;
+mod distributed;
 mod kill;
 mod limits;
 mod output;

@@ -36,8 +36,8 @@ pub use checkpoint::{Checkpoint, checkpoint_from_bytes, checkpoint_to_bytes};
 pub use config::{Architecture, InputNormalisation, ModelConfig, Preset};
 pub use error::{Error, Result};
 pub use loss::{
-    LossConfig, LossTerms, RotationLoss, ShapeMatchObject, TargetTensors, compute_losses,
-    roi_shape_match_loss,
+    LossConfig, LossCounts, LossTerms, PartialLosses, RotationLoss, ShapeMatchObject,
+    TargetTensors, compute_losses, partial_losses, roi_shape_match_loss,
 };
 pub use model::{ConvPoseCnn, ModelOutput, normalise_rgb, normalise_rgb_u8};
 pub use optim::{SgdConfig, SgdMomentum, trainable_vars};

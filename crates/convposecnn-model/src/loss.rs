@@ -201,6 +201,15 @@ pub fn hard_pixel_segmentation_loss(
     label: &Tensor,
     threshold: f64,
 ) -> Result<Tensor> {
+    Ok(hard_pixel_segmentation_loss_counted(seg_logits, label, threshold)?.0)
+}
+
+/// [`hard_pixel_segmentation_loss`] and the number of hard pixels it averaged over.
+fn hard_pixel_segmentation_loss_counted(
+    seg_logits: &Tensor,
+    label: &Tensor,
+    threshold: f64,
+) -> Result<(Tensor, f64)> {
     let log_prob = candle_nn::ops::log_softmax(seg_logits, 1)?;
     let picked = gather_class_channels(&log_prob, label, 1)?;
     let mask = picked
@@ -208,8 +217,14 @@ pub fn hard_pixel_segmentation_loss(
         .exp()?
         .lt(threshold)?
         .to_dtype(picked.dtype())?;
-    let count = (mask.sum_all()? + DENOMINATOR_EPSILON)?;
-    (picked * mask)?.sum_all()?.neg()?.div(&count)
+    let hard = mask.sum_all()?;
+    let count = (&hard + DENOMINATOR_EPSILON)?;
+    let loss = (picked * mask)?.sum_all()?.neg()?.div(&count)?;
+    Ok((loss, scalar_f64(&hard)?))
+}
+
+fn scalar_f64(t: &Tensor) -> Result<f64> {
+    t.to_dtype(DType::F64)?.to_scalar::<f64>()
 }
 
 /// PoseCNN's vertex loss: `diff = w·(pred − target)`, smooth-L1, summed, over `Σ w·3 + 1e-10`.
@@ -391,6 +406,16 @@ fn shape_match_objects(
     objects: &[ShapeMatchObject],
     form: ShapeMatchForm,
 ) -> Result<Tensor> {
+    Ok(shape_match_objects_counted(quaternion, label, objects, form)?.0)
+}
+
+/// [`shape_match_objects`] and the number of objects it averaged over.
+fn shape_match_objects_counted(
+    quaternion: &Tensor,
+    label: &Tensor,
+    objects: &[ShapeMatchObject],
+    form: ShapeMatchForm,
+) -> Result<(Tensor, f64)> {
     let (b, channels, _, _) = quaternion.dims4()?;
     let device = quaternion.device();
     let mut per_object = Vec::with_capacity(objects.len());
@@ -423,9 +448,13 @@ fn shape_match_objects(
         per_object.push(shape_match_term(&mean, object, form)?);
     }
     if per_object.is_empty() {
-        return Tensor::new(0f32, device)?.to_dtype(quaternion.dtype());
+        return Ok((
+            Tensor::new(0f32, device)?.to_dtype(quaternion.dtype())?,
+            0.0,
+        ));
     }
-    Tensor::stack(&per_object, 0)?.mean_all()
+    let n = per_object.len() as f64;
+    Ok((Tensor::stack(&per_object, 0)?.mean_all()?, n))
 }
 
 /// One object's ShapeMatch term between the prediction `pred` (`[4]`, any norm) and its ground
@@ -473,6 +502,15 @@ pub fn roi_shape_match_loss(
     objects: &[ShapeMatchObject],
     rotation: RotationLoss,
 ) -> Result<Tensor> {
+    Ok(roi_shape_match_loss_counted(roi_quaternion, objects, rotation)?.0)
+}
+
+/// [`roi_shape_match_loss`] and the number of objects it averaged over.
+fn roi_shape_match_loss_counted(
+    roi_quaternion: &Tensor,
+    objects: &[ShapeMatchObject],
+    rotation: RotationLoss,
+) -> Result<(Tensor, f64)> {
     let form = match rotation {
         RotationLoss::ShapeMatch => ShapeMatchForm::Paper,
         RotationLoss::ShapeMatchPosecnn => ShapeMatchForm::Posecnn,
@@ -497,9 +535,94 @@ pub fn roi_shape_match_loss(
         terms.push(shape_match_term(&unit, object, form)?);
     }
     if terms.is_empty() {
-        return Tensor::new(0f32, roi_quaternion.device())?.to_dtype(roi_quaternion.dtype());
+        let zero = Tensor::new(0f32, roi_quaternion.device())?.to_dtype(roi_quaternion.dtype())?;
+        return Ok((zero, 0.0));
     }
-    Tensor::stack(&terms, 0)?.mean_all()
+    let n = terms.len() as f64;
+    Ok((Tensor::stack(&terms, 0)?.mean_all()?, n))
+}
+
+/// What each loss term of a batch divides its sum by, without the `1e-10` some add: the pixels
+/// (or hard pixels) of the segmentation, `Σ w·3` of the vertex field, and the object pixels (L2,
+/// Qloss) or objects with pixels (ShapeMatch) of the rotation.
+///
+/// Data-parallel training sums these over the processes before the terms are formed, so that
+/// each process's term is its share of the global batch's mean and the shares' gradients add up
+/// to the gradient of one process training on the whole batch.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LossCounts {
+    /// Pixels of the segmentation mean (every pixel, or the hard ones).
+    pub segmentation: f64,
+    /// `Σ w·3` of the vertex loss.
+    pub vertex: f64,
+    /// Object pixels (L2, Qloss) or objects with at least one pixel (ShapeMatch).
+    pub rotation: f64,
+}
+
+impl LossCounts {
+    /// The counts as a flat buffer, in field order, for a reduction.
+    pub fn to_array(self) -> [f64; 3] {
+        [self.segmentation, self.vertex, self.rotation]
+    }
+
+    /// The counts from [`LossCounts::to_array`]'s buffer.
+    pub fn from_array([segmentation, vertex, rotation]: [f64; 3]) -> Self {
+        Self {
+            segmentation,
+            vertex,
+            rotation,
+        }
+    }
+}
+
+/// The loss terms of one batch, each divided by this batch's own count, before they are put on
+/// the counts of a larger batch with [`PartialLosses::over`].
+#[derive(Debug, Clone)]
+pub struct PartialLosses {
+    segmentation: Tensor,
+    vertex: Tensor,
+    rotation: Tensor,
+    counts: LossCounts,
+    /// The ε each term added to its count.
+    epsilons: [f64; 3],
+}
+
+impl PartialLosses {
+    /// This batch's counts.
+    pub fn counts(&self) -> LossCounts {
+        self.counts
+    }
+
+    /// The terms as shares of a batch whose counts are `total` (this batch's counts plus those of
+    /// the batch's other parts): each term's sum divided by the total count, and the weighted
+    /// total. With `total` equal to [`PartialLosses::counts`] the terms are returned unchanged,
+    /// bit for bit.
+    pub fn over(self, total: &LossCounts, cfg: &LossConfig) -> Result<LossTerms> {
+        let local = self.counts.to_array();
+        let global = total.to_array();
+        let [segmentation, vertex, rotation] = [self.segmentation, self.vertex, self.rotation];
+        let mut terms = [segmentation, vertex, rotation];
+        for (k, term) in terms.iter_mut().enumerate() {
+            if local[k] == global[k] {
+                continue;
+            }
+            let denominator = global[k] + self.epsilons[k];
+            if denominator <= 0.0 {
+                // Nothing anywhere to average over: every part's term is 0.
+                continue;
+            }
+            *term = (&*term * ((local[k] + self.epsilons[k]) / denominator))?;
+        }
+        let [segmentation, vertex, rotation] = terms;
+        let total = (((&segmentation * cfg.alpha_seg)? + (&vertex * cfg.alpha_trans)?)?
+            + (&rotation * cfg.alpha_rot)?)?;
+        Ok(LossTerms {
+            total,
+            segmentation,
+            vertex,
+            rotation,
+        })
+    }
 }
 
 /// All terms and their weighted total for one batch.
@@ -509,37 +632,90 @@ pub fn compute_losses(
     objects: &[ShapeMatchObject],
     cfg: &LossConfig,
 ) -> Result<LossTerms> {
-    let segmentation = match cfg.hard_pixel_threshold {
+    let partial = partial_losses(output, targets, objects, cfg)?;
+    let counts = partial.counts();
+    partial.over(&counts, cfg)
+}
+
+/// The terms of one batch with their counts, for [`PartialLosses::over`]; [`compute_losses`] is
+/// `partial_losses` over its own counts.
+pub fn partial_losses(
+    output: &ModelOutput,
+    targets: &TargetTensors,
+    objects: &[ShapeMatchObject],
+    cfg: &LossConfig,
+) -> Result<PartialLosses> {
+    let (segmentation, seg_count, seg_epsilon) = match cfg.hard_pixel_threshold {
         Some(threshold) => {
-            hard_pixel_segmentation_loss(&output.seg_logits, &targets.label, threshold)?
+            let (loss, hard) = hard_pixel_segmentation_loss_counted(
+                &output.seg_logits,
+                &targets.label,
+                threshold,
+            )?;
+            (loss, hard, DENOMINATOR_EPSILON)
         }
-        None => segmentation_loss(&output.seg_logits, &targets.label)?,
-    };
-    let vertex = vertex_loss(&output.vertex, targets, cfg.depth_scale)?;
-    let rotation = match (&output.quaternion, &output.roi_quaternion) {
-        (Some(quaternion), _) => match cfg.rotation {
-            RotationLoss::L2 => l2_rotation_loss(quaternion, targets)?,
-            RotationLoss::Qloss => qloss(quaternion, targets)?,
-            RotationLoss::ShapeMatch => shape_match_loss(quaternion, &targets.label, objects)?,
-            RotationLoss::ShapeMatchPosecnn => {
-                posecnn_shape_match_loss(quaternion, &targets.label, objects)?
-            }
-        },
-        (None, Some(roi_quaternion)) => {
-            roi_shape_match_loss(roi_quaternion, objects, cfg.rotation)?
-        }
-        (None, None) => bail!(
-            "compute_losses: the output has neither dense nor RoI quaternions (set \
-             ModelOutput::roi_quaternion for PoseCNN)"
+        None => (
+            segmentation_loss(&output.seg_logits, &targets.label)?,
+            targets.label.elem_count() as f64,
+            0.0,
         ),
     };
-    let total = (((&segmentation * cfg.alpha_seg)? + (&vertex * cfg.alpha_trans)?)?
-        + (&rotation * cfg.alpha_rot)?)?;
-    Ok(LossTerms {
-        total,
+    let vertex = vertex_loss(&output.vertex, targets, cfg.depth_scale)?;
+    let vertex_count = scalar_f64(&(targets.vertex_weight.sum_all()? * 3.0)?)?;
+    let object_pixels =
+        || -> Result<f64> { scalar_f64(&object_mask(&targets.label, DType::F32)?.sum_all()?) };
+    let (rotation, rotation_count, rotation_epsilon) =
+        match (&output.quaternion, &output.roi_quaternion) {
+            (Some(quaternion), _) => match cfg.rotation {
+                RotationLoss::L2 => (
+                    l2_rotation_loss(quaternion, targets)?,
+                    object_pixels()?,
+                    DENOMINATOR_EPSILON,
+                ),
+                RotationLoss::Qloss => (
+                    qloss(quaternion, targets)?,
+                    object_pixels()?,
+                    DENOMINATOR_EPSILON,
+                ),
+                RotationLoss::ShapeMatch => {
+                    let (loss, n) = shape_match_objects_counted(
+                        quaternion,
+                        &targets.label,
+                        objects,
+                        ShapeMatchForm::Paper,
+                    )?;
+                    (loss, n, 0.0)
+                }
+                RotationLoss::ShapeMatchPosecnn => {
+                    let (loss, n) = shape_match_objects_counted(
+                        quaternion,
+                        &targets.label,
+                        objects,
+                        ShapeMatchForm::Posecnn,
+                    )?;
+                    (loss, n, 0.0)
+                }
+            },
+            (None, Some(roi_quaternion)) => {
+                let (loss, n) =
+                    roi_shape_match_loss_counted(roi_quaternion, objects, cfg.rotation)?;
+                (loss, n, 0.0)
+            }
+            (None, None) => bail!(
+                "compute_losses: the output has neither dense nor RoI quaternions (set \
+                 ModelOutput::roi_quaternion for PoseCNN)"
+            ),
+        };
+    Ok(PartialLosses {
         segmentation,
         vertex,
         rotation,
+        counts: LossCounts {
+            segmentation: seg_count,
+            vertex: vertex_count,
+            rotation: rotation_count,
+        },
+        epsilons: [seg_epsilon, DENOMINATOR_EPSILON, rotation_epsilon],
     })
 }
 

@@ -273,7 +273,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     let mut done = 0;
     let mut steps_done = 0;
     let mut train_step = || -> Result<()> {
-        trainer.step(&batch, steps_done)?;
+        trainer.step(&batch, steps_done, &crate::distributed::SingleProcess)?;
         steps_done += 1;
         // A GPU queues work asynchronously: wait for it, so the time is the step's.
         dev.synchronize()

@@ -92,6 +92,14 @@ pub enum Error {
         /// What is wrong, naming the zip entry and byte where there is one.
         reason: String,
     },
+    /// A collective operation of a data-parallel run failed.
+    #[error("distributed {operation}: {reason}")]
+    Distributed {
+        /// The operation (`MPI_Init`, `gather`).
+        operation: String,
+        /// What went wrong.
+        reason: String,
+    },
     /// A run folder or checkpoint is missing something the command needs.
     #[error("{path}: {reason}")]
     Run {

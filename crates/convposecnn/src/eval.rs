@@ -3,6 +3,7 @@
 
 use crate::bop19::{BopEvalOptions, BopScores};
 use crate::dataset::open_dataset;
+use crate::distributed::{Collective, SingleProcess, collective_error, rank_slice};
 use crate::error::{Error, Result};
 use crate::estimate::{
     DenseFields, EstimateConfig, FramePoses, QuaternionSelection, ROI_METHOD, estimate_poses,
@@ -258,8 +259,48 @@ fn frame_instance_errors(
         .collect()
 }
 
+/// What one frame adds to an evaluation; the report is the frames' results merged in frame
+/// order, so that it is the same whether one process evaluates every frame or several processes
+/// evaluate a slice each.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct FrameResult {
+    /// Per method, the errors of the frame's ground-truth instances.
+    per_method: Vec<Vec<InstanceErrors>>,
+    segmentation: SegmentationCounts,
+    dense: DenseQuaternionStats,
+    dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats>,
+    bop_rows: Vec<BopRow>,
+    forward_s: f64,
+}
+
+/// The generator of frame `index`'s RANSAC draws and oracle noise: keyed by the frame, so that a
+/// frame's estimate does not depend on the frames evaluated before it (nor on which process
+/// evaluates it).
+fn frame_rng(seed: u64, index: usize) -> StdRng {
+    StdRng::seed_from_u64(
+        seed ^ (index as u64)
+            .wrapping_add(1)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15),
+    )
+}
+
 /// Evaluates as `opts` says and writes the report files into `opts.out`.
 pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalOutcome> {
+    evaluate_with(opts, progress, &SingleProcess)?.ok_or_else(|| Error::Run {
+        path: opts.out.clone(),
+        reason: "a single-process evaluation wrote no report".to_string(),
+    })
+}
+
+/// Evaluates as `opts` says as one of `comm`'s processes: each rank evaluates a contiguous slice
+/// of the frames, rank 0 gathers every frame's results, merges them in frame order and writes the
+/// report files into `opts.out`, the same files as one process writes. `None` on the other ranks.
+pub fn evaluate_with(
+    opts: &EvalOptions,
+    progress: &mut dyn Progress,
+    comm: &dyn Collective,
+) -> Result<Option<EvalOutcome>> {
+    let root = comm.is_root();
     let aggs = &opts.aggs;
     if let EvalSource::Oracle { noise_deg } = opts.source {
         // The one check of EvalSource::oracle, for options built by hand.
@@ -291,9 +332,10 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     let mut extents = vec![[0f32; 3]];
     extents.extend(models.iter().map(|m| m.extents_m));
 
-    crate::atomic::prepare_output_dir(&opts.out)?;
+    if root {
+        crate::atomic::prepare_output_dir(&opts.out)?;
+    }
 
-    let mut rng = StdRng::seed_from_u64(opts.seed);
     // PoseCNN's rotations come from its RoI head, one method in place of the aggregations.
     let roi_head = run
         .as_ref()
@@ -303,15 +345,16 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
     } else {
         aggs.iter().map(ToString::to_string).collect()
     };
-    let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); names.len()];
-    let mut segmentation = SegmentationCounts::new();
-    let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
-    let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
-        std::collections::BTreeMap::new();
-    let mut bop_rows = Vec::new();
-    let mut forward_total = 0.0;
-    progress.start("eval", ids.len() as u64);
-    for (n, id) in ids.iter().enumerate() {
+    let slice = rank_slice(ids.len(), comm.rank(), comm.world_size());
+    let mut results = Vec::with_capacity(slice.len());
+    progress.start("eval", slice.len() as u64);
+    for (n, id) in ids[slice.clone()].iter().enumerate() {
+        let mut rng = frame_rng(opts.seed, slice.start + n);
+        let mut segmentation = SegmentationCounts::new();
+        let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
+        let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
+            std::collections::BTreeMap::new();
+        let mut bop_rows = Vec::new();
         let frame = load_frame(dataset.as_ref(), id, downsample)?;
         let targets = frame.targets()?;
         let started = Instant::now();
@@ -327,7 +370,6 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
             }
         };
         let forward_s = started.elapsed().as_secs_f64();
-        forward_total += forward_s;
         segmentation.add_frame(&fields.labels, &frame.label)?;
         // PoseCNN has no dense quaternions to diagnose.
         let pixels = if roi_head {
@@ -399,15 +441,43 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
                 ));
             }
         }
-        for (m, errors) in frame_instance_errors(&frame, &points, &poses, opts.multi_instance)
-            .into_iter()
-            .enumerate()
-        {
-            per_method[m].extend(errors);
-        }
+        results.push(FrameResult {
+            per_method: frame_instance_errors(&frame, &points, &poses, opts.multi_instance),
+            segmentation,
+            dense,
+            dense_per_class,
+            bop_rows,
+            forward_s,
+        });
         progress.update(n as u64 + 1, "");
     }
     progress.finish();
+    let Some(results) = gather_results(results, comm)? else {
+        return Ok(None);
+    };
+
+    let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); names.len()];
+    let mut segmentation = SegmentationCounts::new();
+    let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
+    let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
+        std::collections::BTreeMap::new();
+    let mut bop_rows = Vec::new();
+    let mut forward_total = 0.0;
+    for r in &results {
+        for (all, errors) in per_method.iter_mut().zip(&r.per_method) {
+            all.extend_from_slice(errors);
+        }
+        segmentation.merge(&r.segmentation);
+        dense.merge(&r.dense);
+        for (class, stats) in &r.dense_per_class {
+            dense_per_class
+                .entry(*class)
+                .or_insert_with(|| DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX))
+                .merge(stats);
+        }
+        bop_rows.extend_from_slice(&r.bop_rows);
+        forward_total += r.forward_s;
+    }
 
     let methods: Vec<MethodInstances<'_>> = names
         .iter()
@@ -471,12 +541,39 @@ pub fn evaluate(opts: &EvalOptions, progress: &mut dyn Progress) -> Result<EvalO
         _ => None,
     };
     let files = write_report_files(&opts.out, &title, &report, &methods, bop_csv)?;
-    Ok(EvalOutcome {
+    Ok(Some(EvalOutcome {
         report,
         files,
         forward_s: forward_total / ids.len() as f64,
         bop_scores,
-    })
+    }))
+}
+
+/// Every rank's frame results, in rank order (which is frame order), at rank 0; `None` on the
+/// other ranks. One process keeps its own.
+fn gather_results(
+    results: Vec<FrameResult>,
+    comm: &dyn Collective,
+) -> Result<Option<Vec<FrameResult>>> {
+    if comm.world_size() == 1 {
+        return Ok(Some(results));
+    }
+    let bytes =
+        serde_json::to_vec(&results).map_err(|e| collective_error("gather", e.to_string()))?;
+    let Some(all) = comm.gather_bytes(&bytes)? else {
+        return Ok(None);
+    };
+    let mut merged = Vec::new();
+    for (rank, bytes) in all.iter().enumerate() {
+        let part: Vec<FrameResult> = serde_json::from_slice(bytes).map_err(|e| {
+            collective_error(
+                "gather",
+                format!("rank {rank} sent unreadable results: {e}"),
+            )
+        })?;
+        merged.extend(part);
+    }
+    Ok(Some(merged))
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod bop19;
 pub mod bop_eval;
 pub mod dataset;
+pub mod distributed;
 pub mod error;
 pub mod estimate;
 pub mod eval;

@@ -95,6 +95,29 @@ pub struct RunConfig {
     /// set was data, which all trained on YCB-Video's 21 classes.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub objects: Option<ObjectSet>,
+    /// The number of processes the run was started with (data-parallel training splits `batch`
+    /// over them; a resume may use another number). 1 in runs from before the field.
+    #[serde(default = "one_process")]
+    pub world_size: usize,
+    /// How the run draws its randomness per image ([`SAMPLER_VERSION`]); 1 in runs from before
+    /// the field.
+    #[serde(default = "legacy_sampler_version")]
+    pub sampler_version: u32,
+}
+
+/// The sampler version of new runs. Version 1 drew each step's frames by (seed, step, position
+/// in the batch) and each dropout mask over the whole batch's tensor; version 2 draws the frames
+/// as before and each image's dropout mask by its position in the global batch, so that a run
+/// is the same whatever the number of processes it is split over. A version 1 run resumes in one
+/// process with version 1's masks.
+pub const SAMPLER_VERSION: u32 = 2;
+
+fn one_process() -> usize {
+    1
+}
+
+fn legacy_sampler_version() -> u32 {
+    1
 }
 
 impl RunConfig {

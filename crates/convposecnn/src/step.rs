@@ -2,15 +2,17 @@
 //! trains: the forward pass, the loss terms, the gradients with the run's warm-up and clipping, and
 //! the momentum-SGD update.
 
+use crate::distributed::Collective;
 use crate::error::{Error, Result};
 use crate::frames::target_tensors;
 use crate::network::{Network, model_err, padded};
 use crate::options::RotLoss;
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
+use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::ops::roi_pool::Roi;
 use convposecnn_model::{
-    Architecture, LossConfig, ModelOutput, RotationLoss, SgdMomentum, ShapeMatchObject,
+    Architecture, LossConfig, LossCounts, ModelOutput, RotationLoss, SgdMomentum, ShapeMatchObject,
 };
 use image::RgbImage;
 use ycb_data::{FrameSource, Sample, TrainingTargets};
@@ -109,9 +111,35 @@ impl Trainer {
     }
 
     /// One update on `batch`; `done` steps came before it (the warm-up counts from them).
-    pub(crate) fn step(&mut self, batch: &[Example], done: u64) -> Result<StepOutcome> {
+    ///
+    /// In a data-parallel run, `batch` is this rank's share of the global batch (its images start
+    /// at global position `rank · batch.len()`), the loss terms are shares of the global batch's
+    /// and are summed for the outcome, and the update uses the gradients summed over the ranks.
+    pub(crate) fn step(
+        &mut self,
+        batch: &[Example],
+        done: u64,
+        comm: &dyn Collective,
+    ) -> Result<StepOutcome> {
         let lr = self.optimizer.current_learning_rate();
-        let (losses, terms, _) = self.losses(batch, Some(done))?;
+        let dropout = self.net.model.dropout();
+        if dropout.keying() != DropoutKeying::WholeBatch {
+            dropout.set_keying(DropoutKeying::PerImage {
+                first_image: (comm.rank() * batch.len()) as u64,
+            });
+        }
+        let (mut losses, terms, _) = self.losses(batch, Some(done), comm)?;
+        if comm.world_size() > 1 {
+            let mut sums = [losses.total, losses.seg, losses.vertex, losses.rot];
+            comm.sum_f64(&mut sums)?;
+            let [total, seg, vertex, rot] = sums;
+            losses = Losses {
+                total,
+                seg,
+                vertex,
+                rot,
+            };
+        }
         if !losses.total.is_finite() {
             return Err(Error::invalid(
                 "training loss",
@@ -119,14 +147,21 @@ impl Trainer {
                 format!("diverged at step {}; lower --lr", done + 1),
             ));
         }
-        let (grads, grad_norm) = scaled_gradients(
-            &terms.total,
+        let mut grads = terms
+            .total
+            .backward()
+            .map_err(model_err("computing the gradients"))?;
+        if comm.world_size() > 1 {
+            sum_gradients(&mut grads, &self.vars, comm)?;
+        }
+        let grad_norm = scale_gradients(
+            &mut grads,
             &self.vars,
             done,
             self.warmup_steps,
             self.max_grad_norm,
         )
-        .map_err(model_err("computing the gradients"))?;
+        .map_err(model_err("scaling the gradients"))?;
         self.optimizer
             .step(&grads)
             .map_err(model_err("updating the weights"))?;
@@ -140,10 +175,14 @@ impl Trainer {
     /// The loss terms of `batch` and the network's output; `training_step` is `Some(step)` in
     /// training (dropout on, and PoseCNN's RoIs jittered by a generator keyed by the step, so a
     /// resumed run draws the same boxes) and `None` in validation.
+    ///
+    /// Each term divides by its count summed over `comm`'s ranks, so that on each rank it is that
+    /// rank's share of the global batch's term.
     pub(crate) fn losses(
         &self,
         batch: &[Example],
         training_step: Option<u64>,
+        comm: &dyn Collective,
     ) -> Result<(Losses, convposecnn_model::LossTerms, ModelOutput)> {
         let train = training_step.is_some();
         let images: Vec<&RgbImage> = batch.iter().map(|e| &e.color).collect();
@@ -199,7 +238,12 @@ impl Trainer {
                     .map_err(model_err("running the RoI head"))?,
             );
         }
-        let terms = convposecnn_model::compute_losses(&out, &tt, &objects, &self.loss)
+        let partial = convposecnn_model::partial_losses(&out, &tt, &objects, &self.loss)
+            .map_err(model_err("computing the losses"))?;
+        let mut counts = partial.counts().to_array();
+        comm.sum_f64(&mut counts)?;
+        let terms = partial
+            .over(&LossCounts::from_array(counts), &self.loss)
             .map_err(model_err("computing the losses"))?;
         let losses = Losses {
             total: scalar(&terms.total)?,
@@ -299,16 +343,76 @@ pub(crate) fn shape_points(
     Ok(out)
 }
 
-/// The gradients of `loss`, scaled by the run's warm-up factor at `step` and clipped to its
-/// `max_grad_norm`, when it has them; also returns the unscaled global norm.
-fn scaled_gradients(
-    loss: &Tensor,
+/// Replaces every trained variable's gradient by its sum over `comm`'s ranks: the gradients are
+/// flattened in `vars`' order into one buffer (zeros for a variable without one), summed in one
+/// collective call and split back.
+fn sum_gradients(
+    grads: &mut GradStore,
+    vars: &[(String, Var)],
+    comm: &dyn Collective,
+) -> Result<()> {
+    let err = |e: candle_core::Error| model_err("summing the gradients")(e);
+    if vars.first().is_some_and(|(_, v)| !v.device().is_cpu()) {
+        // On a GPU: one fused device buffer, summed where it lives when the group can.
+        let parts = vars
+            .iter()
+            .map(|(_, var)| match grads.get(var.as_tensor()) {
+                Some(g) => g.to_dtype(candle_core::DType::F32)?.flatten_all(),
+                None => Tensor::zeros(var.elem_count(), candle_core::DType::F32, var.device()),
+            })
+            .collect::<candle_core::Result<Vec<_>>>()
+            .map_err(err)?;
+        let fused = Tensor::cat(&parts, 0).map_err(err)?;
+        if let Some(sum) = comm.sum_device_tensor(&fused)? {
+            let mut offset = 0;
+            for (_, var) in vars {
+                let n = var.elem_count();
+                let g = sum
+                    .narrow(0, offset, n)
+                    .and_then(|g| g.reshape(var.shape()))
+                    .and_then(|g| g.to_dtype(var.dtype()))
+                    .map_err(err)?;
+                grads.insert(var.as_tensor(), g);
+                offset += n;
+            }
+            return Ok(());
+        }
+    }
+    let total: usize = vars.iter().map(|(_, v)| v.elem_count()).sum();
+    let mut fused = Vec::with_capacity(total);
+    for (_, var) in vars {
+        match grads.get(var.as_tensor()) {
+            Some(g) => fused.extend(
+                g.to_dtype(candle_core::DType::F32)
+                    .and_then(|g| g.flatten_all())
+                    .and_then(|g| g.to_vec1::<f32>())
+                    .map_err(&err)?,
+            ),
+            None => fused.resize(fused.len() + var.elem_count(), 0.0),
+        }
+    }
+    comm.sum_f32(&mut fused)?;
+    let mut offset = 0;
+    for (_, var) in vars {
+        let n = var.elem_count();
+        let g = Tensor::from_slice(&fused[offset..offset + n], var.shape(), var.device())
+            .and_then(|g| g.to_dtype(var.dtype()))
+            .map_err(&err)?;
+        grads.insert(var.as_tensor(), g);
+        offset += n;
+    }
+    Ok(())
+}
+
+/// Scales `grads` by the run's warm-up factor at `step` and clips them to its `max_grad_norm`,
+/// when it has them; returns the unscaled global norm.
+fn scale_gradients(
+    grads: &mut GradStore,
     vars: &[(String, Var)],
     step: u64,
     warmup_steps: u64,
     max_grad_norm: Option<f64>,
-) -> candle_core::Result<(GradStore, f64)> {
-    let mut grads = loss.backward()?;
+) -> candle_core::Result<f64> {
     let mut squares = 0.0;
     for (_, var) in vars {
         if let Some(g) = grads.get(var.as_tensor()) {
@@ -337,5 +441,5 @@ fn scaled_gradients(
             }
         }
     }
-    Ok((grads, norm))
+    Ok(norm)
 }

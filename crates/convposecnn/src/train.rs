@@ -10,18 +10,20 @@
 //! the dropout masks are counted and restored, and the optimiser's momentum is part of the checkpoint.
 
 use crate::atomic::{write_atomic, write_json_atomic};
+use crate::distributed::{Collective, SingleProcess, local_batch};
 use crate::error::{Error, Result};
 use crate::frames::load_frame;
 use crate::network::{Network, device, fields_from_output};
 use crate::options::{RotLoss, TrainOptions};
 use crate::progress::Progress;
 use crate::run_folder::{
-    BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, TrainState,
-    append_log, read_run_config, refuse_existing_run, save_progress, state_for_checkpoint,
-    truncate_log,
+    BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, SAMPLER_VERSION,
+    TrainState, append_log, read_run_config, refuse_existing_run, save_progress,
+    state_for_checkpoint, truncate_log,
 };
 use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
-use convposecnn_model::{LossConfig, SgdConfig, SgdMomentum};
+use convposecnn_model::heads::DropoutKeying;
+use convposecnn_model::{Architecture, LossConfig, SgdConfig, SgdMomentum};
 use std::path::PathBuf;
 use std::time::Instant;
 use ycb_data::augment::{AugmentConfig, BackgroundSource};
@@ -48,6 +50,11 @@ pub struct TrainSummary {
     pub seconds: f64,
     /// Size of the checkpoint file in bytes.
     pub checkpoint_bytes: u64,
+    /// The number of processes that trained.
+    pub processes: usize,
+    /// With several processes: the FNV-1a hash of the weights and momentum, which every rank
+    /// found bit-identical at the end (a difference is an error).
+    pub state_hash: Option<u64>,
 }
 
 impl std::fmt::Display for TrainSummary {
@@ -73,6 +80,13 @@ impl std::fmt::Display for TrainSummary {
         if self.timed_out {
             write!(f, ", stopped at the time limit (--resume continues)")?;
         }
+        if let Some(hash) = self.state_hash {
+            write!(
+                f,
+                "\n{} processes; weights and momentum bit-identical on every rank (FNV-1a {hash:016x})",
+                self.processes
+            )?;
+        }
         write!(
             f,
             "\ncheckpoint: {} ({:.1} MiB)",
@@ -84,9 +98,12 @@ impl std::fmt::Display for TrainSummary {
 
 /// The loader settings of a run: its sampling, backgrounds and augmentation; one worker thread,
 /// two batches ahead, so that steps do not wait on PNG decoding and the other core stays with the step.
-fn loader_config(config: &RunConfig) -> Result<LoaderConfig> {
+/// `share` is the part of the global batch this process computes: its first global position and
+/// its number of images.
+fn loader_config(config: &RunConfig, share: (usize, usize)) -> Result<LoaderConfig> {
     Ok(LoaderConfig {
-        batch_size: config.batch,
+        batch_size: share.1,
+        first_position: share.0,
         synthetic_probability: config.syn_ratio,
         real_image_set: config.train_split.clone(),
         background: match &config.backgrounds {
@@ -174,9 +191,23 @@ fn ignored_on_resume(opts: &TrainOptions, saved: &RunConfig) -> Vec<String> {
         .collect()
 }
 
-/// Trains as `opts` says; see the module docs for the run folder's files.
+/// Trains as `opts` says in this one process; see the module docs for the run folder's files.
 pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSummary> {
+    train_with(opts, progress, &SingleProcess)
+}
+
+/// Trains as `opts` says as one of `comm`'s processes (data-parallel, see
+/// [`crate::distributed`]): `--batch` is the global batch, which the processes split evenly;
+/// every process reads the dataset and the checkpoint, and rank 0 alone writes the run folder,
+/// validates, and decides when the run stops.
+pub fn train_with(
+    opts: &TrainOptions,
+    progress: &mut dyn Progress,
+    comm: &dyn Collective,
+) -> Result<TrainSummary> {
     let run = opts.out.as_path();
+    let root = comm.is_root();
+    let world = comm.world_size();
     let checkpoint_path = run.join(CHECKPOINT_FILE);
     // A resumed run is locked before anything is read; a fresh one once its folder exists.
     let mut lock = None;
@@ -187,7 +218,9 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                 reason: format!("--resume needs {CHECKPOINT_FILE} here"),
             });
         }
-        lock = Some(RunLock::acquire(run)?);
+        if root {
+            lock = Some(RunLock::acquire(run)?);
+        }
         let mut c = read_run_config(run)?;
         // An edited run.json gets the checks of a fresh run.
         c.check().map_err(|e| Error::Run {
@@ -195,7 +228,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             reason: e.to_string(),
         })?;
         let ignored = ignored_on_resume(opts, &c);
-        if !ignored.is_empty() {
+        if !ignored.is_empty() && root {
             log::warn!(
                 "--resume keeps the settings saved in {}; ignoring {}",
                 run.join(RUN_FILE).display(),
@@ -205,12 +238,38 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         c.data = opts.run.data.clone();
         c
     } else {
-        // A folder another process trains into is named as in use, before it is named as a run.
-        RunLock::refuse_if_held(run)?;
-        refuse_existing_run(run)?;
+        if root {
+            // A folder another process trains into is named as in use, before it is named as a run.
+            RunLock::refuse_if_held(run)?;
+            refuse_existing_run(run)?;
+        }
         opts.run.check()?;
-        opts.run.clone()
+        RunConfig {
+            world_size: world,
+            sampler_version: SAMPLER_VERSION,
+            ..opts.run.clone()
+        }
     };
+    let local = local_batch(config.batch, world)?;
+    if world > 1 && config.arch == Architecture::PoseCnn {
+        return Err(Error::invalid(
+            "arch",
+            config.arch,
+            "trains in one process only: the RoI head's dropout masks and jitter are keyed by \
+             the RoIs of the local batch, not by global batch positions",
+        ));
+    }
+    if world > 1 && config.sampler_version < SAMPLER_VERSION {
+        return Err(Error::Run {
+            path: run.join(RUN_FILE),
+            reason: format!(
+                "the run was started with sampler version {} (dropout masks drawn over the whole \
+                 batch), which only one process can continue exactly; resume it without \
+                 --distributed, or start a new run",
+                config.sampler_version
+            ),
+        });
+    }
     let dataset = crate::dataset::open_dataset(&config.data, config.format)?;
     let mut config = config;
     match &config.objects {
@@ -247,7 +306,12 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
             "lists no frames and there is no data_syn/",
         ));
     }
-    let val_ids = evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames);
+    // Rank 0 alone validates.
+    let val_ids = if root {
+        evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames)
+    } else {
+        Vec::new()
+    };
 
     // Loaded before anything is written: a bad validation frame leaves no run folder behind.
     let val_batches: Vec<Example> = val_ids
@@ -261,9 +325,13 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         })
         .collect::<Result<_>>()?;
     // The background folder is listed before anything is written, too.
-    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config)?)?;
+    let share = (comm.rank() * local, local);
+    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config, share)?)?;
 
     let dev = device(opts.device)?;
+    // On GPUs in an `nccl` build, NCCL sums the gradients; MPI does everything else.
+    let device_group = comm.for_device(&dev)?;
+    let comm: &dyn Collective = device_group.as_deref().unwrap_or(comm);
     let net = Network::new(&config.model_config(), &dev, config.seed)?;
     let sgd = SgdConfig {
         learning_rate: config.lr,
@@ -272,23 +340,38 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
     };
     let mut optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), sgd);
     let log_path = run.join(LOG_FILE);
+    if config.sampler_version < SAMPLER_VERSION {
+        net.model.dropout().set_keying(DropoutKeying::WholeBatch);
+    }
     let mut state = if opts.resume {
         let step = net.load_checkpoint(&checkpoint_path, Some(&mut optimizer))?;
-        crate::atomic::remove_interrupted_writes(run)?;
         let state = state_for_checkpoint(run, step)?;
+        // Every rank has read the checkpoint and its state before rank 0 rewrites them.
+        comm.broadcast_u64(&mut [0])?;
+        if root {
+            crate::atomic::remove_interrupted_writes(run)?;
+            truncate_log(&log_path, step)?;
+        }
         net.model.dropout().set_calls(state.dropout_calls);
-        truncate_log(&log_path, step)?;
+        if world != config.world_size && root {
+            log::info!(
+                "resuming a run started with {} process(es) with {world}",
+                config.world_size
+            );
+        }
         state
     } else {
         if let Some(path) = &opts.vgg16 {
             net.load_vgg16(path)?;
         }
-        std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
-        lock = Some(RunLock::acquire(run)?);
-        // Another process may have started a run here between the first check and the lock.
-        refuse_existing_run(run)?;
-        write_json_atomic(&run.join(RUN_FILE), &config)?;
-        write_atomic(&log_path, b"")?;
+        if root {
+            std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+            lock = Some(RunLock::acquire(run)?);
+            // Another process may have started a run here between the first check and the lock.
+            refuse_existing_run(run)?;
+            write_json_atomic(&run.join(RUN_FILE), &config)?;
+            write_atomic(&log_path, b"")?;
+        }
         TrainState {
             step: 0,
             dropout_calls: 0,
@@ -316,7 +399,11 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         config.max_grad_norm,
         config.seed,
     );
-    let mut checkpoint_bytes = save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?;
+    let mut checkpoint_bytes = if root {
+        save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?
+    } else {
+        0
+    };
     let end = opts.iters;
     let started = Instant::now();
     let mut last_loss = None;
@@ -340,9 +427,24 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                 losses,
                 lr,
                 grad_norm,
-            } = trainer.step(&batch, state.step)?;
+            } = trainer.step(&batch, state.step, comm)?;
             state.step += 1;
             last_loss = Some(losses.total);
+            let out_of_time = opts
+                .time_limit
+                .is_some_and(|limit| started.elapsed() >= limit);
+            let last = state.step == end;
+            if !root {
+                // Rank 0's decision: [stopped early, out of time].
+                let mut decision = [0u64; 2];
+                comm.broadcast_u64(&mut decision)?;
+                state.stopped_early = decision[0] != 0;
+                if state.stopped_early || last || decision[1] != 0 {
+                    timed_out = decision[1] != 0 && state.step < end;
+                    break;
+                }
+                continue;
+            }
             append_log(
                 &log_path,
                 &LogLine::Train {
@@ -362,10 +464,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     losses.total, losses.seg, losses.vertex, losses.rot
                 ),
             );
-            let out_of_time = opts
-                .time_limit
-                .is_some_and(|limit| started.elapsed() >= limit);
-            let last = state.step == end || out_of_time;
+            let last = last || out_of_time;
             let validate_now = last || (config.val_every > 0 && state.step % config.val_every == 0);
             if validate_now && !val_batches.is_empty() {
                 let (v, seg_iou) = validate(&trainer, &val_batches)?;
@@ -398,6 +497,7 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
                     }
                 }
             }
+            comm.broadcast_u64(&mut [u64::from(state.stopped_early), u64::from(out_of_time)])?;
             if state.stopped_early || last || state.step % config.checkpoint_every.max(1) == 0 {
                 checkpoint_bytes =
                     save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?;
@@ -409,6 +509,11 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         }
         progress.finish();
     }
+    let state_hash = if world > 1 {
+        Some(check_ranks_agree(&trainer, comm, state.step)?)
+    } else {
+        None
+    };
     // The folder stays locked until everything of this run is written.
     drop(lock);
     Ok(TrainSummary {
@@ -421,7 +526,57 @@ pub fn train(opts: &TrainOptions, progress: &mut dyn Progress) -> Result<TrainSu
         timed_out,
         seconds: started.elapsed().as_secs_f64(),
         checkpoint_bytes,
+        processes: world,
+        state_hash,
     })
+}
+
+/// FNV-1a over the bytes of every trained variable and momentum buffer, in name order.
+fn state_hash(trainer: &Trainer) -> Result<u64> {
+    let mut hash = 0xcbf2_9ce4_8422_2325u64;
+    let mut add = |t: &candle_core::Tensor| -> Result<()> {
+        let values = t
+            .flatten_all()
+            .and_then(|t| t.to_dtype(candle_core::DType::F32))
+            .and_then(|t| t.to_vec1::<f32>())
+            .map_err(crate::network::model_err("hashing the weights"))?;
+        for b in values.iter().flat_map(|v| v.to_bits().to_le_bytes()) {
+            hash = (hash ^ u64::from(b)).wrapping_mul(0x100_0000_01b3);
+        }
+        Ok(())
+    };
+    for (_, var) in convposecnn_model::trainable_vars(&trainer.net.varmap, &[]) {
+        add(var.as_tensor())?;
+    }
+    for velocity in trainer.optimizer.velocity().values() {
+        add(velocity)?;
+    }
+    Ok(hash)
+}
+
+/// Checks that every rank holds the same weights and momentum, bit for bit, after `step`; returns
+/// their hash.
+fn check_ranks_agree(trainer: &Trainer, comm: &dyn Collective, step: u64) -> Result<u64> {
+    let mine = state_hash(trainer)?;
+    let mut agreed = [0u64];
+    if let Some(all) = comm.gather_bytes(&mine.to_le_bytes())? {
+        let hashes: Vec<u64> = all
+            .iter()
+            .map(|b| u64::from_le_bytes(b.as_slice().try_into().unwrap_or([0; 8])))
+            .collect();
+        agreed[0] = u64::from(hashes.iter().all(|&h| h == mine));
+        if agreed[0] == 0 {
+            log::error!("weight hashes by rank after step {step}: {hashes:016x?}");
+        }
+    }
+    comm.broadcast_u64(&mut agreed)?;
+    if agreed[0] == 0 {
+        return Err(crate::distributed::collective_error(
+            "training",
+            format!("the ranks' weights or momentum differ after step {step}"),
+        ));
+    }
+    Ok(mine)
 }
 
 /// Mean losses over the validation frames, one at a time, without dropout, and the class-wise mean
@@ -430,7 +585,7 @@ fn validate(trainer: &Trainer, frames: &[Example]) -> Result<(Losses, Option<f64
     let mut sum = Losses::default();
     let mut segmentation = adds_metrics::SegmentationCounts::new();
     for e in frames {
-        let (l, _, out) = trainer.losses(std::slice::from_ref(e), None)?;
+        let (l, _, out) = trainer.losses(std::slice::from_ref(e), None, &SingleProcess)?;
         let fields = fields_from_output(&out, e.targets.width, e.targets.height)?;
         for f in &fields {
             segmentation

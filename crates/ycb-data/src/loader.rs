@@ -1,7 +1,8 @@
 //! Training sampling and the prefetching, deterministic batch `Loader`.
 //!
 //! Sample k of batch i is drawn from generators of its own, seeded from the loader seed, i and k,
-//! so the batch sequence depends only on the seed and the files, never on thread timing. Worker `w`
+//! so the batch sequence depends only on the seed and the files, never on thread timing (nor on
+//! how many processes split the batch: k is the sample's global position). Worker `w`
 //! of `W` builds batches `w, w + W, …` into its own bounded queue, and the consumer reads the queues in
 //! turn; PNG decoding, compositing, augmentation and target building all happen on the workers.
 
@@ -36,6 +37,10 @@ pub enum BadFramePolicy {
 pub struct LoaderConfig {
     /// Frames per batch (PoseCNN: 2).
     pub batch_size: usize,
+    /// The global batch position of this loader's first sample: a data-parallel process that
+    /// computes positions `p .. p + batch_size` of a larger global batch draws exactly the
+    /// samples a single process of the whole batch draws there (0 for a single process).
+    pub first_position: usize,
     /// Probability that a sample is a `data_syn/` frame (the 0.8); only real frames are
     /// drawn when `data_syn/` is empty, only synthetic ones when the real set is.
     pub synthetic_probability: f64,
@@ -65,6 +70,7 @@ impl LoaderConfig {
     pub fn posecnn(seed: u64) -> Self {
         Self {
             batch_size: 2,
+            first_position: 0,
             synthetic_probability: 0.8,
             real_image_set: "train".to_string(),
             background: BackgroundSource::Procedural,
@@ -160,9 +166,11 @@ impl BatchSampler {
         &self.config
     }
 
-    /// Batch `index` of the sequence for this sampler's seed.
+    /// Batch `index` of the sequence for this sampler's seed: the samples at global positions
+    /// `first_position .. first_position + batch_size`.
     pub fn batch(&self, index: u64) -> Result<Batch> {
-        let samples = (0..self.config.batch_size)
+        let first = self.config.first_position;
+        let samples = (first..first + self.config.batch_size)
             .map(|position| self.sample_at(index, position))
             .collect::<Result<_>>()?;
         Ok(Batch { index, samples })

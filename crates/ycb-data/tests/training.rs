@@ -34,6 +34,29 @@ fn fingerprint(batch: &ycb_data::Batch) -> Vec<(String, Vec<u8>)> {
 }
 
 #[test]
+fn split_batches_draw_the_samples_of_the_whole_batch() {
+    // Two processes' shares of a global batch of 4 are the whole batch, sample for sample.
+    let mut config = LoaderConfig::posecnn(17);
+    config.batch_size = 4;
+    let (dir, whole) = tiny_sampler(3, 3, config.clone());
+    for step in [0, 5] {
+        let all = fingerprint(&whole.batch(step).expect("batch"));
+        let mut parts = Vec::new();
+        for first in [0, 2] {
+            let share = LoaderConfig {
+                batch_size: 2,
+                first_position: first,
+                ..config.clone()
+            };
+            let dataset = std::sync::Arc::new(Dataset::open(dir.path()).expect("open"));
+            let part = BatchSampler::new(dataset, share).expect("sampler");
+            parts.extend(fingerprint(&part.batch(step).expect("batch")));
+        }
+        assert_eq!(all, parts, "step {step}");
+    }
+}
+
+#[test]
 fn loader_sequence_depends_on_the_seed_only() {
     let mut config = LoaderConfig::posecnn(11);
     config.workers = 1;

@@ -104,24 +104,46 @@ impl DenseBranch {
     }
 }
 
+/// How [`SeededDropout`] keys its masks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DropoutKeying {
+    /// One stream per call over the whole tensor, so the masks depend on the batch's size
+    /// (runs whose `run.json` predates per-image keying drew these).
+    WholeBatch,
+    /// One stream per call and per image (the first dimension's index plus `first_image`), so an
+    /// image's mask depends on its position in the global batch and not on which process, or
+    /// which part of the batch, computes it.
+    PerImage {
+        /// The global batch position of this batch's first image.
+        first_image: u64,
+    },
+}
+
+/// The stored form of [`DropoutKeying::WholeBatch`].
+const WHOLE_BATCH: u64 = u64::MAX;
+
 /// Inverted dropout with masks drawn from a seeded counter-based generator.
 ///
 /// Each call uses a fresh counter value, so a run with the same seed and call order draws the
-/// same masks. Kept elements are scaled by `1/keep`.
+/// same masks; within a call, each image of the batch has a stream of its own keyed by its
+/// global position ([`DropoutKeying::PerImage`], the default). Kept elements are scaled by `1/keep`.
 #[derive(Debug)]
 pub struct SeededDropout {
     keep: f32,
     seed: u64,
     calls: AtomicU64,
+    /// The first image's global position, or [`WHOLE_BATCH`].
+    first_image: AtomicU64,
 }
 
 impl SeededDropout {
-    /// A dropout that keeps each element with probability `keep`.
+    /// A dropout that keeps each element with probability `keep`, keyed per image from position 0.
     pub fn new(keep: f32, seed: u64) -> Self {
         Self {
             keep,
             seed,
             calls: AtomicU64::new(0),
+            first_image: AtomicU64::new(0),
         }
     }
 
@@ -135,23 +157,54 @@ impl SeededDropout {
         self.calls.store(calls, Ordering::Relaxed);
     }
 
+    /// Sets how the next masks are keyed.
+    pub fn set_keying(&self, keying: DropoutKeying) {
+        let stored = match keying {
+            DropoutKeying::WholeBatch => WHOLE_BATCH,
+            DropoutKeying::PerImage { first_image } => first_image.min(WHOLE_BATCH - 1),
+        };
+        self.first_image.store(stored, Ordering::Relaxed);
+    }
+
+    /// How the masks are keyed.
+    pub fn keying(&self) -> DropoutKeying {
+        match self.first_image.load(Ordering::Relaxed) {
+            WHOLE_BATCH => DropoutKeying::WholeBatch,
+            first_image => DropoutKeying::PerImage { first_image },
+        }
+    }
+
     /// `xs · mask / keep` with a Bernoulli(keep) mask; the identity when keep ≥ 1.
     pub fn apply(&self, xs: &Tensor) -> Result<Tensor> {
         if self.keep >= 1.0 {
             return Ok(xs.clone());
         }
         let call = self.calls.fetch_add(1, Ordering::Relaxed);
-        let stream = splitmix64(self.seed ^ splitmix64(call));
+        let call_stream = splitmix64(self.seed ^ splitmix64(call));
         let scale = 1.0 / self.keep;
-        let mask: Vec<f32> = (0..xs.elem_count() as u64)
-            .map(|i| {
-                if uniform(stream, i) < self.keep {
-                    scale
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let keep = self.keep;
+        let bit = move |stream: u64, i: u64| {
+            if uniform(stream, i) < keep {
+                scale
+            } else {
+                0.0
+            }
+        };
+        let count = xs.elem_count();
+        let mask: Vec<f32> = match self.keying() {
+            DropoutKeying::WholeBatch => (0..count as u64).map(|i| bit(call_stream, i)).collect(),
+            DropoutKeying::PerImage { first_image } => {
+                let images = xs.dims().first().copied().unwrap_or(1).max(1);
+                let per_image = (count / images) as u64;
+                (0..images as u64)
+                    .flat_map(|b| {
+                        let image = first_image.wrapping_add(b);
+                        let stream = splitmix64(call_stream ^ splitmix64(!image));
+                        (0..per_image).map(move |i| bit(stream, i))
+                    })
+                    .collect()
+            }
+        };
         let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?.to_dtype(xs.dtype())?;
         xs * mask
     }
@@ -172,6 +225,33 @@ mod tests {
             conv4_3: (conv4 + shift)?,
             conv5_3: (conv5 - shift)?,
         })
+    }
+
+    #[test]
+    fn per_image_masks_depend_on_the_global_position_only() -> Result<()> {
+        let xs = Tensor::ones((4, 3, 5, 2), DType::F32, &Device::Cpu)?;
+        let whole = SeededDropout::new(0.5, 9);
+        whole.set_calls(7);
+        let batch: Vec<f32> = whole.apply(&xs)?.flatten_all()?.to_vec1()?;
+        // The same call as two halves, the second starting at global image 2.
+        let mut halves = Vec::new();
+        for first_image in [0, 2] {
+            let part = SeededDropout::new(0.5, 9);
+            part.set_calls(7);
+            part.set_keying(DropoutKeying::PerImage { first_image });
+            let half = part.apply(&xs.narrow(0, 0, 2)?)?;
+            halves.extend(half.flatten_all()?.to_vec1::<f32>()?);
+        }
+        assert_eq!(batch, halves);
+        let kept = batch.iter().filter(|&&v| v > 0.0).count();
+        assert!((40..=80).contains(&kept), "{kept} of 120 kept");
+        // The legacy keying draws one stream over the whole tensor.
+        let legacy = SeededDropout::new(0.5, 9);
+        legacy.set_calls(7);
+        legacy.set_keying(DropoutKeying::WholeBatch);
+        let old: Vec<f32> = legacy.apply(&xs)?.flatten_all()?.to_vec1()?;
+        assert_ne!(old, batch);
+        Ok(())
     }
 
     #[test]
