@@ -4,7 +4,7 @@
 # Made by `cargo xtask cuda-bundle`, which puts this file beside binaries.tar.xz. Needs the CUDA 13
 # runtime libraries (cuBLAS, cuRAND, cudart): from a CUDA 13 toolkit, or from the NVIDIA wheels of
 # a CUDA 13 PyTorch, which this script finds through python3. Writes its figures to $OUT (or
-# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt, and
+# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt, nccl.txt, and
 # prints a one-line summary of each bench at the end.
 #
 # One overall deadline bounds the whole run (DEADLINE_S, 360 s by default, so that a lent
@@ -96,6 +96,31 @@ step "pipeline on CUDA: synth, train 200 steps, eval"
             --device cuda --max-frames 8 --out "$work/eval" &&
         cat "$work/eval/report.md"
 } 2>&1 | tee "$out/pipeline.txt" || status=1
+
+step "NCCL: one-process data-parallel smoke test (--distributed mpi on CUDA)"
+# Needs a binary built with `--features nccl` (cli), bundled as convposecnn-nccl, its MPI library,
+# and libnccl.so.2 (PyPI's nvidia-nccl wheel, found through python3 as above); skips otherwise.
+# One process: MPI starts as a singleton and NCCL runs a communicator of one GPU, which checks
+# the unique-id broadcast and the device sum, not a multi-GPU run.
+nccl_bin=$work/convposecnn-nccl
+nccl_lib=$(python3 -c 'import glob, nvidia, os; print(next(iter(sorted(glob.glob(os.path.join(list(nvidia.__path__)[0], "nccl", "lib")))), ""))' 2>/dev/null)
+if [[ ! -x $nccl_bin ]]; then
+    echo "skipped: the bundle has no convposecnn-nccl (cuda-bundle builds the cuda variant only)" | tee "$out/nccl.txt"
+elif ! { [[ -n $nccl_lib && -e $nccl_lib/libnccl.so.2 ]] || ldconfig -p | grep -q 'libnccl.so.2'; }; then
+    echo "skipped: no libnccl.so.2 (pip install nvidia-nccl-cu13)" | tee "$out/nccl.txt"
+elif ldd "$nccl_bin" | grep -q 'not found'; then
+    echo "skipped: convposecnn-nccl misses libraries:" | tee "$out/nccl.txt"
+    ldd "$nccl_bin" | grep 'not found' | tee -a "$out/nccl.txt"
+else
+    {
+        data=${data:-$work/data}
+        [[ -d $data ]] || capped 60 "$bin" synth --out "$data" --frames 16 --width 160 \
+            --height 128 --objects-per-frame 2..3 --seed 3
+        LD_LIBRARY_PATH="${nccl_lib:+$nccl_lib:}$LD_LIBRARY_PATH" capped 120 "$nccl_bin" train \
+            --data "$data" --out "$work/nccl-run" --device cuda --distributed mpi --iters 5 \
+            --val-every 0 --val-frames 1 --checkpoint-every 5 --seed 5
+    } 2>&1 | tee "$out/nccl.txt" || status=1
+fi
 
 step "summary"
 python3 - "$out" <<'EOF' || true

@@ -486,3 +486,111 @@ fn paper_weights_follow_the_paper_and_posecnn() {
     assert_eq!(alpha(RotationLoss::ShapeMatch), 100.0);
     assert_eq!(alpha(RotationLoss::ShapeMatchPosecnn), 1.0);
 }
+
+/// The batch's images `start..start + len`, targets and outputs alike.
+fn part(
+    targets: &TargetTensors,
+    out: &[&Tensor; 3],
+    start: usize,
+) -> Result<(TargetTensors, convposecnn_model::ModelOutput)> {
+    let n = |t: &Tensor| t.narrow(0, start, 1);
+    Ok((
+        TargetTensors {
+            label: n(&targets.label)?,
+            vertex: n(&targets.vertex)?,
+            vertex_weight: n(&targets.vertex_weight)?,
+            quaternion: n(&targets.quaternion)?,
+        },
+        convposecnn_model::ModelOutput {
+            seg_logits: n(out[0])?,
+            vertex: n(out[1])?,
+            quaternion: Some(n(out[2])?),
+            features: None,
+            roi_quaternion: None,
+        },
+    ))
+}
+
+#[test]
+fn shares_over_the_global_counts_add_up_to_the_whole_batch() -> Result<()> {
+    // Two halves of a batch of 2, each over the summed counts, against the whole batch: the
+    // terms and the gradients of the data-parallel split.
+    let label = labels()?;
+    let targets = unit_targets(&label)?;
+    let logits = Var::from_tensor(&pseudo_random(&[2, CLASSES, SIZE, SIZE], 1, DType::F64)?)?;
+    let vertex = Var::from_tensor(&pseudo_random(
+        &[2, 3 * CLASSES, SIZE, SIZE],
+        2,
+        DType::F64,
+    )?)?;
+    let quat = Var::from_tensor(&pseudo_random(
+        &[2, 4 * CLASSES, SIZE, SIZE],
+        3,
+        DType::F64,
+    )?)?;
+    let vars = [&logits, &vertex, &quat];
+    let tensors = [logits.as_tensor(), vertex.as_tensor(), quat.as_tensor()];
+    for (rotation, hard) in [(RotationLoss::L2, None), (RotationLoss::Qloss, Some(0.6))] {
+        let cfg = LossConfig {
+            hard_pixel_threshold: hard,
+            ..LossConfig::paper(rotation)
+        };
+        let whole_out = convposecnn_model::ModelOutput {
+            seg_logits: logits.as_tensor().clone(),
+            vertex: vertex.as_tensor().clone(),
+            quaternion: Some(quat.as_tensor().clone()),
+            features: None,
+            roi_quaternion: None,
+        };
+        let whole = convposecnn_model::compute_losses(&whole_out, &targets, &[], &cfg)?;
+        let whole_grads = whole.total.backward()?;
+        let parts = (0..2)
+            .map(|i| {
+                let (t, o) = part(&targets, &tensors, i)?;
+                convposecnn_model::partial_losses(&o, &t, &[], &cfg)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut counts = [0.0; 3];
+        for p in &parts {
+            for (c, v) in counts.iter_mut().zip(p.counts().to_array()) {
+                *c += v;
+            }
+        }
+        let global = convposecnn_model::LossCounts::from_array(counts);
+        let mut total = 0.0;
+        let mut grads = vec![Vec::new(); 3];
+        for p in parts {
+            let terms = p.over(&global, &cfg)?;
+            total += terms.total.to_scalar::<f64>()?;
+            let g = terms.total.backward()?;
+            for (k, var) in vars.iter().enumerate() {
+                let gk = g.get(var.as_tensor()).expect("a gradient");
+                grads[k].push(gk.flatten_all()?.to_vec1::<f64>()?);
+            }
+        }
+        let expected = whole.total.to_scalar::<f64>()?;
+        assert!(
+            (total - expected).abs() <= 1e-12 * expected.abs(),
+            "{rotation:?}: {total} vs {expected}"
+        );
+        for (k, var) in vars.iter().enumerate() {
+            let want = whole_grads
+                .get(var.as_tensor())
+                .expect("a gradient")
+                .flatten_all()?
+                .to_vec1::<f64>()?;
+            let got: Vec<f64> = grads[k][0]
+                .iter()
+                .zip(&grads[k][1])
+                .map(|(a, b)| a + b)
+                .collect();
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() <= 1e-12 * (1.0 + w.abs()),
+                    "{rotation:?} var {k}: {g} vs {w}"
+                );
+            }
+        }
+    }
+    Ok(())
+}

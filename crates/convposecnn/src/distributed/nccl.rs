@@ -12,12 +12,11 @@ use crate::error::Result;
 use candle_core::backend::BackendStorage;
 use candle_core::{CudaStorage, CustomOp1, Layout, Shape, Tensor};
 use cudarc::nccl::safe::{Comm, Id, ReduceOp};
-use std::sync::Arc;
 
 /// The processes of an MPI job, each on one GPU, with an NCCL communicator over those GPUs.
 pub struct NcclCollective<'a> {
     mpi: &'a MpiCollective,
-    comm: Arc<Comm>,
+    comm: Comm,
 }
 
 impl std::fmt::Debug for NcclCollective<'_> {
@@ -63,19 +62,16 @@ impl<'a> NcclCollective<'a> {
             Id::uninit(internal),
         )
         .map_err(|e| collective_error("ncclCommInitRank", format!("{e:?}")))?;
-        Ok(Self {
-            mpi,
-            comm: Arc::new(comm),
-        })
+        Ok(Self { mpi, comm })
     }
 }
 
 /// The element-wise sum over the ranks of a contiguous f32 tensor on the GPU.
-struct AllReduceSum {
-    comm: Arc<Comm>,
+struct AllReduceSum<'c> {
+    comm: &'c Comm,
 }
 
-impl CustomOp1 for AllReduceSum {
+impl CustomOp1 for AllReduceSum<'_> {
     fn name(&self) -> &'static str {
         "nccl-all-reduce-sum"
     }
@@ -135,9 +131,7 @@ impl Collective for NcclCollective<'_> {
         if !t.device().is_cuda() {
             return Ok(None);
         }
-        let op = AllReduceSum {
-            comm: Arc::clone(&self.comm),
-        };
+        let op = AllReduceSum { comm: &self.comm };
         t.contiguous()
             .and_then(|t| t.apply_op1_no_bwd(&op))
             .map(Some)
