@@ -14,6 +14,14 @@ use std::process::{Command, Output};
 /// Relative tolerance of every compared loss, norm and tensor.
 const TOLERANCE: f64 = 1e-5;
 
+/// Says why a test skips.
+fn skip(why: &str) {
+    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
+    {
+        eprintln!("{why}");
+    }
+}
+
 /// Why the MPI tests cannot run here, if they cannot.
 fn mpi_unavailable() -> Option<&'static str> {
     if !cfg!(feature = "mpi") {
@@ -107,7 +115,7 @@ fn tensors(path: &Path) -> std::collections::BTreeMap<String, Vec<f32>> {
 #[test]
 fn two_processes_at_batch_one_train_the_run_of_one_at_batch_two() {
     if let Some(reason) = mpi_unavailable() {
-        eprintln!("skipping the two-process training test: {reason}");
+        skip(&format!("skipping the two-process training test: {reason}"));
         return;
     }
     let data = small_dataset();
@@ -189,7 +197,9 @@ fn two_processes_at_batch_one_train_the_run_of_one_at_batch_two() {
 #[test]
 fn two_processes_evaluate_to_the_report_of_one() {
     if let Some(reason) = mpi_unavailable() {
-        eprintln!("skipping the two-process evaluation test: {reason}");
+        skip(&format!(
+            "skipping the two-process evaluation test: {reason}"
+        ));
         return;
     }
     let data = small_dataset();
@@ -252,7 +262,9 @@ fn bad_distributed_launches_fail_naming_the_value() {
         return;
     }
     if let Some(reason) = mpi_unavailable() {
-        eprintln!("skipping the bad-launch tests under mpirun: {reason}");
+        skip(&format!(
+            "skipping the bad-launch tests under mpirun: {reason}"
+        ));
         return;
     }
     for (batch, needles) in [
