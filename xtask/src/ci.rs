@@ -39,43 +39,26 @@ pub(crate) fn run() -> Result<()> {
     test.args(TEST_COMMAND);
     run_checked(test)?;
 
-    let mut clippy = cargo();
-    clippy.args([
-        "clippy",
-        "--workspace",
-        "--all-targets",
-        "--",
-        "-D",
-        "warnings",
-    ]);
-    run_checked(clippy)?;
-
-    // `--distributed mpi`: its multi-process tests and its lints, with the `mpi` feature, where
-    // `mpirun` is present (.ci/run installs OpenMPI from Debian's packages when it is not).
-    if mpirun_present() {
+    // `--distributed mpi` needs the MPI headers and libclang, which come with `mpirun` here
+    // (.ci/run installs OpenMPI from Debian's packages when it is absent).
+    let mpi = mpirun_present();
+    if mpi {
         let mut mpi_test = cargo();
         mpi_test.args(MPI_TEST_COMMAND);
         run_checked(mpi_test)?;
-        let mut mpi_clippy = cargo();
-        mpi_clippy.args([
-            "clippy",
-            "-p",
-            "convposecnn",
-            "-p",
-            "cli",
-            "--features",
-            "convposecnn/mpi,cli/mpi",
-            "--all-targets",
-            "--",
-            "-D",
-            "warnings",
-        ]);
-        run_checked(mpi_clippy)?;
     } else {
-        eprintln!(
-            "xtask ci: no `mpirun` on the PATH; skipping the `--features mpi` tests and lints"
-        );
+        eprintln!("xtask ci: no `mpirun` on the PATH; skipping the `--features mpi` tests");
     }
+
+    // With MPI present the lints see the `mpi` feature's code too; the default build's is
+    // compiled by the tests above.
+    let mut clippy = cargo();
+    clippy.args(["clippy", "--workspace", "--all-targets"]);
+    if mpi {
+        clippy.args(["--features", "cli/mpi"]);
+    }
+    clippy.args(["--", "-D", "warnings"]);
+    run_checked(clippy)?;
 
     let mut doc = cargo();
     doc.args(["doc", "--no-deps", "--workspace"])
