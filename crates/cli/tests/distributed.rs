@@ -282,4 +282,23 @@ fn bad_distributed_launches_fail_naming_the_value() {
         }
         assert!(!out.join("run.json").exists());
     }
+
+    // A run from before per-image dropout keying (no `sampler_version`) resumes in one process
+    // only.
+    run_ok(&strs(&train_small_args(data, &out, "1", &["--batch", "2"])));
+    let mut config = json(&out.join("run.json"));
+    let fields = config.as_object_mut().expect("run.json is an object");
+    fields.remove("sampler_version");
+    fields.remove("world_size");
+    std::fs::write(out.join("run.json"), config.to_string()).unwrap();
+    let mut resume = train_small_args(data, &out, "2", &["--resume"]);
+    resume.extend(["--distributed".to_string(), "mpi".to_string()]);
+    let result = mpirun(2, &strs(&resume));
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(!result.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("sampler version 1") && stderr.contains("without --distributed"),
+        "{stderr}"
+    );
+    run_ok(&strs(&train_small_args(data, &out, "2", &["--resume"])));
 }
