@@ -530,7 +530,13 @@ fn shares_over_the_global_counts_add_up_to_the_whole_batch() -> Result<()> {
     )?)?;
     let vars = [&logits, &vertex, &quat];
     let tensors = [logits.as_tensor(), vertex.as_tensor(), quat.as_tensor()];
-    for (rotation, hard) in [(RotationLoss::L2, None), (RotationLoss::Qloss, Some(0.6))] {
+    let objects = shape_objects()?;
+    for (rotation, hard) in [
+        (RotationLoss::L2, None),
+        (RotationLoss::Qloss, Some(0.6)),
+        (RotationLoss::ShapeMatch, None),
+        (RotationLoss::ShapeMatchPosecnn, Some(0.6)),
+    ] {
         let cfg = LossConfig {
             hard_pixel_threshold: hard,
             ..LossConfig::paper(rotation)
@@ -542,12 +548,21 @@ fn shares_over_the_global_counts_add_up_to_the_whole_batch() -> Result<()> {
             features: None,
             roi_quaternion: None,
         };
-        let whole = convposecnn_model::compute_losses(&whole_out, &targets, &[], &cfg)?;
+        let whole = convposecnn_model::compute_losses(&whole_out, &targets, &objects, &cfg)?;
         let whole_grads = whole.total.backward()?;
         let parts = (0..2)
             .map(|i| {
                 let (t, o) = part(&targets, &tensors, i)?;
-                convposecnn_model::partial_losses(&o, &t, &[], &cfg)
+                // Image i's objects, at index 0 of its one-image batch.
+                let own: Vec<ShapeMatchObject> = objects
+                    .iter()
+                    .filter(|o| o.batch_index == i)
+                    .map(|o| ShapeMatchObject {
+                        batch_index: 0,
+                        ..o.clone()
+                    })
+                    .collect();
+                convposecnn_model::partial_losses(&o, &t, &own, &cfg)
             })
             .collect::<Result<Vec<_>>>()?;
         let mut counts = [0.0; 3];
