@@ -152,6 +152,36 @@ fn matches_candle_conv2d(
     Ok(())
 }
 
+/// Output channels without gradient are left out of dx and dw: with the probe zero on all but
+/// one channel (and on all channels), both algorithms still give candle's gradients.
+#[test]
+fn channels_without_gradient_change_nothing() -> Result<()> {
+    let input = |shape: &[usize], seed| pseudo_random(shape, seed, DType::F32);
+    let (c_in, c_out, h, w) = (8, 6, 9, 10);
+    let x = input(&[2, c_in, h, w], 21)?;
+    let wt = input(&[c_out, c_in, 3, 3], 22)?;
+    let b = input(&[c_out], 23)?;
+    let probe = input(&[2, c_out, h, w], 24)?;
+    for keep in [vec![4f32], vec![]] {
+        let mut mask = vec![0f32; c_out];
+        for &k in &keep {
+            mask[k as usize] = 1.0;
+        }
+        let mask = Tensor::from_vec(mask, (1, c_out, 1, 1), x.device())?;
+        let probe = probe.broadcast_mul(&mask)?;
+        let exact = value_and_gradients(reference, &x, &wt, &b, &probe)?;
+        for conv in [conv2d_im2col as Conv, conv2d_winograd] {
+            let ours = value_and_gradients(conv, &x, &wt, &b, &probe)?;
+            for (name, (o, e)) in ["y", "dx", "dw", "db"].iter().zip(ours.iter().zip(&exact)) {
+                let err = (o - e)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                let scale = e.abs()?.max_all()?.to_scalar::<f32>()?.max(1.0);
+                assert!(err <= 1e-5 * scale, "{name} keeping {keep:?}: error {err}");
+            }
+        }
+    }
+    Ok(())
+}
+
 #[test]
 fn gradients_match_finite_differences() -> Result<()> {
     let x = Var::from_tensor(&pseudo_random(&[1, 2, 5, 6], 11, DType::F32)?)?;

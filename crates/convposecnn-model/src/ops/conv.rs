@@ -423,9 +423,40 @@ impl CustomOp3 for ConvOp {
         grad_res: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = activation_grad(grad_res, res, self.activation)?;
-        let (kernel, algorithm) = (self.kernel, self.algorithm);
+        let db = bias_grad(&grad)?;
+        // Output channels whose gradient is zero everywhere add nothing to dx or dw (the
+        // quaternion score's channels of classes absent from the batch): they are left out.
+        let Some(active) = active_channels(&grad)? else {
+            let (dx, dw) = self.grads(x, weight, &grad)?;
+            return Ok((dx, Some(dw), Some(db)));
+        };
+        if active.is_empty() {
+            let dx = x.track_op().then(|| x.zeros_like()).transpose()?;
+            return Ok((dx, Some(weight.zeros_like()?), Some(db)));
+        }
+        let count = active.len();
+        let index = Tensor::from_vec(active, count, grad.device())?;
+        let (dx, dw_active) = self.grads(
+            x,
+            &weight.index_select(&index, 0)?,
+            &grad.index_select(&index, 1)?,
+        )?;
+        let dw = weight.zeros_like()?.index_add(&index, &dw_active, 0)?;
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+impl ConvOp {
+    /// dx (when x takes part in the graph) and dw from the gradient before the activation.
+    fn grads(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Tensor)> {
+        let kernel = self.kernel;
         let (_, c_in, height, width) = x.dims4()?;
-        if algorithm.winograd(kernel, c_in, height, width) {
+        if self.algorithm.winograd(kernel, c_in, height, width) {
             let with_dx = x.track_op();
             let x = x.contiguous()?;
             let both =
@@ -439,16 +470,43 @@ impl CustomOp3 for ConvOp {
             } else {
                 None
             };
-            return Ok((dx, Some(dw), Some(bias_grad(&grad)?)));
+            return Ok((dx, dw));
         }
         let dx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(weight, &ConvInputGrad { kernel })?)
         } else {
             None
         };
-        let dw = x.apply_op2_no_bwd(&grad, &ConvWeightGrad { kernel })?;
-        Ok((dx, Some(dw), Some(bias_grad(&grad)?)))
+        let dw = x.apply_op2_no_bwd(grad, &ConvWeightGrad { kernel })?;
+        Ok((dx, dw))
     }
+}
+
+/// The output channels of `grad` `[B, C, H, W]` (contiguous f32 on the CPU) that are not zero
+/// everywhere, or `None` when at least three quarters are (then leaving the others out does not
+/// pay for the copies).
+fn active_channels(grad: &Tensor) -> Result<Option<Vec<u32>>> {
+    let (batch, channels, height, width) = grad.dims4()?;
+    let (storage, layout) = grad.storage_and_layout();
+    let candle_core::Storage::Cpu(cpu) = &*storage else {
+        return Ok(None);
+    };
+    let data = contiguous_f32(cpu, layout, "active-channels")?;
+    let plane = height * width;
+    let mut active = vec![false; channels];
+    for image in data.chunks(channels * plane.max(1)).take(batch) {
+        let nonzero: Vec<bool> = image
+            .par_chunks(plane.max(1))
+            .map(|p| p.iter().any(|v| *v != 0.0))
+            .collect();
+        for (a, n) in active.iter_mut().zip(nonzero) {
+            *a |= n;
+        }
+    }
+    let active: Vec<u32> = (0..channels as u32)
+        .filter(|&c| active[c as usize])
+        .collect();
+    Ok((4 * active.len() < 3 * channels).then_some(active))
 }
 
 /// The gradient before the `activation` whose output was `res`, contiguous.

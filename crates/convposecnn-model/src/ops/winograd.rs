@@ -30,6 +30,7 @@
 
 use candle_core::{Result, bail};
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// Upper bound on the floats of one band's transformed tiles (16 MiB per buffer).
 const BAND_FLOATS: usize = 4 << 20;
@@ -448,7 +449,7 @@ fn add_input_grad_lanes(dv: &[f32], plane: &mut [f32], t: Tiling, ty0: usize, ty
 #[inline(always)]
 fn transform_output_lanes(
     m: &[f32],
-    plane: &mut [f32],
+    plane: &mut [MaybeUninit<f32>],
     t: Tiling,
     (ty0, ty1): (usize, usize),
     bias: f32,
@@ -469,7 +470,8 @@ fn transform_output_lanes(
                 let start = (ty * TILE + i) * t.width + tx0 * TILE;
                 if cols == TILE * LANES {
                     // Written in place through a fixed-size view: no copy of a row buffer.
-                    let dst: &mut [f32; TILE * LANES] = (&mut plane[start..start + TILE * LANES])
+                    let dst: &mut [MaybeUninit<f32>; TILE * LANES] = (&mut plane
+                        [start..start + TILE * LANES])
                         .try_into()
                         .expect("a group's columns");
                     write_output_row(tile_row, dst, bias, relu);
@@ -481,13 +483,19 @@ fn transform_output_lanes(
     }
 }
 
-/// One output row of a full group: `dst[TILE·l + j] = act(row[j][l] + bias)`.
+/// One output row of a full group: `dst[TILE·l + j] = act(row[j][l] + bias)`, every element
+/// written.
 #[inline(always)]
-fn write_output_row(row: &[Lanes; TILE], dst: &mut [f32; TILE * LANES], bias: f32, relu: bool) {
+fn write_output_row(
+    row: &[Lanes; TILE],
+    dst: &mut [MaybeUninit<f32>; TILE * LANES],
+    bias: f32,
+    relu: bool,
+) {
     for (j, lane) in row.iter().enumerate() {
         for (l, value) in lane.iter().enumerate() {
             let v = value + bias;
-            dst[TILE * l + j] = if relu { v.max(0.0) } else { v };
+            dst[TILE * l + j].write(if relu { v.max(0.0) } else { v });
         }
     }
 }
@@ -495,11 +503,17 @@ fn write_output_row(row: &[Lanes; TILE], dst: &mut [f32; TILE * LANES], bias: f3
 /// [`write_output_row`] of the columns of a group cut by the image's right edge.
 #[cold]
 #[inline(never)]
-fn write_partial_output_row(row: &[Lanes; TILE], dst: &mut [f32], bias: f32, relu: bool) {
-    let mut full = [0f32; TILE * LANES];
+fn write_partial_output_row(
+    row: &[Lanes; TILE],
+    dst: &mut [MaybeUninit<f32>],
+    bias: f32,
+    relu: bool,
+) {
+    let mut full = [MaybeUninit::uninit(); TILE * LANES];
     write_output_row(row, &mut full, bias, relu);
-    let cols = dst.len();
-    dst.copy_from_slice(&full[..cols]);
+    for (d, s) in dst.iter_mut().zip(full) {
+        *d = s;
+    }
 }
 
 /// `Ŷ = A dY Aᵀ` of one output channel's gradient tiles of rows `ty0..ty1` (zero beyond the
@@ -563,7 +577,7 @@ simd_dispatch! {
     /// `y = act(Aᵀ M A + bias)` of one output channel's tiles of rows `ty0..ty1`.
     fn transform_output(
         m: &[f32],
-        plane: &mut [f32],
+        plane: &mut [MaybeUninit<f32>],
         t: Tiling,
         rows: (usize, usize),
         bias: f32,
@@ -799,15 +813,20 @@ pub(crate) fn forward(
     relu: bool,
     d: Dims,
 ) -> Result<Vec<f32>> {
-    let t = Tiling::new(d.height, d.width);
-    let n = t.pixels();
-    let mut y = vec![0f32; d.batch * d.c_out * n];
-    d.check(x.len(), weight.len(), y.len())?;
+    let len = d.batch * d.c_out * d.height * d.width;
+    d.check(x.len(), weight.len(), len)?;
     if bias.len() != d.c_out {
         bail!("winograd: bias of {} for {} channels", bias.len(), d.c_out)
     }
     let u = transform_filters(weight, d.c_out, d.c_in);
-    with_band_buffers(|[v, m, _]| forward_bands(x, &u, bias, relu, d, &mut y, v, m))?;
+    // Not zero-filled: every element is written once below.
+    let mut y = Vec::with_capacity(len);
+    let out = &mut y.spare_capacity_mut()[..len];
+    with_band_buffers(|[v, m, _]| forward_bands(x, &u, bias, relu, d, out, v, m))?;
+    // SAFETY: the bands cover every tile row of every image, the groups every tile of a row, and
+    // `transform_output` writes each pixel of each tile that lies inside the image: so all `len`
+    // elements of `out` were written.
+    unsafe { y.set_len(len) };
     Ok(y)
 }
 
@@ -819,7 +838,7 @@ fn forward_bands(
     bias: &[f32],
     relu: bool,
     d: Dims,
-    y: &mut [f32],
+    y: &mut [MaybeUninit<f32>],
     v: &mut Vec<f32>,
     m: &mut Vec<f32>,
 ) -> Result<()> {
