@@ -98,6 +98,10 @@ pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     // The raw L2 on the quaternions is not scale-invariant, so its gradients into the shared
     // backbone do not fade as the norms grow: at lr 0.01 its loss oscillates and segmentation
     // lags (0.02 diverges), at 0.004 to 0.006 every class passes with the smallest IoU 0.90-0.92.
+    // The smallest object (class 21) oscillates around 0.9 from step to step, and rounding moves
+    // where it stops: after 250 steps its IoU was 0.925 with im2col everywhere, 0.911 with
+    // Winograd on every 3×3 layer and 0.880 with the default mix (0.872 after 300 steps with
+    // im2col), so the bound is 0.85; a wrong gradient leaves it far below.
     let cfg = ModelConfig {
         dropout_keep: 1.0,
         ..ModelConfig::small()
@@ -114,7 +118,7 @@ pub(crate) fn overfits_on(device: &Device) -> Result<()> {
     )?;
     assert_eq!(ious.keys().copied().collect::<Vec<_>>(), [1, 5, 16, 21]);
     for (class, iou) in &ious {
-        assert!(*iou > 0.9, "class {class}: IoU {iou:.3} (all: {ious:?})");
+        assert!(*iou > 0.85, "class {class}: IoU {iou:.3} (all: {ious:?})");
     }
     assert!(
         angle < 10.0,
