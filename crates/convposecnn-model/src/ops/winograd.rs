@@ -855,9 +855,9 @@ fn forward_bands(
             // M[ξ] (C_out × tiles) = U[ξ] (C_out × C_in) · V[ξ] (C_in × tiles).
             batched_products(
                 (d.c_out, d.c_in, tiles),
-                &u,
+                u,
                 Stack::rows(XI * d.c_in, d.c_in),
-                &v,
+                v,
                 Stack::rows(XI * tiles, tiles),
                 m,
                 Stack::rows(XI * tiles, tiles),
