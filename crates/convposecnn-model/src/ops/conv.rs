@@ -34,8 +34,8 @@ pub const WINOGRAD_MIN_CHANNELS: usize = 8;
 
 /// The fewest 4×4 output tiles per image for which a 3×3 convolution uses Winograd: below it
 /// the 36 products are too short to be efficient, and im2col's single long product is faster
-/// (conv5_2 at a 640×480 input, 80 tiles: forward + backward 160 ms through im2col, 200 ms
-/// through Winograd; conv4_2, 300 tiles: 800 ms and 410 ms; `benches/conv.rs`).
+/// (conv5_2 at a 640×480 input, 80 tiles: forward + backward 97 ms through im2col, 128 ms
+/// through Winograd; conv4_2, 300 tiles: 410 ms and 274 ms; `benches/conv.rs`).
 pub const WINOGRAD_MIN_TILES: usize = 128;
 
 /// How the fused CPU op computes its 3×3 convolutions.
