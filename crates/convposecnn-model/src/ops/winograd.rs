@@ -591,38 +591,27 @@ simd_dispatch! {
         => transform_output_grad_lanes
 }
 
-/// `U = G w Gᵀ` of `[C_out, C_in, 3, 3]` weights, laid out `[C_in][36][C_out]`: the transposed
-/// `U[ξ]ᵀ` row-major, for the input gradient (packing the transpose of the `[C_out][36][C_in]`
-/// layout would read one cache line per element).
-fn transform_filters_transposed(weight: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
-    let mut u = vec![0f32; c_in * XI * c_out];
-    u.par_chunks_mut(XI * c_out).enumerate().for_each(|(c, u)| {
-        for k in 0..c_out {
+/// `U = G w Gᵀ` of `[C_out, C_in, 3, 3]` weights, laid out `[C_out][36][C_in]`, or with
+/// `transposed` `[C_in][36][C_out]`: `U[ξ]ᵀ` row-major, for the input gradient (packing the
+/// transpose of the first layout would read one cache line per element).
+fn transform_filters(weight: &[f32], c_out: usize, c_in: usize, transposed: bool) -> Vec<f32> {
+    let (rows, cols) = if transposed {
+        (c_in, c_out)
+    } else {
+        (c_out, c_in)
+    };
+    let mut u = vec![0f32; rows * XI * cols];
+    u.par_chunks_mut(XI * cols).enumerate().for_each(|(r, u)| {
+        for col in 0..cols {
+            let (k, c) = if transposed { (col, r) } else { (r, col) };
             let w = &weight[(k * c_in + c) * 9..][..9];
             let kernel: [[f32; 3]; 3] =
                 std::array::from_fn(|i| [w[3 * i], w[3 * i + 1], w[3 * i + 2]]);
             for (xi, value) in both_sides(&kernel, g).iter().flatten().enumerate() {
-                u[xi * c_out + k] = *value;
+                u[xi * cols + col] = *value;
             }
         }
     });
-    u
-}
-
-/// `U = G w Gᵀ` of `[C_out, C_in, 3, 3]` weights, laid out `[C_out][36][C_in]`.
-fn transform_filters(weight: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
-    let mut u = vec![0f32; c_out * XI * c_in];
-    u.par_chunks_mut(XI * c_in)
-        .zip(weight.par_chunks(c_in * 9))
-        .for_each(|(u, w)| {
-            for (c, w) in w.chunks_exact(9).enumerate() {
-                let kernel: [[f32; 3]; 3] =
-                    std::array::from_fn(|i| [w[3 * i], w[3 * i + 1], w[3 * i + 2]]);
-                for (xi, value) in both_sides(&kernel, g).iter().flatten().enumerate() {
-                    u[xi * c_in + c] = *value;
-                }
-            }
-        });
     u
 }
 
@@ -818,7 +807,7 @@ pub(crate) fn forward(
     if bias.len() != d.c_out {
         bail!("winograd: bias of {} for {} channels", bias.len(), d.c_out)
     }
-    let u = transform_filters(weight, d.c_out, d.c_in);
+    let u = transform_filters(weight, d.c_out, d.c_in, false);
     // Not zero-filled: every element is written once below.
     let mut y = Vec::with_capacity(len);
     let out = &mut y.spare_capacity_mut()[..len];
@@ -886,7 +875,7 @@ pub(crate) fn gradients(
     let dx_len = if with_dx { x.len() } else { 0 };
     let mut out = vec![0f32; dx_len + weight.len()];
     let (dx, dw) = out.split_at_mut(dx_len);
-    let u_t = with_dx.then(|| transform_filters_transposed(weight, d.c_out, d.c_in));
+    let u_t = with_dx.then(|| transform_filters(weight, d.c_out, d.c_in, true));
     let mut du = vec![0f32; d.c_out * XI * d.c_in];
     with_band_buffers(|[yhat, v, dv]| {
         gradient_bands(grad, x, u_t.as_deref(), d, (dx, &mut du), (yhat, v, dv))
