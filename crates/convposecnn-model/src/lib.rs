@@ -39,7 +39,7 @@ pub use loss::{
     LossConfig, LossCounts, LossTerms, PartialLosses, RotationLoss, ShapeMatchObject,
     TargetTensors, compute_losses, partial_losses, roi_shape_match_loss,
 };
-pub use model::{ConvPoseCnn, ModelOutput, normalise_rgb, normalise_rgb_u8};
+pub use model::{ClassChannels, ConvPoseCnn, ModelOutput, normalise_rgb, normalise_rgb_u8};
 pub use optim::{SgdConfig, SgdMomentum, trainable_vars};
 pub use weights::{
     VGG16_CLASSIFIER, initialise_seeded, load_backbone, load_classifier, variable_listing,

@@ -4,7 +4,7 @@
 //! The matching channels are gathered from the dense per-class predictions, so a dense
 //! per-class target is never built.
 
-use crate::model::ModelOutput;
+use crate::model::{ClassChannels, ModelOutput};
 use crate::ops::loss_ops::{GatherClassChannels, SoftmaxCrossEntropy};
 use candle_core::{D, DType, Result, Tensor, bail};
 
@@ -233,8 +233,17 @@ fn scalar_f64(t: &Tensor) -> Result<f64> {
 /// by `depth_scale`.
 pub fn vertex_loss(vertex: &Tensor, targets: &TargetTensors, depth_scale: f64) -> Result<Tensor> {
     let pred = gather_class_channels(vertex, &targets.label, 3)?;
-    let channel_scale = Tensor::new(&[1f32, 1.0, depth_scale as f32], vertex.device())?
-        .to_dtype(vertex.dtype())?
+    vertex_loss_of_label(&pred, targets, depth_scale)
+}
+
+/// [`vertex_loss`] on the `[B, 3, H, W]` prediction of each pixel's own class.
+fn vertex_loss_of_label(
+    pred: &Tensor,
+    targets: &TargetTensors,
+    depth_scale: f64,
+) -> Result<Tensor> {
+    let channel_scale = Tensor::new(&[1f32, 1.0, depth_scale as f32], pred.device())?
+        .to_dtype(pred.dtype())?
         .reshape((1, 3, 1, 1))?;
     let diff = (pred - &targets.vertex)?
         .broadcast_mul(&targets.vertex_weight)?
@@ -268,23 +277,33 @@ fn masked_mean(per_pixel: &Tensor, mask: &Tensor) -> Result<Tensor> {
 ///
 /// `quaternion` `[B, 4C, H, W]`; targets as in [`TargetTensors`]; 0 when there is no object pixel.
 pub fn l2_rotation_loss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
-    let q = gather_class_channels(quaternion, &targets.label, 4)?;
-    let per_pixel = (q - &targets.quaternion)?.sqr()?.sum_keepdim(1)?;
-    masked_mean(
-        &per_pixel,
-        &object_mask(&targets.label, quaternion.dtype())?,
+    l2_rotation_loss_of_label(
+        &gather_class_channels(quaternion, &targets.label, 4)?,
+        targets,
     )
+}
+
+/// [`l2_rotation_loss`] on the `[B, 4, H, W]` quaternions of each pixel's own class.
+fn l2_rotation_loss_of_label(q: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
+    let per_pixel = (q - &targets.quaternion)?.sqr()?.sum_keepdim(1)?;
+    masked_mean(&per_pixel, &object_mask(&targets.label, q.dtype())?)
 }
 
 /// Qloss on object pixels: mean of `log(ε + 1 − |q̄·g|)`, with q̄ the normalised prediction.
 pub fn qloss(quaternion: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
-    let q = normalise_dim1(&gather_class_channels(quaternion, &targets.label, 4)?)?;
+    qloss_of_label(
+        &gather_class_channels(quaternion, &targets.label, 4)?,
+        targets,
+    )
+}
+
+/// [`qloss`] on the `[B, 4, H, W]` quaternions of each pixel's own class.
+fn qloss_of_label(q: &Tensor, targets: &TargetTensors) -> Result<Tensor> {
+    let dtype = q.dtype();
+    let q = normalise_dim1(q)?;
     let dot = (q * &targets.quaternion)?.sum_keepdim(1)?.abs()?;
     let per_pixel = (dot.neg()? + (1.0 + QLOSS_EPSILON))?.log()?;
-    masked_mean(
-        &per_pixel,
-        &object_mask(&targets.label, quaternion.dtype())?,
-    )
+    masked_mean(&per_pixel, &object_mask(&targets.label, dtype)?)
 }
 
 /// The rotation matrix of a unit quaternion tensor `[4]` (w, x, y, z), homogeneous form → `[3, 3]`.
@@ -406,17 +425,22 @@ fn shape_match_objects(
     objects: &[ShapeMatchObject],
     form: ShapeMatchForm,
 ) -> Result<Tensor> {
-    Ok(shape_match_objects_counted(quaternion, label, objects, form)?.0)
+    Ok(shape_match_objects_counted(quaternion, &ClassChannels::All, label, objects, form)?.0)
 }
 
 /// [`shape_match_objects`] and the number of objects it averaged over.
+///
+/// With [`ClassChannels::OfLabel`], `quaternion` holds each pixel's own class: masked by an
+/// object's pixels it is that object's class channels.
 fn shape_match_objects_counted(
     quaternion: &Tensor,
+    class_channels: &ClassChannels,
     label: &Tensor,
     objects: &[ShapeMatchObject],
     form: ShapeMatchForm,
 ) -> Result<(Tensor, f64)> {
     let (b, channels, _, _) = quaternion.dims4()?;
+    let own_class = matches!(class_channels, ClassChannels::OfLabel(_));
     let device = quaternion.device();
     let mut per_object = Vec::with_capacity(objects.len());
     for object in objects {
@@ -433,7 +457,11 @@ fn shape_match_objects_counted(
         if mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()? == 0.0 {
             continue;
         }
-        let first_channel = 4 * object.class_id as usize;
+        let first_channel = if own_class {
+            0
+        } else {
+            4 * object.class_id as usize
+        };
         if first_channel + 4 > channels {
             bail!(
                 "shape_match_loss: class {} has no channels in {:?}",
@@ -625,6 +653,35 @@ impl PartialLosses {
     }
 }
 
+/// The `k` channels of each pixel's class in `label` of `pred`, which holds the channels
+/// `class_channels` says; an own-class `pred` must come from this very label map.
+fn own_class_channels(
+    pred: &Tensor,
+    class_channels: &ClassChannels,
+    label: &Tensor,
+    k: usize,
+) -> Result<Tensor> {
+    match class_channels {
+        ClassChannels::All => gather_class_channels(pred, label, k),
+        ClassChannels::OfLabel(of) => {
+            let same = of.id() == label.id()
+                || (of.dims() == label.dims()
+                    && of.to_dtype(DType::U32)?.flatten_all()?.to_vec1::<u32>()?
+                        == label
+                            .to_dtype(DType::U32)?
+                            .flatten_all()?
+                            .to_vec1::<u32>()?);
+            if !same {
+                bail!(
+                    "compute_losses: the output holds the channels of another label map than \
+                     the targets'"
+                )
+            }
+            Ok(pred.clone())
+        }
+    }
+}
+
 /// All terms and their weighted total for one batch.
 pub fn compute_losses(
     output: &ModelOutput,
@@ -660,7 +717,10 @@ pub fn partial_losses(
             0.0,
         ),
     };
-    let vertex = vertex_loss(&output.vertex, targets, cfg.depth_scale)?;
+    let own = |pred: &Tensor, k: usize| {
+        own_class_channels(pred, &output.class_channels, &targets.label, k)
+    };
+    let vertex = vertex_loss_of_label(&own(&output.vertex, 3)?, targets, cfg.depth_scale)?;
     let vertex_count = scalar_f64(&(targets.vertex_weight.sum_all()? * 3.0)?)?;
     let object_pixels =
         || -> Result<f64> { scalar_f64(&object_mask(&targets.label, DType::F32)?.sum_all()?) };
@@ -668,18 +728,19 @@ pub fn partial_losses(
         match (&output.quaternion, &output.roi_quaternion) {
             (Some(quaternion), _) => match cfg.rotation {
                 RotationLoss::L2 => (
-                    l2_rotation_loss(quaternion, targets)?,
+                    l2_rotation_loss_of_label(&own(quaternion, 4)?, targets)?,
                     object_pixels()?,
                     DENOMINATOR_EPSILON,
                 ),
                 RotationLoss::Qloss => (
-                    qloss(quaternion, targets)?,
+                    qloss_of_label(&own(quaternion, 4)?, targets)?,
                     object_pixels()?,
                     DENOMINATOR_EPSILON,
                 ),
                 RotationLoss::ShapeMatch => {
                     let (loss, n) = shape_match_objects_counted(
                         quaternion,
+                        &output.class_channels,
                         &targets.label,
                         objects,
                         ShapeMatchForm::Paper,
@@ -689,6 +750,7 @@ pub fn partial_losses(
                 RotationLoss::ShapeMatchPosecnn => {
                     let (loss, n) = shape_match_objects_counted(
                         quaternion,
+                        &output.class_channels,
                         &targets.label,
                         objects,
                         ShapeMatchForm::Posecnn,

@@ -44,6 +44,19 @@ pub struct ModelOutput {
     /// PoseCNN: `[R, 4·num_classes]` raw quaternion outputs of the RoIs of a training step, set by the
     /// caller from [`ConvPoseCnn::roi_quaternions`] for the loss; `None` otherwise.
     pub roi_quaternion: Option<Tensor>,
+    /// Which classes' channels `vertex` and `quaternion` hold.
+    pub class_channels: ClassChannels,
+}
+
+/// Which classes' channels [`ModelOutput::vertex`] and [`ModelOutput::quaternion`] hold.
+#[derive(Debug, Clone)]
+pub enum ClassChannels {
+    /// Every class's: `[B, 3·num_classes, H, W]` and `[B, 4·num_classes, H, W]` ([`ConvPoseCnn::forward_t`]).
+    All,
+    /// Only those of each pixel's class in this `[B, H, W]` u32 label map: `[B, 3, H, W]` and
+    /// `[B, 4, H, W]` ([`ConvPoseCnn::forward_for_label`]), what the losses read of the dense
+    /// outputs when this map is the ground truth.
+    OfLabel(Tensor),
 }
 
 /// The rotation branch of [`ConvPoseCnn`], as its [`Architecture`] says.
@@ -150,6 +163,29 @@ impl ConvPoseCnn {
     /// of 16.
     /// `train` enables dropout.
     pub fn forward_t(&self, images: &Tensor, train: bool) -> Result<ModelOutput> {
+        self.forward_selected(images, train, None)
+    }
+
+    /// [`ConvPoseCnn::forward_t`] with the vertex and quaternion heads computed at each pixel's
+    /// class in `label` `[B, H, W]` (u32) only ([`ClassChannels::OfLabel`]): what the training
+    /// losses read, for a fraction of the work (on the CPU the last layer of each head makes 3
+    /// and 4 channels instead of 3·C and 4·C; elsewhere the dense outputs are gathered).
+    /// The segmentation scores are dense as always.
+    pub fn forward_for_label(
+        &self,
+        images: &Tensor,
+        label: &Tensor,
+        train: bool,
+    ) -> Result<ModelOutput> {
+        self.forward_selected(images, train, Some(label))
+    }
+
+    fn forward_selected(
+        &self,
+        images: &Tensor,
+        train: bool,
+        label: Option<&Tensor>,
+    ) -> Result<ModelOutput> {
         let (_, c, h, w) = images.dims4()?;
         if c != 3
             || !h.is_multiple_of(INPUT_MULTIPLE)
@@ -167,12 +203,20 @@ impl ConvPoseCnn {
         let seg_logits = self
             .segmentation
             .forward_t(&features, &self.dropout, train)?;
-        let vertex = self.vertex.forward_t(&features, &self.dropout, train)?;
-        let (quaternion, features) = match &self.rotation {
-            RotationHead::Dense(head) => {
-                (Some(head.forward_t(&features, &self.dropout, train)?), None)
+        let dropout = &self.dropout;
+        let vertex = match label {
+            None => self.vertex.forward_t(&features, dropout, train)?,
+            Some(l) => self.vertex.forward_of_label(&features, dropout, train, l)?,
+        };
+        let (quaternion, features) = match (&self.rotation, label) {
+            (RotationHead::Dense(head), None) => {
+                (Some(head.forward_t(&features, dropout, train)?), None)
             }
-            RotationHead::Roi(_) => (None, Some(features)),
+            (RotationHead::Dense(head), Some(l)) => (
+                Some(head.forward_of_label(&features, dropout, train, l)?),
+                None,
+            ),
+            (RotationHead::Roi(_), _) => (None, Some(features)),
         };
         Ok(ModelOutput {
             seg_logits,
@@ -180,6 +224,10 @@ impl ConvPoseCnn {
             quaternion,
             features,
             roi_quaternion: None,
+            class_channels: match label {
+                None => ClassChannels::All,
+                Some(l) => ClassChannels::OfLabel(l.clone()),
+            },
         })
     }
 

@@ -507,6 +507,7 @@ fn part(
             quaternion: Some(n(out[2])?),
             features: None,
             roi_quaternion: None,
+            class_channels: convposecnn_model::ClassChannels::All,
         },
     ))
 }
@@ -547,6 +548,7 @@ fn shares_over_the_global_counts_add_up_to_the_whole_batch() -> Result<()> {
             quaternion: Some(quat.as_tensor().clone()),
             features: None,
             roi_quaternion: None,
+            class_channels: convposecnn_model::ClassChannels::All,
         };
         let whole = convposecnn_model::compute_losses(&whole_out, &targets, &objects, &cfg)?;
         let whole_grads = whole.total.backward()?;

@@ -12,6 +12,8 @@ mod fused_ops;
 mod roi_pool;
 // Loss gradients against finite differences, and sign invariances.
 mod losses;
+// The training forward pass at the ground-truth classes against the dense one.
+mod own_class;
 // The small preset overfits two synthetic frames.
 mod overfit;
 // PoseCNN's RoI head overfits them too; checkpoints keep the architectures apart.

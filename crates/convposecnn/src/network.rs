@@ -7,7 +7,9 @@ use crate::options::DeviceKind;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use convposecnn_model::ops::roi_pool::Roi;
-use convposecnn_model::{ConvPoseCnn, InputNormalisation, ModelConfig, ModelOutput, SgdMomentum};
+use convposecnn_model::{
+    ClassChannels, ConvPoseCnn, InputNormalisation, ModelConfig, ModelOutput, SgdMomentum,
+};
 use image::RgbImage;
 use std::path::Path;
 
@@ -266,6 +268,20 @@ impl Network {
             .map_err(model_err("running the network"))
     }
 
+    /// [`Network::forward`] with the vertex and quaternion heads at each pixel's class in `label`
+    /// `[B, H, W]` only (`ConvPoseCnn::forward_for_label`), as the training losses read them.
+    pub fn forward_for_label(
+        &self,
+        images: &[&RgbImage],
+        label: &Tensor,
+        train: bool,
+    ) -> Result<ModelOutput> {
+        let input = self.input_tensor(images)?;
+        self.model
+            .forward_for_label(&input, label, train)
+            .map_err(model_err("running the network"))
+    }
+
     /// PoseCNN: the raw quaternion of each detection, its class's four outputs of the RoI head
     /// on the detection's box (pixels of the image `out` came from, batch image 0), from `out`'s
     /// features.
@@ -370,6 +386,14 @@ pub fn fields_from_output(
             .map_err(model_err(format!("moving {what} to the CPU")))?;
         Ok((v, dims))
     };
+    if let ClassChannels::OfLabel(_) = out.class_channels {
+        return Err(Error::invalid(
+            "network output",
+            "own-class channels",
+            "dense fields need every class's channels (a training forward pass has only the \
+             ground-truth class's)",
+        ));
+    }
     let (seg, (b, c, ph, pw)) = to_cpu(&out.seg_logits, "the segmentation")?;
     let (vertex, _) = to_cpu(&out.vertex, "the vertex field")?;
     // PoseCNN has no dense quaternions: its fields carry none, and its quaternions come per RoI.

@@ -186,15 +186,21 @@ impl Trainer {
     ) -> Result<(Losses, convposecnn_model::LossTerms, ModelOutput)> {
         let train = training_step.is_some();
         let images: Vec<&RgbImage> = batch.iter().map(|e| &e.color).collect();
-        let mut out = self.net.forward(&images, train)?;
-        let roi_head = self.net.model.architecture() == Architecture::PoseCnn;
-        let mut rois = Vec::new();
-        let mut jitter = training_step.map(|step| roi_jitter_rng(self.jitter_seed, step));
         let (pw, ph) = images.first().map_or((0, 0), |i| {
             (padded(i.width() as usize), padded(i.height() as usize))
         });
         let targets: Vec<&TrainingTargets> = batch.iter().map(|e| &e.targets).collect();
         let tt = target_tensors(&targets, pw, ph, &self.net.device)?;
+        // Training computes the vertex and quaternion heads at the ground-truth classes only,
+        // all the losses read; validation keeps the dense output for its segmentation IoU.
+        let mut out = if train {
+            self.net.forward_for_label(&images, &tt.label, train)?
+        } else {
+            self.net.forward(&images, train)?
+        };
+        let roi_head = self.net.model.architecture() == Architecture::PoseCnn;
+        let mut rois = Vec::new();
+        let mut jitter = training_step.map(|step| roi_jitter_rng(self.jitter_seed, step));
         let mut objects = Vec::new();
         if matches!(
             self.loss.rotation,

@@ -17,11 +17,13 @@ pub use vertex::VertexHead;
 pub use crate::ops::Activation;
 
 use crate::backbone::BackboneFeatures;
+use crate::loss::gather_class_channels;
 use crate::ops::bias_act::bias_act;
 use crate::ops::conv::SameConv2d;
+use crate::ops::own_class::{conv3x3_of_label, upsample_of_label};
 use crate::ops::upsample::upsample_bilinear;
 use crate::seeded::{splitmix64, uniform};
-use candle_core::{Result, Tensor};
+use candle_core::{DType, Result, Tensor, bail};
 use candle_nn::VarBuilder;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -85,6 +87,41 @@ impl DenseBranch {
         }
         let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
         self.score.forward_act(&full, self.score_activation)
+    }
+
+    /// [`DenseBranch::forward_t`] at each pixel's own class only: the `k` channels of class
+    /// `label` `[B, H, W]` at every pixel, `[B, k, H, W]` (`gather_class_channels` of the dense
+    /// output, which is what runs off the CPU). Only for linear score layers, 1×1 or 3×3.
+    pub(crate) fn forward_of_label(
+        &self,
+        features: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+        label: &Tensor,
+        k: usize,
+    ) -> Result<Tensor> {
+        let on_cpu = features.conv4_3.device().is_cpu() && features.conv4_3.dtype() == DType::F32;
+        if !on_cpu {
+            let dense = self.forward_t(features, dropout, train)?;
+            return gather_class_channels(&dense, label, k);
+        }
+        if self.score_activation != Activation::Linear {
+            bail!("forward_of_label: the score layer is not linear")
+        }
+        let sum = self.embedding_sum(features)?;
+        let sum = if train { dropout.apply(&sum)? } else { sum };
+        match self.score.kernel() {
+            // As in `forward_t`, the 1×1 weights apply before the ×8 upsampling.
+            1 => {
+                let scores = self.score.forward_without_bias(&sum)?;
+                upsample_of_label(&scores, self.score.bias(), CONV4_TO_INPUT, k, label)
+            }
+            3 => {
+                let full = upsample_bilinear(&sum, CONV4_TO_INPUT)?;
+                conv3x3_of_label(&full, self.score.weight(), self.score.bias(), k, label)
+            }
+            other => bail!("forward_of_label: no own-class op for a {other}×{other} score layer"),
+        }
     }
 
     /// The conv4_3 embedding plus the ×2-upsampled conv5_3 embedding, at stride 8.

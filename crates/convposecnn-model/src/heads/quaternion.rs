@@ -44,4 +44,16 @@ impl QuaternionHead {
     ) -> Result<Tensor> {
         self.branch.forward_t(f, dropout, train)
     }
+
+    /// [`Self::forward_t`] at each pixel's own class in `label` `[B, H, W]`: `[B, 4, H, W]`, the
+    /// (w, x, y, z) of that class.
+    pub fn forward_of_label(
+        &self,
+        f: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+        label: &Tensor,
+    ) -> Result<Tensor> {
+        self.branch.forward_of_label(f, dropout, train, label, 4)
+    }
 }

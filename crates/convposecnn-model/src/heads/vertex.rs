@@ -40,4 +40,16 @@ impl VertexHead {
     ) -> Result<Tensor> {
         self.branch.forward_t(f, dropout, train)
     }
+
+    /// [`Self::forward_t`] at each pixel's own class in `label` `[B, H, W]`: `[B, 3, H, W]`, the
+    /// (nx, ny, ln z) of that class.
+    pub fn forward_of_label(
+        &self,
+        f: &BackboneFeatures,
+        dropout: &SeededDropout,
+        train: bool,
+        label: &Tensor,
+    ) -> Result<Tensor> {
+        self.branch.forward_of_label(f, dropout, train, label, 3)
+    }
 }

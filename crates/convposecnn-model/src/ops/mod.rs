@@ -6,6 +6,7 @@
 pub mod bias_act;
 pub mod conv;
 pub(crate) mod loss_ops;
+pub(crate) mod own_class;
 pub mod pool;
 pub mod roi_pool;
 pub mod upsample;

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 /// The two linear taps `(input index, weight)` of every output sample along an axis of `n`
 /// inputs; a tap that falls outside the image has weight 0 (and index 0).
-fn bilinear_taps(n: usize, factor: usize) -> Vec<[(usize, f32); 2]> {
+pub(crate) fn bilinear_taps(n: usize, factor: usize) -> Vec<[(usize, f32); 2]> {
     (0..n * factor)
         .map(|o| {
             let src = (o as f64 + 0.5) / factor as f64 - 0.5;
