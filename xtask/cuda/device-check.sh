@@ -4,7 +4,7 @@
 # Made by `cargo xtask cuda-bundle`, which puts this file beside binaries.tar.xz. Needs the CUDA 13
 # runtime libraries (cuBLAS, cuRAND, cudart): from a CUDA 13 toolkit, or from the NVIDIA wheels of
 # a CUDA 13 PyTorch, which this script finds through python3. Writes its figures to $OUT (or
-# ./device-check-out): gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt, nccl.txt, and
+# ./device-check-out): bundle.json, gpu.txt, tests.txt, bench-full.json, bench-small.json, pipeline.txt, nccl.txt, and
 # prints a one-line summary of each bench at the end.
 #
 # One overall deadline bounds the whole run (DEADLINE_S, 360 s by default, so that a lent
@@ -56,6 +56,9 @@ export LD_LIBRARY_PATH="${libs:+$libs:}/usr/local/cuda/lib64:${LD_LIBRARY_PATH:-
 unset RUST_BACKTRACE
 
 step() { echo; echo "== $* ($(date +%T), $(left) s left)"; }
+
+step "bundle: the commit and toolkit it was built from"
+cat "$work/bundle.json" 2>&1 | tee "$out/bundle.json"
 
 step "GPU"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv 2>&1 | tee "$out/gpu.txt"

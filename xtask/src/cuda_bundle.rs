@@ -21,8 +21,21 @@ Builds `convposecnn` and the model's test binary with `--features cuda` (target 
 target/cuda unless CARGO_TARGET_DIR is set) and writes DIR (default cuda-bundle/):
 binaries.tar.xz and device-check.sh. On the GPU machine: `bash DIR/device-check.sh`.
 
-Needs nvcc 13.0 on PATH (CUDA_ROOT or CUDA_PATH may name the toolkit), `cc`, `strip` and
-`tar` with xz. CUDA_COMPUTE_CAP selects the GPU architecture (default 90, Hopper).";
+Needs nvcc 13.0 first on PATH (checked: the build's kernels are compiled by whichever nvcc PATH
+finds; CUDA_ROOT or CUDA_PATH may name the toolkit's libraries), `cc`, `strip` and `tar` with xz.
+CUDA_COMPUTE_CAP selects the GPU architecture (default 90, Hopper). After the build it checks that
+every PTX module embedded in `convposecnn` is PTX ISA 9.0 for that architecture, and records the
+commit, the nvcc release and the PTX found in DIR/bundle.json (also inside the archive).";
+
+/// The one CUDA release the bundle is built with: the newest the 580 driver series (the GPU
+/// machines') runs. cudarc and candle-kernels read `nvcc` from PATH, and kernels from 13.1 or
+/// later are rejected by that driver; the bindings are pinned to the same release by the
+/// `cuda-13000` feature of cudarc in `crates/convposecnn-model/Cargo.toml`.
+const CUDA_RELEASE: &str = "13.0";
+
+/// The PTX ISA version that nvcc 13.0 writes (`.version 9.0`; checked by compiling a kernel with
+/// `nvcc --ptx` of release 13.0.88), and the one the 580 driver's JIT accepts.
+const PTX_ISA: &str = "9.0";
 
 /// Libraries cudarc and candle-kernels link by their unversioned names.
 const TOOLKIT_LIBS: [&str; 5] = ["cublas", "cublasLt", "cudart", "curand", "nvrtc"];
@@ -40,6 +53,7 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             other => bail!("unknown argument `{other}`\n\n{USAGE}"),
         }
     }
+    let nvcc_release = check_nvcc()?;
     let cuda_root = cuda_root()?;
     let lib_dir = ["lib64", "lib"]
         .iter()
@@ -105,6 +119,19 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         &staging.join("convposecnn"),
     )?;
     strip_into(&test_binary, &staging.join("model-tests"))?;
+    let ptx = embedded_ptx(&std::fs::read(staging.join("convposecnn"))?);
+    check_ptx(&ptx, &compute_cap)?;
+    let info = serde_json::json!({
+        "commit": git(&["rev-parse", "HEAD"])?,
+        "uncommitted_changes": !git(&["status", "--porcelain", "--untracked-files=no"])?.is_empty(),
+        "nvcc_release": nvcc_release,
+        "compute_cap": compute_cap,
+        "ptx_modules": ptx.len(),
+        "ptx_versions": ptx.iter().map(|h| h.version.clone()).collect::<std::collections::BTreeSet<_>>(),
+        "ptx_targets": ptx.iter().map(|h| h.target.clone()).collect::<std::collections::BTreeSet<_>>(),
+    });
+    let info = serde_json::to_string_pretty(&info)? + "\n";
+    std::fs::write(staging.join("bundle.json"), &info)?;
     // Written under a temporary name and renamed, so a stopped run leaves no half archive.
     let archive = out.join("binaries.tar.xz");
     let partial = out.join("binaries.tar.xz.tmp");
@@ -113,9 +140,11 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         .arg(&partial)
         .arg("-C")
         .arg(&staging)
-        .args(["convposecnn", "model-tests"]);
+        .args(["convposecnn", "model-tests", "bundle.json"]);
     run_checked(tar)?;
     std::fs::rename(&partial, &archive)?;
+    std::fs::write(out.join("bundle.json"), &info)?;
+    eprint!("{info}");
     std::fs::copy(
         project_root().join("xtask/cuda/device-check.sh"),
         out.join("device-check.sh"),
@@ -131,6 +160,98 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         )
     );
     Ok(())
+}
+
+/// The release of the `nvcc` first on PATH, which must be [`CUDA_RELEASE`].
+fn check_nvcc() -> Result<String> {
+    let output = Command::new("nvcc")
+        .arg("--version")
+        .output()
+        .context("running `nvcc --version`: put nvcc 13.0 on PATH (see `cargo xtask cuda-bundle --help`)")?;
+    let text = String::from_utf8_lossy(&output.stdout);
+    let release = nvcc_release(&text)
+        .with_context(|| format!("`nvcc --version` printed no release:\n{text}"))?;
+    if release != CUDA_RELEASE {
+        bail!(
+            "nvcc on PATH is release {release}; the bundle needs {CUDA_RELEASE}, the newest CUDA the \
+             GPU machines' 580 driver runs (kernels of a newer nvcc fail to load there). Put the \
+             13.0 toolkit's bin/ first on PATH"
+        );
+    }
+    Ok(release)
+}
+
+/// The `X.Y` of `release X.Y,` in `nvcc --version`'s output.
+fn nvcc_release(version_output: &str) -> Option<String> {
+    let rest = version_output.split("release ").nth(1)?;
+    let release = rest.split([',', ' ', '\n']).next()?;
+    (!release.is_empty()).then(|| release.to_string())
+}
+
+/// The `.version` and `.target` lines of one PTX module.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct PtxHeader {
+    version: String,
+    target: String,
+}
+
+/// The header of every PTX module embedded as text in `binary`: each `.version X.Y` line and the
+/// `.target` line after it.
+fn embedded_ptx(binary: &[u8]) -> Vec<PtxHeader> {
+    let line_after = |at: usize, key: &[u8]| -> Option<String> {
+        let rest = &binary[at + key.len()..];
+        let end = rest.iter().position(|&b| b == b'\n' || b == 0).unwrap_or(rest.len());
+        Some(String::from_utf8_lossy(&rest[..end]).trim().to_string())
+    };
+    let find = |from: usize, key: &[u8]| -> Option<usize> {
+        binary.get(from..)?.windows(key.len()).position(|w| w == key).map(|i| from + i)
+    };
+    let mut headers = Vec::new();
+    let mut from = 0;
+    while let Some(at) = find(from, b"\n.version ") {
+        let version = line_after(at, b"\n.version ").unwrap_or_default();
+        let target = find(at, b"\n.target ")
+            .and_then(|t| line_after(t, b"\n.target "))
+            .unwrap_or_default();
+        headers.push(PtxHeader { version, target });
+        from = at + 1;
+    }
+    headers
+}
+
+/// Every module must be PTX ISA [`PTX_ISA`] for `sm_{compute_cap}`.
+fn check_ptx(headers: &[PtxHeader], compute_cap: &str) -> Result<()> {
+    if headers.is_empty() {
+        bail!("the cuda build embeds no PTX: is it built with `--features cuda`?");
+    }
+    let target = format!("sm_{compute_cap}");
+    let wrong: Vec<String> = headers
+        .iter()
+        .filter(|h| h.version != PTX_ISA || !h.target.split(',').any(|t| t.trim() == target))
+        .map(|h| format!(".version {} .target {}", h.version, h.target))
+        .collect();
+    if !wrong.is_empty() {
+        bail!(
+            "{} of {} embedded PTX modules are not PTX ISA {PTX_ISA} for {target}: {}",
+            wrong.len(),
+            headers.len(),
+            wrong.join("; ")
+        );
+    }
+    Ok(())
+}
+
+/// `git args` in the project, its output trimmed.
+fn git(args: &[&str]) -> Result<String> {
+    let output = Command::new("git")
+        .args(args)
+        .current_dir(project_root())
+        .output()
+        .context("running git")?;
+    if !output.status.success() {
+        bail!("git {} failed: {}", args.join(" "), String::from_utf8_lossy(&output.stderr));
+    }
+    Ok(String::from_utf8_lossy(&output.stdout).trim().to_string())
 }
 
 /// The toolkit root: CUDA_ROOT, CUDA_PATH, or the folder above `nvcc` on PATH.
@@ -283,4 +404,44 @@ fn strip_into(from: &Path, to: &Path) -> Result<()> {
     let mut strip = Command::new("strip");
     strip.arg("-o").arg(to).arg(from);
     run_checked(strip)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nvcc_release_is_read_from_its_version_banner() {
+        let banner = "nvcc: NVIDIA (R) Cuda compiler driver\n\
+                      Copyright (c) 2005-2025 NVIDIA Corporation\n\
+                      Built on Wed_Aug_20_01:58:59_PM_PDT_2025\n\
+                      Cuda compilation tools, release 13.0, V13.0.88\n\
+                      Build cuda_13.0.r13.0/compiler.36424714_0\n";
+        assert_eq!(nvcc_release(banner).as_deref(), Some("13.0"));
+        let newer = banner.replace("release 13.0, V13.0.88", "release 13.1, V13.1.80");
+        assert_eq!(nvcc_release(&newer).as_deref(), Some("13.1"));
+        assert_eq!(nvcc_release("command not found"), None);
+    }
+
+    #[test]
+    fn embedded_ptx_headers_are_found_and_checked() {
+        let module = |version: &str, target: &str| {
+            format!("//\n// Generated by NVIDIA NVVM Compiler\n\n.version {version}\n.target {target}\n.address_size 64\n")
+        };
+        let mut binary = b"\x7fELF\0\0".to_vec();
+        binary.extend(module("9.0", "sm_90").bytes());
+        binary.push(0);
+        binary.extend(module("9.0", "sm_90").bytes());
+        let headers = embedded_ptx(&binary);
+        assert_eq!(headers.len(), 2);
+        assert_eq!(headers[0], PtxHeader { version: "9.0".into(), target: "sm_90".into() });
+        assert!(check_ptx(&headers, "90").is_ok());
+        // The wrong architecture, or the ISA of a newer nvcc, is refused, naming what was found.
+        let err = check_ptx(&headers, "80").unwrap_err().to_string();
+        assert!(err.contains("2 of 2") && err.contains("sm_90"), "{err}");
+        binary.extend(module("9.1", "sm_90").bytes());
+        let err = check_ptx(&embedded_ptx(&binary), "90").unwrap_err().to_string();
+        assert!(err.contains("1 of 3") && err.contains(".version 9.1"), "{err}");
+        assert!(check_ptx(&[], "90").is_err());
+    }
 }

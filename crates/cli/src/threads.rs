@@ -7,8 +7,8 @@
 //! waiting threads take the cores the other's need: the calling thread spins until candle's
 //! worker, descheduled, gets a core again. With candle's ops on the calling thread alone, the
 //! small preset's training step on the 2-core development machine took 0.21 s instead of 0.40 s,
-//! and the full preset's 9.3 s instead of 9.6 s (`convposecnn bench`, both with other builds
-//! running; the model crate's README has the figures on the idle machine).
+//! and the full preset's 9.3 s instead of 9.6 s (`convposecnn bench`, both under load 4–5 from
+//! other builds; the model crate's README has the commands and the loads).
 
 /// Runs candle's element-wise CPU ops on the calling thread, unless `CANDLE_NUM_THREADS` is set.
 pub(crate) fn one_candle_thread() {
