@@ -24,6 +24,5 @@ mod checkpoint;
 mod weights;
 // The input normalisations against torchvision's preprocessing and VGG16 conv1 features.
 mod torchvision_input;
-// The cuda build on a GPU against the CPU (`--features cuda` only).
-#[cfg(feature = "cuda")]
+// The cuda build on a GPU against the CPU (compiled always, run with `--features cuda` only).
 mod cuda;
