@@ -225,15 +225,19 @@ fn embedded_ptx(binary: &[u8]) -> Vec<PtxHeader> {
     headers
 }
 
-/// Every module must be PTX ISA [`PTX_ISA`] for `sm_{compute_cap}`.
+/// Every module must be PTX ISA [`PTX_ISA`] for `sm_{compute_cap}`, or for its
+/// architecture-specific form `sm_{compute_cap}a`, which candle-kernels asks for on Hopper
+/// (it runs on devices of exactly that compute capability, as the bundle is built for).
 fn check_ptx(headers: &[PtxHeader], compute_cap: &str) -> Result<()> {
     if headers.is_empty() {
         bail!("the cuda build embeds no PTX: is it built with `--features cuda`?");
     }
     let target = format!("sm_{compute_cap}");
+    let specific = format!("{target}a");
+    let for_the_device = |t: &str| t == target || t == specific;
     let wrong: Vec<String> = headers
         .iter()
-        .filter(|h| h.version != PTX_ISA || !h.target.split(',').any(|t| t.trim() == target))
+        .filter(|h| h.version != PTX_ISA || !h.target.split(',').any(|t| for_the_device(t.trim())))
         .map(|h| format!(".version {} .target {}", h.version, h.target))
         .collect();
     if !wrong.is_empty() {
@@ -477,5 +481,10 @@ mod tests {
             "{err}"
         );
         assert!(check_ptx(&[], "90").is_err());
+        // Hopper's architecture-specific target passes for its own compute capability only.
+        let specific = embedded_ptx(module("9.0", "sm_90a").as_bytes());
+        assert!(check_ptx(&specific, "90").is_ok());
+        assert!(check_ptx(&specific, "9").is_err());
+        assert!(check_ptx(&embedded_ptx(module("9.0", "sm_900").as_bytes()), "90").is_err());
     }
 }
