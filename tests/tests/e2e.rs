@@ -12,6 +12,8 @@ mod copies;
 mod fuzz_corpus;
 /// Hough voting on the real sample frame's ground-truth fields.
 mod hough_real;
+/// `convposecnn::synth` and `convposecnn::evaluate` called as a library.
+mod orchestrator;
 /// The sample locator itself.
 mod sample;
 /// VSD's renderer and arithmetic on the real LM-O sample against bop_toolkit's masks and per-pair errors.

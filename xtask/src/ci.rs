@@ -6,17 +6,28 @@ use anyhow::Result;
 /// The README's test command; CI runs exactly this.
 pub(crate) const TEST_COMMAND: [&str; 2] = ["test", "--workspace"];
 
-/// The multi-process tests of `--distributed mpi`, in a build with the `mpi` feature.
+/// The multi-process tests of `--distributed mpi`, in a build with the `mpi` feature. Over the
+/// whole workspace, so that every dependency keeps the features of the test build above and only
+/// what the feature touches (the orchestrator, the binary and the `mpi` crate) is built again.
 pub(crate) const MPI_TEST_COMMAND: [&str; 8] = [
     "test",
-    "-p",
-    "cli",
+    "--workspace",
     "--features",
-    "mpi",
+    "cli/mpi",
     "--test",
     "tests",
-    "distributed",
+    "--",
+    "distributed::",
 ];
+
+/// Whether to run the MPI tests: `.ci/run` decides (`CONVPOSECNN_CI_MPI`, after checking for the
+/// launcher, the headers and libclang each on its own); run by hand, whether `mpirun` is there.
+fn mpi_tests_wanted() -> bool {
+    match std::env::var("CONVPOSECNN_CI_MPI") {
+        Ok(v) => v == "1",
+        Err(_) => mpirun_present(),
+    }
+}
 
 /// Whether an MPI launcher is on the PATH.
 fn mpirun_present() -> bool {
@@ -39,15 +50,15 @@ pub(crate) fn run() -> Result<()> {
     test.args(TEST_COMMAND);
     run_checked(test)?;
 
-    // `--distributed mpi` needs the MPI headers and libclang, which come with `mpirun` here
-    // (.ci/run installs OpenMPI from Debian's packages when it is absent).
-    let mpi = mpirun_present();
+    // `--distributed mpi` needs an MPI launcher, the MPI headers and libclang (`.ci/run` checks
+    // and installs each).
+    let mpi = mpi_tests_wanted();
     if mpi {
         let mut mpi_test = cargo();
         mpi_test.args(MPI_TEST_COMMAND);
         run_checked(mpi_test)?;
     } else {
-        eprintln!("xtask ci: no `mpirun` on the PATH; skipping the `--features mpi` tests");
+        eprintln!("xtask ci: the MPI prerequisites are missing; skipping the `--features mpi` tests");
     }
 
     // With MPI present the lints see the `mpi` feature's code too; the default build's is

@@ -73,33 +73,3 @@ pub(crate) fn init_logging() {
         log::set_max_level(log::LevelFilter::Warn);
     }
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// An error that prints its cause in its own message and also returns it as its source.
-    #[derive(Debug)]
-    struct AtPath(std::io::Error);
-
-    impl std::fmt::Display for AtPath {
-        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-            write!(f, "run/out: {}", self.0)
-        }
-    }
-
-    impl std::error::Error for AtPath {
-        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-            Some(&self.0)
-        }
-    }
-
-    #[test]
-    fn a_cause_already_in_the_message_is_not_repeated() {
-        let e = anyhow::Error::new(AtPath(std::io::Error::other("Not a directory")))
-            .context("evaluating");
-        assert_eq!(one_line(&e), "evaluating: run/out: Not a directory");
-        let e = anyhow::Error::new(std::io::Error::other("disk\nfull")).context("writing");
-        assert_eq!(one_line(&e), "writing: disk full");
-    }
-}

@@ -47,6 +47,9 @@ fn eval(data: &Path, checkpoint: Option<&Path>, out: &Path, extra: &[&str]) {
 
 #[test]
 fn one_seed_gives_byte_identical_checkpoints_and_reports() {
+    if !crate::common::run_slow_tests("one_seed_gives_byte_identical_checkpoints_and_reports") {
+        return;
+    }
     let data = small_dataset();
     let tmp = tempfile::tempdir().unwrap();
     let runs = [tmp.path().join("a"), tmp.path().join("b")];
@@ -91,6 +94,9 @@ fn one_seed_gives_byte_identical_checkpoints_and_reports() {
 
 #[test]
 fn the_bop_time_column_is_measured_unless_timings_are_off() {
+    if !crate::common::run_slow_tests("the_bop_time_column_is_measured_unless_timings_are_off") {
+        return;
+    }
     // The oracle with noisy quaternions detects every object, so the BOP19 file has rows, and
     // RANSAC draws from the seeded generator.
     let data = full_resolution_dataset();

@@ -39,6 +39,9 @@ fn logged_losses(run: &Path) -> Vec<(u64, f64)> {
 
 #[test]
 fn sigkill_then_resume_reproduces_the_uninterrupted_losses() {
+    if !crate::common::run_slow_tests("sigkill_then_resume_reproduces_the_uninterrupted_losses") {
+        return;
+    }
     let data = small_dataset();
     let tmp = tempfile::tempdir().unwrap();
     let straight = tmp.path().join("straight");

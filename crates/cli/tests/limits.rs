@@ -129,6 +129,11 @@ fn an_image_above_100_megapixels_is_refused_from_its_header_naming_file_and_size
 
 #[test]
 fn a_large_image_is_shrunk_to_the_network_input_with_its_intrinsics() {
+    if !crate::common::run_slow_tests(
+        "a_large_image_is_shrunk_to_the_network_input_with_its_intrinsics",
+    ) {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let run = untrained_run(tmp.path());
     // 48 MB of black pixels, a few hundred kB as PNG.

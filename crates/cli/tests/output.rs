@@ -104,6 +104,11 @@ fn assert_checkpoint_write_failed(out: &std::process::Output, run: &Path) {
 
 #[test]
 fn a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint() {
+    if !crate::common::run_slow_tests(
+        "a_full_disk_during_a_checkpoint_write_keeps_the_previous_checkpoint",
+    ) {
+        return;
+    }
     let data = small_dataset();
     let tmp = tempfile::tempdir().unwrap();
     // A fresh run whose first checkpoint does not fit: it leaves no checkpoint, and once there

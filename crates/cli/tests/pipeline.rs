@@ -160,6 +160,9 @@ fn train(data: &Path, out: &Path, iters: &str, extra: &[&str]) -> String {
 
 #[test]
 fn train_resume_eval_infer_and_bench_work_end_to_end() {
+    if !crate::common::run_slow_tests("train_resume_eval_infer_and_bench_work_end_to_end") {
+        return;
+    }
     let data = small_dataset();
     assert!(data.join("image_sets/keyframe.txt").is_file());
     let tmp = tempfile::tempdir().unwrap();

@@ -6,6 +6,9 @@ use crate::common::{arg, assert_clean_failure, json, run_ok, small_dataset, trai
 
 #[test]
 fn a_posecnn_run_trains_evaluates_infers_and_is_timed() {
+    if !crate::common::run_slow_tests("a_posecnn_run_trains_evaluates_infers_and_is_timed") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let data = small_dataset();
     let run = dir.path().join("run");

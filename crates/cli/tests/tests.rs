@@ -4,6 +4,7 @@ mod bad_input;
 mod bop_dataset;
 mod bop_eval;
 mod checkpoints;
+mod command_line;
 mod common;
 mod damaged_data;
 mod determinism;

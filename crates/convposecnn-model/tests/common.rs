@@ -262,3 +262,15 @@ pub(crate) fn synth_batch(objects: &[Vec<SynthObject>], size: usize) -> Result<S
         },
     })
 }
+
+/// Whether the slow tests run: with `RUN_SLOW_TESTS=1` (CI sets it); otherwise says that `test` skips.
+pub(crate) fn run_slow_tests(test: &str) -> bool {
+    let on = std::env::var("RUN_SLOW_TESTS").is_ok_and(|v| !v.is_empty() && v != "0");
+    if !on {
+        #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
+        {
+            eprintln!("{test}: skipped, a slow test (set RUN_SLOW_TESTS=1 to run it)");
+        }
+    }
+    on
+}

@@ -88,6 +88,9 @@ fn train_with_l2(
 
 #[test]
 fn small_preset_overfits_two_synthetic_frames() -> Result<()> {
+    if !crate::common::run_slow_tests("small_preset_overfits_two_synthetic_frames") {
+        return Ok(());
+    }
     overfits_on(&Device::Cpu)
 }
 
@@ -152,6 +155,9 @@ fn mean_raw_norm(quaternion: &Tensor, targets: &TargetTensors, class: u32) -> Re
 /// is near √½ and class 5's near 1. An L2 on the normalised output would leave the norm free.
 #[test]
 fn raw_l2_gives_ambiguous_pixels_a_short_quaternion() -> Result<()> {
+    if !crate::common::run_slow_tests("raw_l2_gives_ambiguous_pixels_a_short_quaternion") {
+        return Ok(());
+    }
     let cfg = ModelConfig {
         dropout_keep: 1.0,
         ..ModelConfig::small()

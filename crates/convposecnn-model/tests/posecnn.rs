@@ -29,6 +29,11 @@ fn angle_deg(a: &[f32], b: [f32; 4]) -> f64 {
 
 #[test]
 fn small_posecnn_overfits_the_orientations_of_two_synthetic_frames() -> Result<()> {
+    if !crate::common::run_slow_tests(
+        "small_posecnn_overfits_the_orientations_of_two_synthetic_frames",
+    ) {
+        return Ok(());
+    }
     let cfg = ModelConfig::for_architecture(Preset::Small, Architecture::PoseCnn);
     let (varmap, model) = seeded_model(&cfg, 11)?;
     let frames = two_frame_objects();

@@ -1,9 +1,10 @@
 //! The oracle (ground-truth fields instead of the network) checks the geometry end to end.
 
-use crate::common::{full_resolution_dataset, tiny_dataset, ycb_sample_dir};
+use super::fixtures::{full_resolution_dataset, tiny_dataset};
 use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::{AggSpec, DeviceKind, EvalOptions, EvalSource};
 use convposecnn::progress::Silent;
+use convposecnn_e2e::ycb_sample_dir;
 use std::path::Path;
 
 fn oracle_options(data: &Path, out: &Path, aggs: &str, noise_deg: f64) -> EvalOptions {
@@ -92,8 +93,7 @@ fn oracle_noise_lowers_rotation_accuracy_but_not_translation() {
 
 #[test]
 fn the_oracle_recovers_the_real_sample_frame() {
-    let Some(sample) = ycb_sample_dir() else {
-        eprintln!("skipped: the YCB-Video sample is not available (set YCB_SAMPLE_DIR)");
+    let Some(sample) = ycb_sample_dir("the_oracle_recovers_the_real_sample_frame") else {
         return;
     };
     let out = tempfile::tempdir().unwrap();

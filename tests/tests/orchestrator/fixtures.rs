@@ -1,4 +1,4 @@
-//! Shared fixtures: a tiny synthetic dataset generated once per test binary.
+//! The orchestrator tests' fixtures: tiny synthetic datasets generated once per test binary.
 
 use convposecnn::options::{ObjectsPerFrame, SynthOptions};
 use convposecnn::progress::Silent;
@@ -41,14 +41,4 @@ pub(crate) fn tiny_dataset() -> &'static Path {
 pub(crate) fn full_resolution_dataset() -> &'static Path {
     static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     synthesize(&DIR, 8, 640, 480)
-}
-
-/// The real YCB-Video sample: `YCB_SAMPLE_DIR`, else `../shared/data/ycb-video-sample` from the workspace root.
-pub(crate) fn ycb_sample_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("YCB_SAMPLE_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/ycb-video-sample")
-        });
-    dir.join("image_sets/keyframe.txt").is_file().then_some(dir)
 }
