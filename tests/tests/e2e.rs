@@ -2,6 +2,8 @@
 
 /// `convposecnn bop-eval` on the real LM-O sample against bop_toolkit's errors and recalls.
 mod bop19;
+/// `convposecnn bop-masks` on the real LM-O sample against bop_toolkit's masks.
+mod bop_masks;
 /// Two instances of one object through the BOP reader, multi-instance Hough and the matching.
 mod bop_multi;
 /// `eval --oracle` on the real LM-O sample through the BOP reader, in BOP units.

@@ -220,6 +220,9 @@ impl BopFrames {
         let mut owner_z = vec![f64::INFINITY; area];
         for (k, class) in classes.iter().enumerate() {
             let path = scene.mask_visib_path(image, k);
+            if !path.exists() {
+                return Err(missing_masks(&path, self.dataset.root(), split));
+            }
             let (w, h, mask) = crate::read_mask(&path)?;
             size_check(&path, w, h)?;
             let z = gts[k].t_mm.z;
@@ -323,6 +326,20 @@ impl BopFrames {
                 })
             })
             .collect()
+    }
+}
+
+/// A visible mask that is not there: BOP's masks are often not shipped (real photographs without
+/// depth), and `convposecnn bop-masks` renders them from the models.
+fn missing_masks(path: &Path, root: &Path, split: SplitName) -> Error {
+    Error::Layout {
+        path: path.to_path_buf(),
+        reason: format!(
+            "is missing: the labels of a BOP image come from its mask_visib/ files; render them \
+             from the models and poses with `convposecnn bop-masks --dataset {} --split {}`",
+            root.display(),
+            split.as_str()
+        ),
     }
 }
 

@@ -14,6 +14,7 @@ mod threads;
 use anyhow::{Context, Result};
 use clap::parser::ValueSource;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
+use convposecnn::bop_masks::BopMasksOptions;
 use convposecnn::bop19::{BopError, BopEvalOptions};
 use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::paper;
@@ -51,6 +52,7 @@ enum Command {
     Infer(InferArgs),
     Bench(BenchArgs),
     BopEval(BopEvalArgs),
+    BopMasks(BopMasksArgs),
 }
 
 /// Render a synthetic dataset in the YCB-Video layout (data/, models/, image_sets/, classes.txt)
@@ -401,6 +403,31 @@ struct BopEvalArgs {
     out: PathBuf,
 }
 
+/// Write BOP's mask/ and mask_visib/ for a dataset that has none, from its models and poses.
+///
+/// Renders each annotated instance's model (models/) at its ground-truth pose with OpenGL's
+/// sampling: mask/ is the silhouette, mask_visib/ the visible part, decided as bop_toolkit's
+/// calc_gt_masks.py does (BOP19 visibility, delta 15 mm) against the image's depth/ file. An
+/// image without depth is decided against the annotated objects rendered together, so an object
+/// that is not annotated hides nothing. Prints the visible pixels against scene_gt_info.json's
+/// px_count_visib where that file is there, and the instances something unannotated hides.
+/// Existing masks are kept unless --overwrite is given; every file is written atomically.
+#[derive(Debug, clap::Args)]
+struct BopMasksArgs {
+    /// The BOP dataset folder (camera.json, models/, <split>/<scene>/).
+    #[arg(long, value_name = "DIR")]
+    dataset: PathBuf,
+    /// The split folder whose scenes get masks.
+    #[arg(long, value_name = "NAME", default_value = "test")]
+    split: String,
+    /// Replace masks that are already there (without it the command refuses, naming the first).
+    #[arg(long)]
+    overwrite: bool,
+    /// Also write every instance's pixel counts, ours and scene_gt_info.json's, to this JSON file.
+    #[arg(long, value_name = "JSON")]
+    report: Option<PathBuf>,
+}
+
 /// Time the pipeline as in the paper's timing tables, on random inputs.
 ///
 /// Reports training iterations per second, the inference time per frame split into the forward
@@ -487,6 +514,7 @@ fn run(command: Command, typed: Vec<String>) -> Result<()> {
         Command::Infer(a) => infer(a),
         Command::Bench(a) => bench(a),
         Command::BopEval(a) => bop_eval(a),
+        Command::BopMasks(a) => bop_masks(a),
     }
 }
 
@@ -675,6 +703,19 @@ fn bop_eval(a: BopEvalArgs) -> Result<()> {
     let scores = convposecnn::bop_eval(&opts, &mut bars::Bars::default())
         .with_context(|| format!("evaluating {}", opts.results.display()))?;
     diagnostics::print(&scores)?;
+    Ok(())
+}
+
+fn bop_masks(a: BopMasksArgs) -> Result<()> {
+    let opts = BopMasksOptions {
+        dataset: a.dataset,
+        split: a.split,
+        overwrite: a.overwrite,
+        report: a.report,
+    };
+    let summary = convposecnn::bop_masks(&opts, &mut bars::Bars::default())
+        .with_context(|| format!("writing the masks of {}", opts.dataset.display()))?;
+    diagnostics::print(&summary)?;
     Ok(())
 }
 

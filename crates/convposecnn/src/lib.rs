@@ -22,6 +22,7 @@ pub mod atomic;
 pub mod bench;
 pub mod bop19;
 pub mod bop_eval;
+pub mod bop_masks;
 pub mod dataset;
 pub mod distributed;
 pub mod error;
@@ -41,6 +42,7 @@ pub mod vgg16_file;
 
 pub use bench::bench;
 pub use bop_eval::bop_eval;
+pub use bop_masks::bop_masks;
 pub use error::{Error, Result};
 pub use eval::evaluate;
 pub use infer::infer;
