@@ -3,7 +3,7 @@
 //!
 //! The MPI tests need a binary built with the `mpi` feature and `mpirun` on the PATH
 //! (`cargo test -p cli --features mpi --test tests distributed`; `cargo xtask ci` runs them when
-//! `mpirun` is present); elsewhere they print why they skip.
+//! `.ci/run` finds `mpirun`, the MPI headers and libclang); elsewhere they print why they skip.
 
 use crate::common::{
     Safetensors, arg, assert_clean_failure, json, run_ok, small_dataset, strs, train_small_args,
