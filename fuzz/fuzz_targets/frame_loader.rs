@@ -8,9 +8,10 @@ use libfuzzer_sys::fuzz_target;
 use nalgebra::{Matrix3, Matrix3x4};
 use std::path::PathBuf;
 use std::sync::OnceLock;
-use ycb_data::files::{write_depth_png, write_label_png, write_rgb8_png};
+use frames::files::{write_depth_png, write_label_png, write_rgb8_png};
+use frames::{ClassId, FrameId, FrameMeta};
 use ycb_data::mat::write_meta;
-use ycb_data::{ClassId, Dataset, FrameId, FrameMeta};
+use ycb_data::{Dataset, MetaFile};
 
 const W: u32 = 8;
 const H: u32 = 6;
@@ -34,12 +35,14 @@ fn fixture() -> &'static (PathBuf, Vec<Vec<u8>>) {
         let mut pose = Matrix3x4::zeros();
         pose.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
         pose[(2, 3)] = 0.6;
-        let meta = FrameMeta {
-            cls_indexes: vec![ClassId(14)],
-            poses: vec![pose],
-            center: vec![[4.0, 3.0]],
+        let meta = MetaFile {
+            frame: FrameMeta {
+                cls_indexes: vec![ClassId(14)],
+                poses: vec![pose],
+                center: vec![[4.0, 3.0]],
+                intrinsic_matrix: Matrix3::new(13.3, 0.0, 3.9, 0.0, 13.3, 3.0, 0.0, 0.0, 1.0),
+            },
             factor_depth: 10000.0,
-            intrinsic_matrix: Matrix3::new(13.3, 0.0, 3.9, 0.0, 13.3, 3.0, 0.0, 0.0, 1.0),
             rotation_translation_matrix: Some(Matrix3x4::identity()),
             vertmap: None,
         };

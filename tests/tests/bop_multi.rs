@@ -81,7 +81,7 @@ fn write_dataset(root: &Path) {
         &BTreeMap::from([(0, camera)]),
     )
     .unwrap();
-    ycb_data::files::write_rgb8_png(
+    frames::files::write_rgb8_png(
         &scene.join("rgb/000000.png"),
         &vec![120u8; (W * H * 3) as usize],
         W,

@@ -2,7 +2,7 @@
 //! data crate's, their one home.
 
 use hough_vote::testing::{YCB_VIDEO_CAMERA, YCB_VIDEO_EXTENTS_M};
-use ycb_data::{EXTENTS_M, Intrinsics};
+use ycb_data::{EXTENTS_M, YCB_FIRST_CAMERA};
 
 #[test]
 fn hough_votes_test_extents_are_ycb_videos() {
@@ -17,7 +17,7 @@ fn hough_votes_test_extents_are_ycb_videos() {
 
 #[test]
 fn hough_votes_test_camera_is_ycb_videos_first() {
-    let home = Intrinsics::YCB_FIRST_CAMERA;
+    let home = YCB_FIRST_CAMERA;
     let copy = YCB_VIDEO_CAMERA;
     assert_eq!(
         [copy.fx, copy.fy, copy.cx, copy.cy],

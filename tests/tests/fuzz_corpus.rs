@@ -4,12 +4,13 @@
 //! `UPDATE_FUZZ_SEEDS=1 cargo test -p convposecnn-e2e fuzz` rewrites `fuzz/seeds/`.
 
 use convposecnn_e2e::workspace_root;
+use frames::{ClassId, FrameMeta};
 use nalgebra::{Matrix3, Matrix3x4};
 use std::path::{Path, PathBuf};
 use ycb_data::mat::{WriteOptions, encode_meta, parse_arrays, parse_meta};
-use ycb_data::{ClassId, FrameMeta, Vertmap};
+use ycb_data::{MetaFile, Vertmap};
 
-fn meta(objects: &[u8], vertmap: Option<(usize, usize)>) -> FrameMeta {
+fn meta(objects: &[u8], vertmap: Option<(usize, usize)>) -> MetaFile {
     let k = Matrix3::new(
         1066.778, 0.0, 312.9869, 0.0, 1067.487, 241.3109, 0.0, 0.0, 1.0,
     );
@@ -29,12 +30,14 @@ fn meta(objects: &[u8], vertmap: Option<(usize, usize)>) -> FrameMeta {
         .iter()
         .map(|p| [312.9869 + 1066.778 * p[(0, 3)] / p[(2, 3)], 241.3109])
         .collect();
-    FrameMeta {
-        cls_indexes: objects.iter().map(|&c| ClassId(c)).collect(),
-        poses,
-        center,
+    MetaFile {
+        frame: FrameMeta {
+            cls_indexes: objects.iter().map(|&c| ClassId(c)).collect(),
+            poses,
+            center,
+            intrinsic_matrix: k,
+        },
         factor_depth: 10000.0,
-        intrinsic_matrix: k,
         rotation_translation_matrix: Some(Matrix3x4::identity()),
         vertmap: vertmap.map(|(width, height)| Vertmap {
             width,
@@ -94,7 +97,7 @@ fn fuzz_seed_corpus_is_what_the_writer_produces() {
             path.display()
         );
         let parsed = parse_meta(&bytes, Path::new(name)).expect("a seed parses");
-        assert!(parsed.num_objects() >= 1);
+        assert!(parsed.frame.num_objects() >= 1);
     }
 }
 

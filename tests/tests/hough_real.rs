@@ -5,9 +5,10 @@
 //! 1 px with sub-pixel refinement (within 1.5 px with the paper's integer argmax).
 
 use convposecnn_e2e::ycb_sample_dir;
+use frames::FrameId;
 use hough_vote::testing::{ObjectCentre, ground_truth_vertex};
 use hough_vote::{CameraIntrinsics, HoughConfig, SubpixelRefinement, VoteField, try_vote};
-use ycb_data::{Dataset, EXTENTS_M, FrameId, NUM_CLASSES};
+use ycb_data::{Dataset, EXTENTS_M, NUM_CLASSES};
 
 /// The largest distance from the meta `center` the paper-exact layer may land: its integer argmax
 /// breaks ties on a plateau of equal votes towards the first cell in raster order.

@@ -10,14 +10,19 @@ use std::path::{Path, PathBuf};
 
 /// The math crates: no ML framework, no I/O, no other project crate.
 const PURE: [&str; 4] = ["quat-agg", "hough-vote", "adds-metrics", "mesh-raster"];
+/// The format-neutral types every dataset reader produces (frames, ids, object sets, the loader,
+/// the bounded and atomic file helpers): no project crate, no ML framework.
+const FRAMES: &str = "frames";
 /// The crates that know dataset files and never tensors.
 const FILE_CRATES: [&str; 3] = ["ycb-data", "ycb-synth", "bop-data"];
-/// The project crates a dataset crate may depend on: the YCB-Video reader (its bounded reads and
-/// formats) and the rasteriser.
-const FILE_CRATE_DEPS: [&str; 2] = ["ycb-data", "mesh-raster"];
-/// Further project crates one dataset crate may depend on: the generator writes the BOP layout
-/// through the BOP reader's own writers.
-const FILE_CRATE_EXTRA_DEPS: [(&str, &str); 1] = [("ycb-synth", "bop-data")];
+/// The project crates a dataset crate may depend on: the frame types the readers share, and the
+/// rasteriser.
+const FILE_CRATE_DEPS: [&str; 2] = [FRAMES, "mesh-raster"];
+/// Further project crates one dataset crate may depend on: the generator writes the YCB-Video
+/// layout through the YCB-Video reader's MAT writer and class table, and the BOP layout through
+/// the BOP reader's own writers.
+const FILE_CRATE_EXTRA_DEPS: [(&str, &str); 2] =
+    [("ycb-synth", "ycb-data"), ("ycb-synth", "bop-data")];
 const MODEL: &str = "convposecnn-model";
 const ORCHESTRATOR: &str = "convposecnn";
 /// The only crates that print: the two front ends, and the test package that says why a test skips.
@@ -145,6 +150,24 @@ pub(crate) fn check_dependencies(meta: &Value) -> Vec<String> {
                 );
             }
         }
+        if name == FRAMES {
+            for dep in ML_CRATES {
+                forbid(
+                    &mut problems,
+                    pkg,
+                    dep,
+                    "frames knows files and frames, never tensors",
+                );
+            }
+            for dep in &project {
+                forbid(
+                    &mut problems,
+                    pkg,
+                    dep,
+                    "frames sits below every reader and depends on no project crate",
+                );
+            }
+        }
         if FILE_CRATES.contains(&name) {
             for dep in ML_CRATES {
                 forbid(
@@ -162,7 +185,7 @@ pub(crate) fn check_dependencies(meta: &Value) -> Vec<String> {
                         &mut problems,
                         pkg,
                         dep,
-                        "dataset crates depend only on ycb-data and mesh-raster (and ycb-synth on bop-data)",
+                        "dataset crates depend only on frames and mesh-raster (and ycb-synth on ycb-data and bop-data)",
                     );
                 }
             }
@@ -185,13 +208,14 @@ pub(crate) fn check_dependencies(meta: &Value) -> Vec<String> {
                 );
             }
         }
-        if name != ORCHESTRATOR
-            && pkg.deps.iter().any(|d| d == MODEL)
-            && pkg.deps.iter().any(|d| d == "ycb-data")
-        {
-            problems.push(format!(
-                "{name} depends on both {MODEL} and ycb-data: only {ORCHESTRATOR} sees both"
-            ));
+        if name != ORCHESTRATOR && pkg.deps.iter().any(|d| d == MODEL) {
+            for data in [FRAMES, "ycb-data", "bop-data"] {
+                if pkg.deps.iter().any(|d| d == data) {
+                    problems.push(format!(
+                        "{name} depends on both {MODEL} and {data}: only {ORCHESTRATOR} sees both"
+                    ));
+                }
+            }
         }
         if name == "xtask" {
             for dep in &project {
@@ -411,6 +435,41 @@ mod tests {
                 .iter()
                 .any(|p| p.contains("cli reaches the crates only through convposecnn"))
         );
+    }
+
+    #[test]
+    fn frames_sits_below_the_readers() {
+        let ok = meta(&[
+            ("frames", &["image", "nalgebra"]),
+            ("ycb-data", &["frames", "matfile"]),
+            ("bop-data", &["frames", "serde_json"]),
+            (
+                "ycb-synth",
+                &["frames", "ycb-data", "bop-data", "mesh-raster"],
+            ),
+            ("mesh-raster", &["nalgebra"]),
+        ]);
+        assert!(
+            check_dependencies(&ok).is_empty(),
+            "{:?}",
+            check_dependencies(&ok)
+        );
+        let bad = meta(&[
+            ("frames", &["ycb-data", "candle-core"]),
+            ("ycb-data", &["frames"]),
+            ("bop-data", &["ycb-data"]),
+        ]);
+        let problems = check_dependencies(&bad);
+        for want in [
+            "frames depends on ycb-data: frames sits below every reader",
+            "frames depends on candle-core: frames knows files and frames, never tensors",
+            "bop-data depends on ycb-data: dataset crates depend only on frames and mesh-raster",
+        ] {
+            assert!(
+                problems.iter().any(|p| p.contains(want)),
+                "{want}: {problems:?}"
+            );
+        }
     }
 
     #[test]

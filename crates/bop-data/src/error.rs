@@ -132,13 +132,13 @@ pub enum Error {
     Image {
         /// The bounded PNG reader's error.
         #[from]
-        source: ycb_data::Error,
+        source: frames::Error,
     },
     /// A file that could not be written (the message names it).
     #[error("{source}")]
     Write {
         /// The atomic writer's or the PNG encoder's error.
-        source: ycb_data::Error,
+        source: frames::Error,
     },
     /// A value the format cannot hold: a number that is not finite, a mesh without vertices, a
     /// face index outside the vertices.

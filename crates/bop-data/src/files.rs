@@ -3,8 +3,8 @@
 //! The limits are far above what the BOP datasets hold (the reasons are at each constant) and
 //! keep a wrong file, or a link to an endless stream, from costing more than that limit.
 
+use frames::files::{BoundedReadError, read_at_most};
 use std::path::Path;
-use ycb_data::files::{BoundedReadError, read_at_most};
 
 use crate::error::{Error, Result};
 
@@ -34,7 +34,7 @@ pub const MAX_RESULTS_CSV_BYTES: u64 = 1 << 30;
 /// of 20 million triangles fits.
 pub const MAX_PLY_BYTES: u64 = 1 << 30;
 
-/// Reads a whole file of at most `limit_bytes` (`ycb_data::files::read_at_most`, which never
+/// Reads a whole file of at most `limit_bytes` (`frames::files::read_at_most`, which never
 /// reads past the limit, so a link to an endless stream costs `limit_bytes` and no more); `what`
 /// names the kind of file in the error (`a scene_gt.json file`).
 pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {

@@ -25,11 +25,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use nalgebra::{Matrix3x4, Point3};
-use ycb_data::{
+use frames::{
     Frame, FrameId, FrameMeta, FrameOptions, FrameSource, ObjectInfo, ObjectModel, ObjectSet,
     SplitName,
 };
+use nalgebra::{Matrix3x4, Point3};
 
 use crate::dataset::{BopDataset, BopScene};
 use crate::error::{Error, Result};
@@ -196,14 +196,14 @@ impl BopFrames {
         }
 
         let rgb_path = rgb_path(&scene, image);
-        let (color, _) = ycb_data::files::read_color_png(&rgb_path)?;
+        let (color, _) = frames::files::read_color_png(&rgb_path)?;
         let (width, height) = color.dimensions();
         let size_check = |path: &Path, w: u32, h: u32| -> Result<()> {
             if (w, h) == (width, height) {
                 return Ok(());
             }
             Err(Error::Image {
-                source: ycb_data::Error::ImageSize {
+                source: frames::Error::ImageSize {
                     path: path.to_path_buf(),
                     found_width: w,
                     found_height: h,
@@ -234,7 +234,7 @@ impl BopFrames {
         }
 
         let depth_path = scene.depth_path(image);
-        let depth_m = if ycb_data::files::optional_file_is_present(&depth_path)? {
+        let depth_m = if frames::files::optional_file_is_present(&depth_path)? {
             let depth = crate::read_depth_mm(&depth_path, camera.depth_scale)?;
             size_check(&depth_path, depth.width, depth.height)?;
             depth
@@ -268,11 +268,7 @@ impl BopFrames {
             cls_indexes: classes,
             poses,
             center,
-            // Depth PNG units per metre.
-            factor_depth: MM_PER_M / camera.depth_scale,
             intrinsic_matrix: k,
-            rotation_translation_matrix: None,
-            vertmap: None,
         };
         Ok(Frame {
             id: *id,
@@ -357,10 +353,10 @@ fn object_set(infos: &BTreeMap<u32, ModelInfo>, path: &Path) -> Result<ObjectSet
 }
 
 /// A BOP error as the readers' shared error: an image error is passed on as it is.
-fn shared(e: Error) -> ycb_data::Error {
+fn shared(e: Error) -> frames::Error {
     match e {
         Error::Image { source } => source,
-        other => ycb_data::Error::Reader(Box::new(other)),
+        other => frames::Error::Reader(Box::new(other)),
     }
 }
 
@@ -373,7 +369,7 @@ impl FrameSource for BopFrames {
         &self.objects
     }
 
-    fn image_set(&self, name: &str) -> ycb_data::Result<Vec<FrameId>> {
+    fn image_set(&self, name: &str) -> frames::Result<Vec<FrameId>> {
         self.split_frames(name).map_err(shared)
     }
 
@@ -381,7 +377,7 @@ impl FrameSource for BopFrames {
         &self,
         split: &str,
         targets: Option<&Path>,
-    ) -> ycb_data::Result<Vec<FrameId>> {
+    ) -> frames::Result<Vec<FrameId>> {
         match self.bop_targets(split, targets) {
             Some(path) => self.target_frames(split, &path),
             None => self.split_frames(split),
@@ -391,15 +387,15 @@ impl FrameSource for BopFrames {
 
     /// BOP's renders (`train_pbr`) are photographs of whole scenes, not objects on alpha, so
     /// none is composited: a BOP dataset has no frames of this kind.
-    fn synthetic_frames(&self) -> ycb_data::Result<Vec<FrameId>> {
+    fn synthetic_frames(&self) -> frames::Result<Vec<FrameId>> {
         Ok(Vec::new())
     }
 
-    fn frame_with(&self, id: &FrameId, _options: &FrameOptions) -> ycb_data::Result<Frame> {
+    fn frame_with(&self, id: &FrameId, _options: &FrameOptions) -> frames::Result<Frame> {
         self.load(id).map_err(shared)
     }
 
-    fn models(&self) -> ycb_data::Result<Vec<ObjectModel>> {
+    fn models(&self) -> frames::Result<Vec<ObjectModel>> {
         self.point_models().map_err(shared)
     }
 

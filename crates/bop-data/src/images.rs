@@ -1,7 +1,7 @@
 //! Depth images and masks: 16-bit depth PNGs scaled to millimetres as bop_toolkit scales them,
 //! and the 8-bit `mask` / `mask_visib` PNGs.
 //!
-//! Both go through `ycb_data::files`' bounded PNG decoder: the file is read up to its limit and
+//! Both go through `frames::files`' bounded PNG decoder: the file is read up to its limit and
 //! the header's size is checked before any pixel buffer is allocated.
 
 use std::path::Path;
@@ -36,7 +36,7 @@ impl DepthImage {
 /// the `f64` product rounded once, which differs in about one pixel value in five for
 /// `depth_scale = 0.1` (checked against NumPy 2.4 for every 16-bit value).
 pub fn read_depth_mm(path: &Path, depth_scale: f64) -> Result<DepthImage> {
-    let (width, height, raw) = ycb_data::files::read_depth_png(path)?;
+    let (width, height, raw) = frames::files::read_depth_png(path)?;
     let scale = depth_scale as f32;
     let mm = raw.into_iter().map(|d| f32::from(d) * scale).collect();
     Ok(DepthImage { width, height, mm })
@@ -46,6 +46,6 @@ pub fn read_depth_mm(path: &Path, depth_scale: f64) -> Result<DepthImage> {
 /// `(width, height, pixels)`, a pixel `true` where the mask is not 0 (bop_toolkit's
 /// `load_depth(path).astype(bool)`), row by row.
 pub fn read_mask(path: &Path) -> Result<(u32, u32, Vec<bool>)> {
-    let (width, height, raw) = ycb_data::files::read_label_png(path)?;
+    let (width, height, raw) = frames::files::read_label_png(path)?;
     Ok((width, height, raw.into_iter().map(|v| v != 0).collect()))
 }

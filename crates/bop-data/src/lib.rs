@@ -49,10 +49,10 @@ pub mod scene;
 pub mod targets;
 pub mod write;
 
+pub use self::frames::{BOP_LAYOUT_MARKS, BopFrames, MM_PER_M, looks_like_bop};
 pub use camera::{DatasetCamera, parse_camera, read_camera};
 pub use dataset::{BopDataset, BopScene, model_file_name};
 pub use error::{Error, Result};
-pub use frames::{BOP_LAYOUT_MARKS, BopFrames, MM_PER_M, looks_like_bop};
 pub use images::{DepthImage, read_depth_mm, read_mask};
 pub use models_info::{ContinuousSymmetry, ModelInfo, parse_models_info, read_models_info};
 pub use ply::{PlyMesh, parse_ply, read_ply};

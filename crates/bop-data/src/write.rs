@@ -1,7 +1,7 @@
 //! Writers of the BOP files, each taking the structs its reader returns, and [`gt_info`], the
 //! visibility facts of `scene_gt_info.json` computed from masks as bop_toolkit computes them.
 //!
-//! Every file is written atomically (`ycb_data::files::write_atomic`: a reader sees the old file
+//! Every file is written atomically (`frames::files::write_atomic`: a reader sees the old file
 //! or the whole new one). The JSON files have bop_toolkit's `inout.save_json` layout (one entry
 //! per line, keys sorted, Python's `", "` and `": "` separators); numbers are written as the
 //! shortest decimal that parses back to the same `f64`, so each reader returns exactly the values
@@ -235,14 +235,14 @@ pub fn write_ply(path: &Path, mesh: &PlyMesh) -> Result<()> {
 /// 255 where `mask` is `true` and 0 elsewhere, row-major.
 pub fn write_mask(path: &Path, width: u32, height: u32, mask: &[bool]) -> Result<()> {
     let grey: Vec<u8> = mask.iter().map(|&m| if m { 255 } else { 0 }).collect();
-    ycb_data::files::write_label_png(path, &grey, width, height)
+    frames::files::write_label_png(path, &grey, width, height)
         .map_err(|source| Error::Write { source })
 }
 
 /// Writes a depth image (`depth/IMID.png`) as a 16-bit greyscale PNG, row-major; a value times
 /// the image's `depth_scale` is the depth in millimetres, 0 means no depth.
 pub fn write_depth(path: &Path, width: u32, height: u32, depth: &[u16]) -> Result<()> {
-    ycb_data::files::write_depth_png(path, depth, width, height)
+    frames::files::write_depth_png(path, depth, width, height)
         .map_err(|source| Error::Write { source })
 }
 
@@ -404,7 +404,7 @@ impl JsonWriter<'_> {
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    ycb_data::files::write_atomic(path, bytes).map_err(|source| Error::Write { source })
+    frames::files::write_atomic(path, bytes).map_err(|source| Error::Write { source })
 }
 
 /// `value` as Python's `json.dumps` spells it: `", "` between items, `": "` after keys.

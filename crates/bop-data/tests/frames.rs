@@ -3,8 +3,8 @@
 use bop_data::{
     BopDataset, BopFrames, read_depth_mm, read_mask, read_scene_gt, read_scene_gt_info,
 };
+use frames::{ClassId, FrameId, FrameOptions, FrameSource, SplitName};
 use std::path::Path;
-use ycb_data::{ClassId, FrameId, FrameOptions, FrameSource, SplitName};
 
 use crate::common::sample_dir;
 
@@ -218,7 +218,7 @@ mod tiny {
             depth_scale: 0.1,
         };
         write_scene_camera(&scene.join("scene_camera.json"), &[(0, camera)].into()).unwrap();
-        ycb_data::files::write_rgb8_png(
+        frames::files::write_rgb8_png(
             &scene.join("rgb/000000.png"),
             &vec![90u8; (W * H * 3) as usize],
             W,

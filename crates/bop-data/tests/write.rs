@@ -305,7 +305,7 @@ fn masks_and_depth_read_back() {
     let path = dir.path().join("mask/000000_000001.png");
     write_mask(&path, w, h, &mask).unwrap();
     assert_eq!(read_mask(&path).unwrap(), (w, h, mask.clone()));
-    let grey = ycb_data::files::read_label_png(&path).unwrap().2;
+    let grey = frames::files::read_label_png(&path).unwrap().2;
     assert!(
         grey.iter()
             .zip(&mask)
@@ -316,7 +316,7 @@ fn masks_and_depth_read_back() {
     let path = dir.path().join("depth/000000.png");
     write_depth(&path, w, h, &depth).unwrap();
     assert_eq!(
-        ycb_data::files::read_depth_png(&path).unwrap(),
+        frames::files::read_depth_png(&path).unwrap(),
         (w, h, depth.clone())
     );
     let mm = read_depth_mm(&path, 0.1).unwrap();
@@ -389,7 +389,7 @@ fn gt_info_agrees_with_the_lmo_sample() {
     let scene = BopDataset::open(&dir).unwrap().scene("test", 2);
     let infos = read_scene_gt_info(&scene.scene_gt_info_path()).unwrap();
     let im_id = 3;
-    let (w, h, depth) = ycb_data::files::read_depth_png(&scene.depth_path(im_id)).unwrap();
+    let (w, h, depth) = frames::files::read_depth_png(&scene.depth_path(im_id)).unwrap();
     let read = |path: &Path| {
         let (mw, mh, m) = read_mask(path).unwrap();
         assert_eq!((mw, mh), (w, h));

@@ -1,14 +1,14 @@
 //! Atomic file output for the commands: every artefact is written to a temporary sibling, synced and
-//! renamed into place by `ycb_data::files`, and interrupted writes are cleaned up.
+//! renamed into place by `frames::files`, and interrupted writes are cleaned up.
 
 use crate::error::{Error, Result};
 use std::io::Write;
 use std::path::Path;
 
-/// Writes `bytes` to `path` atomically and durably (see [`ycb_data::files::write_atomic`], the one
+/// Writes `bytes` to `path` atomically and durably (see [`frames::files::write_atomic`], the one
 /// implementation).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    Ok(ycb_data::files::write_atomic(path, bytes)?)
+    Ok(frames::files::write_atomic(path, bytes)?)
 }
 
 /// Like [`write_atomic`], with the content produced by `fill` into a buffered writer.
@@ -16,7 +16,7 @@ pub fn write_atomic_with(
     path: &Path,
     fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
 ) -> Result<()> {
-    Ok(ycb_data::files::write_atomic_with(path, fill)?)
+    Ok(frames::files::write_atomic_with(path, fill)?)
 }
 
 /// Creates the output folder `dir` when missing and checks that files can be created in it, so that
@@ -27,14 +27,14 @@ pub fn prepare_output_dir(dir: &Path) -> Result<()> {
         source,
     };
     std::fs::create_dir_all(dir).map_err(fail)?;
-    let probe = ycb_data::files::temporary_path(&dir.join("write-probe"));
+    let probe = frames::files::temporary_path(&dir.join("write-probe"));
     std::fs::File::create(&probe).map_err(fail)?;
     std::fs::remove_file(&probe).map_err(fail)
 }
 
 /// Removes `path` if it exists; a missing file is not an error.
 pub fn remove_if_present(path: &Path) -> Result<()> {
-    Ok(ycb_data::files::remove_if_present(path)?)
+    Ok(frames::files::remove_if_present(path)?)
 }
 
 /// Serialises `value` as pretty JSON into `path`, atomically.
@@ -53,7 +53,7 @@ pub fn remove_interrupted_writes(dir: &Path) -> Result<()> {
     for entry in entries.flatten() {
         let name = entry.file_name();
         let name = name.to_string_lossy();
-        if ycb_data::files::is_interrupted_write(&name) {
+        if frames::files::is_interrupted_write(&name) {
             let path = entry.path();
             std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
         }

@@ -12,11 +12,11 @@ use crate::step::{Example, ShapeModel, Trainer};
 use candle_core::Tensor;
 use convposecnn_model::ModelConfig;
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
+use frames::TrainingTargets;
 use image::RgbImage;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::time::{Duration, Instant};
-use ycb_data::TrainingTargets;
 
 /// Share of the dense quaternions replaced by random ones in the aggregation workload (the quat-agg benches use 20 %).
 const OUTLIER_FRACTION: f64 = 0.2;

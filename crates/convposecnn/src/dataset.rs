@@ -1,13 +1,47 @@
-//! Opening a dataset in either layout as the readers' [`FrameSource`]; everything above this is
+//! Opening a dataset in any known layout as the readers' [`FrameSource`]; everything above this is
 //! format-blind.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use ycb_data::FrameSource;
+use frames::FrameSource;
 
 use crate::error::{Error, Result};
 use crate::options::DatasetFormat;
+
+/// How a root folder in one format's layout is recognised.
+struct Recognition {
+    /// Its `--format` name.
+    format: DatasetFormat,
+    /// Whether a root folder has the layout's marks.
+    looks_like: fn(&Path) -> bool,
+    /// What `looks_like` looks for, for error messages.
+    marks: &'static str,
+    /// The dataset, in the messages of a folder with no layout (`a BOP dataset`).
+    dataset: &'static str,
+    /// The layout, in the messages of a folder with several (`the BOP layout`).
+    layout: &'static str,
+}
+
+/// The one place where dataset formats are recognised, in the order messages name them: a new
+/// format (a crate above `frames` implementing [`FrameSource`], with its [`DatasetFormat`] name,
+/// which [`open_dataset`] must then open) is one more entry.
+const FORMATS: [Recognition; 2] = [
+    Recognition {
+        format: DatasetFormat::Bop,
+        looks_like: bop_data::looks_like_bop,
+        marks: bop_data::BOP_LAYOUT_MARKS,
+        dataset: "a BOP dataset",
+        layout: "the BOP layout",
+    },
+    Recognition {
+        format: DatasetFormat::Ycb,
+        looks_like: ycb_data::looks_like_ycb,
+        marks: ycb_data::YCB_LAYOUT_MARKS,
+        dataset: "a YCB-Video dataset",
+        layout: "YCB-Video's",
+    },
+];
 
 /// Opens `root` as `format` says, or recognises its layout when `format` is `None`: the BOP
 /// layout by a `models_info.json`, YCB-Video's by `data/`, `data_syn/` or `image_sets/`. A
@@ -32,25 +66,33 @@ pub fn detect_format(root: &Path) -> Result<DatasetFormat> {
                 .to_string(),
         });
     }
-    let bop = bop_data::looks_like_bop(root);
-    let ycb = ycb_data::looks_like_ycb(root);
-    match (bop, ycb) {
-        (true, false) => Ok(DatasetFormat::Bop),
-        (false, true) => Ok(DatasetFormat::Ycb),
-        (true, true) => Err(Error::Run {
+    let found: Vec<&Recognition> = FORMATS.iter().filter(|r| (r.looks_like)(root)).collect();
+    let list = |formats: &[&Recognition], part: fn(&Recognition) -> String, and: &str| {
+        formats
+            .iter()
+            .map(|r| part(r))
+            .collect::<Vec<_>>()
+            .join(and)
+    };
+    match found.as_slice() {
+        [one] => Ok(one.format),
+        [] => Err(Error::Run {
             path: root.to_path_buf(),
             reason: format!(
-                "has both the BOP layout ({}) and YCB-Video's ({}); say which with --format bop|ycb",
-                bop_data::BOP_LAYOUT_MARKS,
-                ycb_data::YCB_LAYOUT_MARKS
+                "is neither {}",
+                list(
+                    &FORMATS.iter().collect::<Vec<_>>(),
+                    |r| format!("{} (no {})", r.dataset, r.marks),
+                    " nor "
+                )
             ),
         }),
-        (false, false) => Err(Error::Run {
+        several => Err(Error::Run {
             path: root.to_path_buf(),
             reason: format!(
-                "is neither a BOP dataset (no {}) nor a YCB-Video dataset (no {})",
-                bop_data::BOP_LAYOUT_MARKS,
-                ycb_data::YCB_LAYOUT_MARKS
+                "has both {}; say which with --format {}",
+                list(several, |r| format!("{} ({})", r.layout, r.marks), " and "),
+                list(several, |r| r.format.to_string(), "|")
             ),
         }),
     }

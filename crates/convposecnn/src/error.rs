@@ -58,7 +58,10 @@ pub enum Error {
     /// The dataset generator failed.
     #[error(transparent)]
     Synth(#[from] ycb_synth::SynthError),
-    /// Reading the dataset failed.
+    /// Reading a dataset, loading a frame or writing a file failed.
+    #[error(transparent)]
+    Frames(#[from] frames::Error),
+    /// A file of a YCB-Video dataset is unreadable or malformed.
     #[error(transparent)]
     Data(#[from] ycb_data::Error),
     /// A metric or report could not be computed.

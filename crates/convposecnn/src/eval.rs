@@ -22,12 +22,12 @@ use adds_metrics::{
     DenseSummary, InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
 };
 use convposecnn_model::Architecture;
+use frames::{ClassId, Frame, FrameId, ObjectSet, TrainingTargets};
 use hough_vote::HoughConfig;
 use nalgebra::Isometry3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use std::time::Instant;
-use ycb_data::{ClassId, Frame, FrameId, ObjectSet, TrainingTargets};
 
 /// The BOP19 `time` of an image whose time was not measured.
 const BOP_TIME_NOT_MEASURED: f64 = -1.0;

@@ -4,19 +4,19 @@ use crate::error::{Error, Result};
 use crate::estimate::DenseFields;
 use candle_core::{Device, Tensor};
 use convposecnn_model::TargetTensors;
+use frames::{Frame, FrameId, FrameOptions, FrameSource, TrainingTargets};
 use hough_vote::CameraIntrinsics;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
-use ycb_data::{Frame, FrameId, FrameSource, TrainingTargets};
 
 /// Loads a frame and downsamples it by `factor` (1 keeps it).
 pub fn load_frame(dataset: &dyn FrameSource, id: &FrameId, factor: u32) -> Result<Frame> {
-    let frame = dataset.frame_with(id, &ycb_data::FrameOptions::for_training())?;
+    let frame = dataset.frame_with(id, &FrameOptions::for_training())?;
     if factor == 1 {
         return Ok(frame);
     }
-    Ok(ycb_data::downsample_frame(&frame, factor)?)
+    Ok(frames::downsample_frame(&frame, factor)?)
 }
 
 /// The frame's camera, from its meta's intrinsic matrix.

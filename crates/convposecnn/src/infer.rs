@@ -12,13 +12,13 @@ use crate::report::plot::{ColourScale, segment, with_colour_scale, with_legend};
 use crate::report::write_png;
 use crate::run_folder::load_run;
 use convposecnn_model::Architecture;
+use frames::{ClassId, FrameMeta, Intrinsics, ObjectSet};
 use hough_vote::CameraIntrinsics;
 use image::{Rgb, RgbImage};
 use nalgebra::{Isometry3, Point3};
 use rand::SeedableRng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use ycb_data::{ClassId, FrameMeta, Intrinsics, ObjectSet};
 
 /// The predicted boxes' colour.
 const GREEN: Rgb<u8> = Rgb([0, 220, 0]);
@@ -147,14 +147,14 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         )
     };
     let meta = match sibling_meta(&opts.image) {
-        Some(path) => Some(ycb_data::mat::read_meta(&path)?),
+        Some(path) => Some(ycb_data::mat::read_meta(&path)?.frame),
         None => None,
     };
     let full = match (&opts.intrinsics, &meta) {
         (Some(k), _) => [k.fx, k.fy, k.cx, k.cy],
         (None, Some(m)) => m.fx_fy_cx_cy(),
         (None, None) => {
-            let k = Intrinsics::ycb_first_camera(w0 as usize, h0 as usize);
+            let k = ycb_data::ycb_first_camera(w0 as usize, h0 as usize);
             [k.fx, k.fy, k.cx, k.cy]
         }
     };
@@ -612,7 +612,7 @@ mod tests {
         let mut img = RgbImage::new(160, 128);
         // Lifted by half its height, the box's lower edges along x lie in the plane y = 0 and
         // project onto row cy = 64, from u = −10³⁰ to u = +10³⁰.
-        let extents = ObjectSet::ycb_video().extents_by_class();
+        let extents = ycb_data::ycb_video_objects().extents_by_class();
         let lift = extents[2][1] as f32 / 2.0;
         for (k, t) in [
             ([1e30f32, 1e30, 80.0, 64.0], [0.0, lift, 1.0]),

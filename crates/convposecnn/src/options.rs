@@ -238,7 +238,7 @@ impl FromStr for ImageSize {
 }
 
 /// Camera intrinsics in pixels (`infer --intrinsics`).
-pub use ycb_data::Intrinsics;
+pub use frames::Intrinsics;
 /// The inclusive range of objects per frame (`synth --objects-per-frame A..B`).
 pub use ycb_synth::ObjectsPerFrame;
 

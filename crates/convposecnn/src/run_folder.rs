@@ -10,10 +10,10 @@ use crate::network::{Network, device};
 use crate::options::{DatasetFormat, DeviceKind, Preset, RotLoss};
 use convposecnn_model::SgdMomentum;
 use convposecnn_model::{Architecture, ModelConfig};
+use frames::ObjectSet;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use ycb_data::ObjectSet;
 
 /// The run's configuration, `run.json`; a resumed run takes everything but `iters` from here.
 pub const RUN_FILE: &str = "run.json";
@@ -123,7 +123,9 @@ fn legacy_sampler_version() -> u32 {
 impl RunConfig {
     /// The objects of the run's network: the saved set, else YCB-Video's 21 classes.
     pub fn object_set(&self) -> ObjectSet {
-        self.objects.clone().unwrap_or_else(ObjectSet::ycb_video)
+        self.objects
+            .clone()
+            .unwrap_or_else(ycb_data::ycb_video_objects)
     }
 
     /// The network configuration of the run: the preset and architecture with one class per

@@ -14,8 +14,8 @@ use convposecnn_model::ops::roi_pool::Roi;
 use convposecnn_model::{
     Architecture, LossConfig, LossCounts, ModelOutput, RotationLoss, SgdMomentum, ShapeMatchObject,
 };
+use frames::{FrameSource, Sample, TrainingTargets};
 use image::RgbImage;
-use ycb_data::{FrameSource, Sample, TrainingTargets};
 
 /// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
 const SHAPE_MATCH_POINTS: usize = 500;

@@ -1,7 +1,7 @@
 //! `convposecnn train`: the training loop with a JSONL log, periodic validation, early stopping and
 //! atomic checkpoints that resume exactly.
 //!
-//! Batches come from `ycb_data`'s seeded prefetching [`Loader`]: frame sampling (synthetic with
+//! Batches come from `frames`' seeded prefetching [`Loader`]: frame sampling (synthetic with
 //! probability `syn_ratio`), background compositing of synthetic frames, downsampling and PoseCNN's
 //! colour augmentation all happen there, in one place.
 //!
@@ -24,10 +24,10 @@ use crate::run_folder::{
 use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
 use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::{Architecture, LossConfig, SgdConfig, SgdMomentum};
+use frames::augment::{AugmentConfig, BackgroundSource};
+use frames::{BadFramePolicy, BatchSampler, Loader, LoaderConfig};
 use std::path::PathBuf;
 use std::time::Instant;
-use ycb_data::augment::{AugmentConfig, BackgroundSource};
-use ycb_data::{BadFramePolicy, BatchSampler, Loader, LoaderConfig};
 
 /// What a training run did.
 #[derive(Debug, Clone)]
@@ -284,7 +284,7 @@ pub fn train_with(
             });
         }
         Some(_) => {}
-        None if opts.resume && dataset.objects() != &ycb_data::ObjectSet::ycb_video() => {
+        None if opts.resume && dataset.objects() != &ycb_data::ycb_video_objects() => {
             return Err(Error::Run {
                 path: run.join(RUN_FILE),
                 reason: "the run trains YCB-Video's 21 classes; the dataset has other objects"

@@ -7,11 +7,10 @@ use std::hint::black_box;
 use std::path::{Path, PathBuf};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use frames::files::{depth_png_from_m, write_depth_png, write_label_png, write_rgb8_png};
+use frames::{BatchSampler, ClassId, FrameId, FrameMeta, FrameOptions, Loader, LoaderConfig};
 use nalgebra::{Matrix3, Matrix3x4, Rotation3, Vector3};
-use ycb_data::files::{depth_png_from_m, write_depth_png, write_label_png, write_rgb8_png};
-use ycb_data::{
-    BatchSampler, ClassId, Dataset, FrameId, FrameMeta, FrameOptions, Loader, LoaderConfig, Vertmap,
-};
+use ycb_data::{Dataset, MetaFile, Vertmap};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -75,12 +74,14 @@ fn generated_root(root: &Path) {
         .flat_map(|i| [(i % 251) as u8, (i / 640 % 256) as u8, (i * 7 % 253) as u8])
         .collect();
     let depth_m: Vec<f32> = (0..n).map(|i| 0.5 + (i % 1000) as f32 * 1e-4).collect();
-    let meta = FrameMeta {
-        cls_indexes: classes.to_vec(),
-        poses,
-        center,
+    let meta = MetaFile {
+        frame: FrameMeta {
+            cls_indexes: classes.to_vec(),
+            poses,
+            center,
+            intrinsic_matrix: k,
+        },
         factor_depth: 10000.0,
-        intrinsic_matrix: k,
         rotation_translation_matrix: Some(Matrix3x4::identity()),
         vertmap: Some(Vertmap {
             width: W as usize,

@@ -1,6 +1,7 @@
-//! The YCB-Video class table: ids, names, the symmetric set and the model extents.
+//! The YCB-Video class table: ids, names, the symmetric set and the model extents, and the
+//! 21-object [`ObjectSet`] built from it.
 
-use std::fmt;
+use frames::{ClassId, ObjectInfo, ObjectSet};
 
 /// Number of network classes, background included (0 = background, 1..=21 the objects).
 pub const NUM_CLASSES: usize = 22;
@@ -70,64 +71,57 @@ pub const EXTENTS_M: [[f64; 3]; NUM_CLASSES] = [
     [0.052900, 0.077960, 0.067918],
 ];
 
-/// A network class: 0 is background, 1..=21 are the YCB-Video objects in `classes.txt` order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct ClassId(pub u8);
-
-impl ClassId {
-    /// The background class.
-    pub const BACKGROUND: ClassId = ClassId(0);
-
-    /// The class with this id, or `None` outside 0..=21.
-    pub fn new(id: u8) -> Option<ClassId> {
-        (usize::from(id) < NUM_CLASSES).then_some(ClassId(id))
-    }
-
-    /// The object with this id, or `None` outside 1..=21.
-    pub fn object(id: u8) -> Option<ClassId> {
-        (id >= 1 && usize::from(id) < NUM_CLASSES).then_some(ClassId(id))
-    }
-
-    /// All 21 objects, in id order.
-    pub fn objects() -> impl Iterator<Item = ClassId> {
-        (1..NUM_CLASSES as u8).map(ClassId)
-    }
-
-    /// The class whose name is `name` (exact, as in `classes.txt`).
-    pub fn from_name(name: &str) -> Option<ClassId> {
-        CLASS_NAMES
-            .iter()
-            .position(|n| *n == name)
-            .map(|i| ClassId(i as u8))
-    }
-
-    /// The id as a table index.
-    pub fn index(self) -> usize {
-        usize::from(self.0)
-    }
-
-    /// The class name (`"background"` for 0, `"unknown"` outside the table).
-    pub fn name(self) -> &'static str {
-        CLASS_NAMES.get(self.index()).copied().unwrap_or("unknown")
-    }
-
-    /// Whether the class is in the symmetric set evaluated with ADD-S.
-    pub fn is_symmetric(self) -> bool {
-        SYMMETRIC_CLASSES.contains(&self)
-    }
-
-    /// The dataset's extents of the model in metres, or `None` for background and ids outside the table.
-    pub fn extents_m(self) -> Option<[f64; 3]> {
-        (self.0 >= 1)
-            .then(|| EXTENTS_M.get(self.index()).copied())
-            .flatten()
-    }
+/// The object with this id, or `None` outside 1..=21.
+pub fn object_class(id: u8) -> Option<ClassId> {
+    (id >= 1 && usize::from(id) < NUM_CLASSES).then_some(ClassId(id))
 }
 
-impl fmt::Display for ClassId {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{} ({})", self.0, self.name())
-    }
+/// All 21 objects, in id order.
+pub fn object_classes() -> impl Iterator<Item = ClassId> {
+    (1..NUM_CLASSES as u8).map(ClassId)
+}
+
+/// The class whose name is `name` (exact, as in `classes.txt`).
+pub fn class_from_name(name: &str) -> Option<ClassId> {
+    CLASS_NAMES
+        .iter()
+        .position(|n| *n == name)
+        .map(|i| ClassId(i as u8))
+}
+
+/// The class name (`"background"` for 0, `"unknown"` outside the table).
+pub fn class_name(class: ClassId) -> &'static str {
+    CLASS_NAMES.get(class.index()).copied().unwrap_or("unknown")
+}
+
+/// Whether the class is in the symmetric set evaluated with ADD-S.
+pub fn is_symmetric(class: ClassId) -> bool {
+    SYMMETRIC_CLASSES.contains(&class)
+}
+
+/// The dataset's extents of the model in metres, or `None` for background and ids outside the table.
+pub fn class_extents_m(class: ClassId) -> Option<[f64; 3]> {
+    (class.0 >= 1)
+        .then(|| EXTENTS_M.get(class.index()).copied())
+        .flatten()
+}
+
+/// YCB-Video's 21 classes as an [`ObjectSet`] (`classes.txt` order, `extents.txt`, the symmetric
+/// list of the YCB-Video toolbox), with dataset id = class id.
+pub fn ycb_video_objects() -> ObjectSet {
+    let objects = (1..NUM_CLASSES)
+        .map(|k| ObjectInfo {
+            dataset_id: k as u32,
+            name: CLASS_NAMES[k].to_string(),
+            extents_m: EXTENTS_M[k],
+            diameter_m: None,
+            symmetric: SYMMETRIC_CLASSES.contains(&ClassId(k as u8)),
+        })
+        .collect();
+    // The table has 21 distinct ids and names and finite extents, which `ObjectSet::new` accepts
+    // (`the_ycb_catalogue_is_the_class_table` checks it).
+    ObjectSet::new(objects, "YCB-Video's class table")
+        .unwrap_or_else(|e| unreachable!("the YCB-Video class table is a valid object set: {e}"))
 }
 
 #[cfg(test)]
@@ -137,9 +131,23 @@ mod tests {
     #[test]
     fn names_round_trip_through_ids() {
         for (i, name) in CLASS_NAMES.iter().enumerate() {
-            assert_eq!(ClassId::from_name(name), Some(ClassId(i as u8)));
+            assert_eq!(class_from_name(name), Some(ClassId(i as u8)));
+            assert_eq!(class_name(ClassId(i as u8)), *name);
         }
-        assert_eq!(ClassId::new(22), None);
-        assert_eq!(ClassId::object(0), None);
+        assert_eq!(object_class(22), None);
+        assert_eq!(object_class(0), None);
+        assert!(is_symmetric(class_from_name("024_bowl").expect("bowl")));
+    }
+
+    #[test]
+    fn the_ycb_catalogue_is_the_class_table() {
+        let set = ycb_video_objects();
+        assert_eq!(set.num_classes(), NUM_CLASSES);
+        assert_eq!(set.class_names(), CLASS_NAMES);
+        let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
+        assert_eq!(set.symmetric_classes(), symmetric);
+        assert_eq!(set.extents_by_class(), EXTENTS_M);
+        assert_eq!(set.class_of(13), Some(ClassId(13)));
+        assert_eq!(set.name(ClassId(4)), "005_tomato_soup_can");
     }
 }

@@ -1,21 +1,20 @@
 //! `Dataset`: a YCB-Video root folder, its image sets, point models and lazily loaded frames.
 
-use std::fmt;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
-use image::RgbImage;
-use nalgebra::Point3;
-
-use crate::classes::{CLASS_NAMES, ClassId, NUM_CLASSES};
-use crate::error::{Error, Result};
-use crate::files::{
+use frames::files::{
     optional_file_is_present, read_color_png, read_depth_png, read_label_png, read_text_limited,
 };
+use frames::{
+    BoxAnnotation, ClassId, Frame, FrameId, FrameMeta, FrameOptions, FrameSource, ObjectModel,
+    ObjectSet,
+};
+use nalgebra::Point3;
+
+use crate::classes::{CLASS_NAMES, NUM_CLASSES, class_from_name, object_class, object_classes};
+use crate::error::{Error, Result};
 use crate::mat::{ReadOptions, read_meta_with};
-use crate::meta::FrameMeta;
-use crate::objects::ObjectSet;
-use crate::source::FrameSource;
+use crate::meta::MetaFile;
 
 /// The longest image set read: YCB-Video's largest, `trainval.txt`, has about 115,000 lines of
 /// 12 bytes (1.4 MB), so 64 MiB is reached only by the wrong file.
@@ -31,256 +30,31 @@ pub const MAX_POINTS_BYTES: u64 = 64 << 20;
 /// The longest `-box.txt` read: one line of about 40 bytes per object in the frame.
 pub const MAX_BOX_BYTES: u64 = 1 << 20;
 
-/// One frame of the dataset: a real video frame or a synthetic one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub enum FrameId {
-    /// `data/VVVV/FFFFFF`.
-    Video {
-        /// Video number (0..=91 in the real dataset).
-        video: u32,
-        /// Frame number within the video (from 1 in the real dataset).
-        frame: u32,
-    },
-    /// `data_syn/NNNNNN`.
-    Synthetic {
-        /// Image number (0..=79999 in the real dataset).
-        index: u32,
-    },
-    /// A BOP image: `SPLIT/SCENE/rgb/IMAGE.png` (`test/000002/rgb/000003.png`).
-    Bop {
-        /// The split folder (`test`, `train_pbr`, …).
-        split: SplitName,
-        /// The scene folder's number.
-        scene: u32,
-        /// The image id within the scene.
-        image: u32,
-    },
-}
-
-/// A BOP split folder's name (`test`, `train_pbr`, `test_primesense`), kept inline so that a
-/// [`FrameId`] stays `Copy`: 1..=24 bytes of ASCII letters, digits, `_` and `-`.
-#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct SplitName {
-    len: u8,
-    bytes: [u8; SplitName::MAX_LEN],
-}
-
-impl SplitName {
-    /// The longest name kept.
-    pub const MAX_LEN: usize = 24;
-
-    /// The name, or an error naming it when it is empty, too long or has other characters.
-    pub fn new(name: &str) -> Result<Self> {
-        let ok = !name.is_empty()
-            && name.len() <= Self::MAX_LEN
-            && name
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
-        if !ok {
-            return Err(Error::Config {
-                reason: format!(
-                    "split name `{name}`: expected 1..={} ASCII letters, digits, `_` or `-`",
-                    Self::MAX_LEN
-                ),
-            });
-        }
-        let mut bytes = [0u8; Self::MAX_LEN];
-        bytes[..name.len()].copy_from_slice(name.as_bytes());
-        Ok(Self {
-            len: name.len() as u8,
-            bytes,
-        })
-    }
-
-    /// The name.
-    pub fn as_str(&self) -> &str {
-        // Built from a checked ASCII `&str`, so the bytes are valid UTF-8.
-        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or("")
+/// The path of a frame's files without the `-color.png`-style suffix: `data/VVVV/FFFFFF`,
+/// `data_syn/NNNNNN`, or for a BOP id listed in an image set, `SPLIT/SCENE/IMAGE`.
+pub fn frame_stem(root: &Path, id: &FrameId) -> PathBuf {
+    match id {
+        FrameId::Bop {
+            split,
+            scene,
+            image,
+        } => root
+            .join(split.as_str())
+            .join(format!("{scene:06}"))
+            .join(format!("{image:06}")),
+        FrameId::Video { video, frame } => root
+            .join("data")
+            .join(format!("{video:04}"))
+            .join(format!("{frame:06}")),
+        FrameId::Synthetic { index } => root.join("data_syn").join(format!("{index:06}")),
     }
 }
 
-impl fmt::Debug for SplitName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{:?}", self.as_str())
-    }
-}
-
-impl fmt::Display for SplitName {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl FrameId {
-    /// The path of the frame's files without the `-color.png`-style suffix (a BOP image: its
-    /// scene folder joined with the image number; BOP's files live in per-kind folders).
-    pub fn stem(&self, root: &Path) -> PathBuf {
-        match self {
-            FrameId::Bop {
-                split,
-                scene,
-                image,
-            } => root
-                .join(split.as_str())
-                .join(format!("{scene:06}"))
-                .join(format!("{image:06}")),
-            FrameId::Video { video, frame } => root
-                .join("data")
-                .join(format!("{video:04}"))
-                .join(format!("{frame:06}")),
-            FrameId::Synthetic { index } => root.join("data_syn").join(format!("{index:06}")),
-        }
-    }
-
-    /// The path of one of the frame's files, `suffix` being e.g. `"-color.png"`.
-    pub fn file(&self, root: &Path, suffix: &str) -> PathBuf {
-        let mut stem = self.stem(root).into_os_string();
-        stem.push(suffix);
-        PathBuf::from(stem)
-    }
-
-    /// Whether the frame comes from `data_syn/`.
-    pub fn is_synthetic(&self) -> bool {
-        matches!(self, FrameId::Synthetic { .. })
-    }
-}
-
-impl fmt::Display for FrameId {
-    /// `VVVV/FFFFFF` as in the image sets, or `data_syn/NNNNNN`.
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            FrameId::Video { video, frame } => write!(f, "{video:04}/{frame:06}"),
-            FrameId::Synthetic { index } => write!(f, "data_syn/{index:06}"),
-            FrameId::Bop {
-                split,
-                scene,
-                image,
-            } => write!(f, "{split}/{scene:06}/{image:06}"),
-        }
-    }
-}
-
-impl FromStr for FrameId {
-    type Err = Error;
-
-    /// Accepts `VVVV/FFFFFF`, `data/VVVV/FFFFFF`, `data_syn/NNNNNN` and BOP's
-    /// `SPLIT/SCENE/IMAGE` (`test/000002/000003`).
-    fn from_str(text: &str) -> Result<Self> {
-        let bad = || Error::FrameId {
-            text: text.to_string(),
-        };
-        let number = |s: &str| -> Result<u32> {
-            if s.is_empty() || !s.bytes().all(|b| b.is_ascii_digit()) {
-                return Err(bad());
-            }
-            s.parse().map_err(|_| bad())
-        };
-        let parts: Vec<&str> = text.trim().split('/').collect();
-        match parts.as_slice() {
-            ["data_syn", index] => Ok(FrameId::Synthetic {
-                index: number(index)?,
-            }),
-            ["data", video, frame] | [video, frame] => Ok(FrameId::Video {
-                video: number(video)?,
-                frame: number(frame)?,
-            }),
-            // YCB-Video's folder names are never BOP splits.
-            [split, scene, image] if !matches!(*split, "data" | "data_syn") => Ok(FrameId::Bop {
-                split: SplitName::new(split).map_err(|_| bad())?,
-                scene: number(scene)?,
-                image: number(image)?,
-            }),
-            _ => Err(bad()),
-        }
-    }
-}
-
-/// One object's `-box.txt` line: the class and its box `[x1, y1, x2, y2]` in pixels.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BoxAnnotation {
-    /// The object class.
-    pub class_id: ClassId,
-    /// `[x1, y1, x2, y2]` in pixels.
-    pub box_px: [f32; 4],
-}
-
-/// A loaded frame: plain owned data.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Frame {
-    /// Which frame.
-    pub id: FrameId,
-    /// Width in pixels.
-    pub width: u32,
-    /// Height in pixels.
-    pub height: u32,
-    /// Colour, 8-bit RGB, row-major.
-    pub color: RgbImage,
-    /// The colour PNG's alpha plane when it has one (`data_syn/`: 0 = background), H·W row-major.
-    pub alpha: Option<Vec<u8>>,
-    /// Depth in metres (`png / factor_depth`, 0 = no reading), H·W row-major.
-    pub depth_m: Vec<f32>,
-    /// Class id per pixel (0 = background, each below the dataset's class count, checked),
-    /// H·W row-major.
-    pub label: Vec<u8>,
-    /// Which annotated instance each pixel shows, where the dataset says (BOP's `mask_visib`):
-    /// 0 = none, k = `meta`'s object k−1; H·W row-major. `None` for YCB-Video, whose label map
-    /// names classes only (each class appears once per frame there).
-    pub instance: Option<Vec<u8>>,
-    /// The `-meta.mat` annotations.
-    pub meta: FrameMeta,
-    /// The `-box.txt` boxes (empty where the file is absent, as in `data_syn/`; a `-box.txt` that
-    /// is there but is not a regular file is an error).
-    pub boxes: Vec<BoxAnnotation>,
-}
-
-impl Frame {
-    /// Per pixel, whether it shows the background: alpha 0 where there is alpha, else label 0.
-    pub fn background_mask(&self) -> Vec<bool> {
-        match &self.alpha {
-            Some(alpha) => alpha.iter().map(|a| *a == 0).collect(),
-            None => self.label.iter().map(|l| *l == 0).collect(),
-        }
-    }
-}
-
-/// A point model `models/<name>/points.xyz`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ObjectModel {
-    /// The object class.
-    pub class_id: ClassId,
-    /// The folder name (`002_master_chef_can`, …).
-    pub name: String,
-    /// Model-frame points in metres.
-    pub points: Vec<Point3<f32>>,
-    /// 2·max|coordinate| per axis, in metres (the dataset's `extents.txt` convention).
-    pub extents_m: [f32; 3],
-}
-
-/// What [`Dataset::frame_with`] loads and checks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FrameOptions {
-    /// Which meta fields to decode.
-    pub meta: ReadOptions,
-    /// Fail when the label image shows a class that `cls_indexes` does not list.
-    pub check_label_classes: bool,
-}
-
-impl FrameOptions {
-    /// Everything, checked.
-    pub fn full() -> Self {
-        Self {
-            meta: ReadOptions::full(),
-            check_label_classes: true,
-        }
-    }
-
-    /// What training needs (no `vertmap`), checked.
-    pub fn for_training() -> Self {
-        Self {
-            meta: ReadOptions::for_training(),
-            check_label_classes: true,
-        }
-    }
+/// The path of one of a frame's files, `suffix` being e.g. `"-color.png"`.
+pub fn frame_file(root: &Path, id: &FrameId, suffix: &str) -> PathBuf {
+    let mut stem = frame_stem(root, id).into_os_string();
+    stem.push(suffix);
+    PathBuf::from(stem)
 }
 
 /// A YCB-Video root folder (`data/`, `data_syn/`, `models/`, `image_sets/`, `classes.txt`).
@@ -304,7 +78,7 @@ impl Dataset {
         }
         let dataset = Dataset {
             root,
-            objects: ObjectSet::ycb_video(),
+            objects: crate::classes::ycb_video_objects(),
         };
         if let Some(path) = dataset.classes_file()? {
             check_classes(&path)?;
@@ -363,7 +137,7 @@ impl Dataset {
             };
             let id: FrameId = line
                 .parse()
-                .map_err(|e: Error| parse_error(e.to_string()))?;
+                .map_err(|e: frames::Error| parse_error(e.to_string()))?;
             if let Some(first) = first_line.insert(id, i + 1) {
                 return Err(parse_error(format!(
                     "frame {id} is listed twice, on lines {first} and {}",
@@ -400,7 +174,7 @@ impl Dataset {
 
     /// The point model of one object class.
     pub fn model(&self, class_id: ClassId) -> Result<ObjectModel> {
-        let Some(name) = ClassId::object(class_id.0).map(|c| c.name()) else {
+        let Some(name) = object_class(class_id.0).map(crate::classes::class_name) else {
             return Err(Error::ClassOutOfRange {
                 context: "Dataset::model".to_string(),
                 value: u32::from(class_id.0),
@@ -424,7 +198,7 @@ impl Dataset {
 
     /// The 21 point models, in class id order.
     pub fn models(&self) -> Result<Vec<ObjectModel>> {
-        ClassId::objects().map(|c| self.model(c)).collect()
+        object_classes().map(|c| self.model(c)).collect()
     }
 
     /// Loads a frame with every field, checked.
@@ -438,26 +212,34 @@ impl Dataset {
     /// image does not, the colour image is the one named; otherwise the depth or label image that
     /// differs from the colour image is.
     pub fn frame_with(&self, id: &FrameId, options: &FrameOptions) -> Result<Frame> {
-        let meta_path = id.file(&self.root, "-meta.mat");
-        let meta = read_meta_with(&meta_path, &options.meta)?;
+        let meta_path = frame_file(&self.root, id, "-meta.mat");
+        let read = ReadOptions {
+            vertmap: options.all_annotations,
+        };
+        let MetaFile {
+            frame: meta,
+            factor_depth,
+            vertmap,
+            ..
+        } = read_meta_with(&meta_path, &read)?;
 
-        let color_path = id.file(&self.root, "-color.png");
+        let color_path = frame_file(&self.root, id, "-color.png");
         let (color, alpha) = read_color_png(&color_path)?;
-        let depth_path = id.file(&self.root, "-depth.png");
+        let depth_path = frame_file(&self.root, id, "-depth.png");
         let (depth_w, depth_h, depth_raw) = read_depth_png(&depth_path)?;
-        let label_path = id.file(&self.root, "-label.png");
+        let label_path = frame_file(&self.root, id, "-label.png");
         let (label_w, label_h, label) = read_label_png(&label_path)?;
 
         let (color_w, color_h) = color.dimensions();
         let size_error =
             |path: &Path, (found_width, found_height), (expected_width, expected_height)| {
-                Error::ImageSize {
+                Error::Frames(frames::Error::ImageSize {
                     path: path.to_path_buf(),
                     found_width,
                     found_height,
                     expected_width,
                     expected_height,
-                }
+                })
             };
         let depth_size = (depth_w, depth_h);
         if depth_size == (label_w, label_h) && depth_size != (color_w, color_h) {
@@ -474,7 +256,7 @@ impl Dataset {
         same_size(&depth_path, depth_w, depth_h)?;
         same_size(&label_path, label_w, label_h)?;
 
-        let scale = (1.0 / meta.factor_depth) as f32;
+        let scale = (1.0 / factor_depth) as f32;
         let depth_m = depth_raw.iter().map(|d| f32::from(*d) * scale).collect();
         check_label(
             &label_path,
@@ -484,11 +266,12 @@ impl Dataset {
             options.check_label_classes,
         )?;
 
-        if let Some(vm) = &meta.vertmap {
+        // The vertmap is checked against the frame, though no `Frame` carries it.
+        if let Some(vm) = &vertmap {
             same_size(&meta_path, vm.width as u32, vm.height as u32)?;
         }
 
-        let box_path = id.file(&self.root, "-box.txt");
+        let box_path = frame_file(&self.root, id, "-box.txt");
         let boxes = if optional_file_is_present(&box_path)? {
             read_boxes(&box_path)?
         } else {
@@ -529,14 +312,18 @@ impl FrameSource for Dataset {
         &self.objects
     }
 
-    fn image_set(&self, name: &str) -> Result<Vec<FrameId>> {
-        Dataset::image_set(self, name)
+    fn image_set(&self, name: &str) -> frames::Result<Vec<FrameId>> {
+        Ok(Dataset::image_set(self, name)?)
     }
 
     /// YCB-Video evaluates an image set; a targets file is a BOP notion and is refused.
-    fn evaluation_frames(&self, split: &str, targets: Option<&Path>) -> Result<Vec<FrameId>> {
+    fn evaluation_frames(
+        &self,
+        split: &str,
+        targets: Option<&Path>,
+    ) -> frames::Result<Vec<FrameId>> {
         if let Some(path) = targets {
-            return Err(Error::Config {
+            return Err(frames::Error::Config {
                 reason: format!(
                     "{}: a BOP19 targets file applies to BOP datasets; {} is in the YCB-Video layout",
                     path.display(),
@@ -544,19 +331,19 @@ impl FrameSource for Dataset {
                 ),
             });
         }
-        Dataset::image_set(self, split)
+        Ok(Dataset::image_set(self, split)?)
     }
 
-    fn synthetic_frames(&self) -> Result<Vec<FrameId>> {
-        Dataset::synthetic_frames(self)
+    fn synthetic_frames(&self) -> frames::Result<Vec<FrameId>> {
+        Ok(Dataset::synthetic_frames(self)?)
     }
 
-    fn frame_with(&self, id: &FrameId, options: &FrameOptions) -> Result<Frame> {
-        Dataset::frame_with(self, id, options)
+    fn frame_with(&self, id: &FrameId, options: &FrameOptions) -> frames::Result<Frame> {
+        Ok(Dataset::frame_with(self, id, options)?)
     }
 
-    fn models(&self) -> Result<Vec<ObjectModel>> {
-        Dataset::models(self)
+    fn models(&self) -> frames::Result<Vec<ObjectModel>> {
+        Ok(Dataset::models(self)?)
     }
 
     fn bop_targets(&self, _split: &str, _targets: Option<&Path>) -> Option<PathBuf> {
@@ -697,7 +484,7 @@ pub fn read_boxes(path: &Path) -> Result<Vec<BoxAnnotation>> {
         let [name, coords @ ..] = fields.as_slice() else {
             continue;
         };
-        let class_id = ClassId::from_name(name)
+        let class_id = class_from_name(name)
             .filter(|c| c.0 > 0)
             .ok_or_else(|| parse_error(format!("unknown class `{name}`")))?;
         if coords.len() != 4 {

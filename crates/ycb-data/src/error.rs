@@ -1,33 +1,18 @@
-//! The crate's error type: every variant names the file, field or value at fault.
+//! The crate's error type: every variant names the file, field or value at fault. Errors of the
+//! shared file helpers are `frames::Error`s, passed on as they are.
 
 use std::path::PathBuf;
 
 /// Result alias for this crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
-/// Everything that can go wrong reading or writing the YCB-Video layout, or reading a dataset
-/// through [`FrameSource`](crate::FrameSource).
+/// Everything that can go wrong reading or writing the YCB-Video layout.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A file could not be opened, read, written or renamed.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file or folder.
-        path: PathBuf,
-        /// The operating system's error.
-        source: std::io::Error,
-    },
-    /// A file longer than any file of its kind needs to be: the wrong file, or an endless stream
-    /// such as a link to `/dev/zero`. Nothing beyond the limit is read.
-    #[error("{path}: larger than {limit_mib} MiB, the most {what} may hold", limit_mib = limit_bytes >> 20)]
-    FileTooLarge {
-        /// The file.
-        path: PathBuf,
-        /// The limit in bytes.
-        limit_bytes: u64,
-        /// The kind of file, as a noun phrase (`a meta file`).
-        what: &'static str,
-    },
+    /// An error of the shared file helpers and frame types (a file that cannot be read or
+    /// written, an image, a frame id, a configuration value); its message names the file.
+    #[error(transparent)]
+    Frames(#[from] frames::Error),
     /// A MAT file whose compressed variables inflate, or claim to inflate, to more than any file
     /// of its kind holds: a zip bomb or the wrong file. Nothing beyond the limit is decompressed,
     /// and a claimed size is refused before any of it is.
@@ -39,15 +24,6 @@ pub enum Error {
         limit_bytes: u64,
         /// The kind of file, as a noun phrase (`a meta file`).
         what: &'static str,
-    },
-    /// Something other than a regular file where the layout has an optional file (a folder, a
-    /// FIFO, a device such as `/dev/zero`, a link to nothing); it is not taken for an absent file.
-    #[error("{path}: is not a regular file but {found}")]
-    NotRegularFile {
-        /// The path.
-        path: PathBuf,
-        /// What is there, as a noun phrase (`a character device`).
-        found: &'static str,
     },
     /// A MAT file written with `-v7.3`, which is HDF5 and not MAT v5.
     #[error(
@@ -97,48 +73,6 @@ pub enum Error {
         /// What was wrong.
         reason: String,
     },
-    /// An image that could not be decoded (truncated, corrupt, not a PNG or JPEG).
-    #[error("{path}: cannot decode image: {reason}")]
-    ImageDecode {
-        /// The file.
-        path: PathBuf,
-        /// The decoder's message.
-        reason: String,
-    },
-    /// An image with an unexpected pixel format.
-    #[error("{path}: image is {found}, expected {expected}")]
-    ImageFormat {
-        /// The file.
-        path: PathBuf,
-        /// The format found.
-        found: String,
-        /// The format expected.
-        expected: String,
-    },
-    /// An image whose size differs from the frame's.
-    #[error(
-        "{path}: image is {found_width}x{found_height}, expected {expected_width}x{expected_height}"
-    )]
-    ImageSize {
-        /// The file.
-        path: PathBuf,
-        /// Width found.
-        found_width: u32,
-        /// Height found.
-        found_height: u32,
-        /// Width expected.
-        expected_width: u32,
-        /// Height expected.
-        expected_height: u32,
-    },
-    /// An image could not be encoded or written.
-    #[error("{path}: cannot encode image: {reason}")]
-    ImageEncode {
-        /// The file.
-        path: PathBuf,
-        /// The encoder's message.
-        reason: String,
-    },
     /// A label pixel outside the class range 0..=21.
     #[error("{path}: label id {value} at pixel (u {u}, v {v}) is outside 0..=21")]
     LabelOutOfRange {
@@ -181,14 +115,6 @@ pub enum Error {
         /// The file.
         path: PathBuf,
     },
-    /// A frame id that is neither `NNNN/NNNNNN` nor `data_syn/NNNNNN`.
-    #[error(
-        "invalid frame id `{text}`: expected `NNNN/NNNNNN`, `data/NNNN/NNNNNN` or `data_syn/NNNNNN`"
-    )]
-    FrameId {
-        /// The text given.
-        text: String,
-    },
     /// A value that must be a class id 1..=21 but is not.
     #[error("{context}: class id {value} is outside 1..=21")]
     ClassOutOfRange {
@@ -197,30 +123,22 @@ pub enum Error {
         /// The value.
         value: u32,
     },
-    /// Another reader's error (the BOP reader behind [`FrameSource`](crate::FrameSource)); its
-    /// message names the file and the field.
-    #[error(transparent)]
-    Reader(Box<dyn std::error::Error + Send + Sync + 'static>),
-    /// A configuration value outside its documented range.
-    #[error("invalid configuration: {reason}")]
-    Config {
-        /// What was wrong.
-        reason: String,
-    },
-    /// The loader's worker threads have stopped.
-    #[error("the loader's worker threads stopped: {reason}")]
-    LoaderStopped {
-        /// Why.
-        reason: String,
-    },
 }
 
 impl Error {
-    /// Wraps an I/O error with the path it concerns.
+    /// Wraps an I/O error with the path it concerns (the shared `frames::Error::Io`).
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.into(),
-            source,
+        Self::Frames(frames::Error::io(path, source))
+    }
+}
+
+impl From<Error> for frames::Error {
+    /// The error as the readers' shared error, as [`FrameSource`](frames::FrameSource) returns
+    /// it: a shared error is passed on as it is, a YCB-Video one travels in `Reader`.
+    fn from(e: Error) -> Self {
+        match e {
+            Error::Frames(e) => e,
+            other => frames::Error::Reader(Box::new(other)),
         }
     }
 }

@@ -2,8 +2,9 @@
 
 use std::path::PathBuf;
 
+use frames::{ClassId, FrameMeta};
 use nalgebra::{Matrix3, Matrix3x4, Rotation3, Vector3};
-use ycb_data::{ClassId, FrameMeta, Vertmap};
+use ycb_data::{MetaFile, Vertmap};
 
 /// The real sample folder (`YCB_SAMPLE_DIR`, else `../shared/data/ycb-video-sample` beside the
 /// workspace), or `None` after printing why the calling test returns early.
@@ -31,7 +32,7 @@ pub(crate) fn sample_dir(test: &str) -> Option<PathBuf> {
 }
 
 /// A meta with `n` objects, non-trivial poses and an optional small vertmap.
-pub(crate) fn synthetic_meta(n: usize, vertmap: Option<(usize, usize)>) -> FrameMeta {
+pub(crate) fn synthetic_meta(n: usize, vertmap: Option<(usize, usize)>) -> MetaFile {
     let classes: Vec<ClassId> = (0..n).map(|k| ClassId((k * 5 % 21 + 1) as u8)).collect();
     let poses = (0..n)
         .map(|k| {
@@ -51,14 +52,16 @@ pub(crate) fn synthetic_meta(n: usize, vertmap: Option<(usize, usize)>) -> Frame
     let center = (0..n)
         .map(|k| [300.123456789 + k as f64, 200.5 - k as f64 * 3.25])
         .collect();
-    FrameMeta {
-        cls_indexes: classes,
-        poses,
-        center,
+    MetaFile {
+        frame: FrameMeta {
+            cls_indexes: classes,
+            poses,
+            center,
+            intrinsic_matrix: Matrix3::new(
+                1066.778, 0.0, 312.9869, 0.0, 1067.487, 241.3109, 0.0, 0.0, 1.0,
+            ),
+        },
         factor_depth: 10000.0,
-        intrinsic_matrix: Matrix3::new(
-            1066.778, 0.0, 312.9869, 0.0, 1067.487, 241.3109, 0.0, 0.0, 1.0,
-        ),
         rotation_translation_matrix: Some(Matrix3x4::from_fn(|r, c| {
             (r * 4 + c) as f64 * 0.1 - 0.55
         })),
@@ -93,8 +96,8 @@ pub(crate) fn tiny_label(meta: &FrameMeta) -> Vec<u8> {
 }
 
 /// Writes one frame's files at `stem` (`…/000001`): colour (RGBA when `alpha`), depth, label, meta, box.
-pub(crate) fn write_tiny_frame(stem: &std::path::Path, meta: &FrameMeta, alpha: bool) {
-    use ycb_data::files::{
+pub(crate) fn write_tiny_frame(stem: &std::path::Path, meta: &MetaFile, alpha: bool) {
+    use frames::files::{
         depth_png_from_m, write_depth_png, write_label_png, write_rgb8_png, write_rgba8_png,
     };
     let file = |suffix: &str| {
@@ -103,7 +106,7 @@ pub(crate) fn write_tiny_frame(stem: &std::path::Path, meta: &FrameMeta, alpha: 
         PathBuf::from(s)
     };
     std::fs::create_dir_all(stem.parent().expect("a parent")).expect("mkdir");
-    let label = tiny_label(meta);
+    let label = tiny_label(&meta.frame);
     let n = (TINY_W * TINY_H) as usize;
     if alpha {
         let rgba: Vec<u8> = (0..n)
@@ -143,9 +146,10 @@ pub(crate) fn write_tiny_frame(stem: &std::path::Path, meta: &FrameMeta, alpha: 
     ycb_data::mat::write_meta(&file("-meta.mat"), meta).expect("meta");
     if !alpha {
         let boxes: String = meta
+            .frame
             .cls_indexes
             .iter()
-            .map(|c| format!("{} 1.25 2.5 8.0 9.75\n", c.name()))
+            .map(|c| format!("{} 1.25 2.5 8.0 9.75\n", ycb_data::class_name(*c)))
             .collect();
         std::fs::write(file("-box.txt"), boxes).expect("box");
     }
@@ -174,8 +178,9 @@ pub(crate) fn write_tiny_dataset(root: &std::path::Path, real: usize, synthetic:
 }
 
 /// A two-object meta whose centres lie inside the tiny frame.
-pub(crate) fn tiny_meta(seed: usize) -> FrameMeta {
-    let mut meta = synthetic_meta(2, None);
+pub(crate) fn tiny_meta(seed: usize) -> MetaFile {
+    let mut file = synthetic_meta(2, None);
+    let meta = &mut file.frame;
     meta.cls_indexes = vec![
         ClassId((seed % 21 + 1) as u8),
         ClassId(((seed + 7) % 21 + 1) as u8),
@@ -187,5 +192,5 @@ pub(crate) fn tiny_meta(seed: usize) -> FrameMeta {
         let c = meta.intrinsic_matrix * t / t.z;
         meta.center[k] = [c.x, c.y];
     }
-    meta
+    file
 }

@@ -2,12 +2,13 @@
 
 use std::path::Path;
 
+use frames::{BadFramePolicy, BatchSampler, ClassId, FrameId, LoaderConfig};
 use proptest::prelude::*;
 use ycb_data::mat::{
     MatArray, MatData, ReadOptions, WriteOptions, encode_arrays, encode_meta, meta_arrays,
     parse_arrays, parse_meta, read_meta, read_meta_with,
 };
-use ycb_data::{BadFramePolicy, BatchSampler, Dataset, Error, FrameId, LoaderConfig};
+use ycb_data::{Dataset, Error};
 
 use crate::common::{TINY_H, TINY_W, synthetic_meta, tiny_label, tiny_meta, write_tiny_dataset};
 use crate::mat_bomb;
@@ -30,7 +31,10 @@ fn missing_file_names_the_path() {
     let (dir, dataset) = tiny(1);
     std::fs::remove_file(dir.path().join("data/0000/000001-depth.png")).expect("rm");
     let err = frame_error(&dataset, 1);
-    assert!(matches!(err, Error::Io { .. }), "{err}");
+    assert!(
+        matches!(err, Error::Frames(frames::Error::Io { .. })),
+        "{err}"
+    );
     assert!(err.to_string().contains("000001-depth.png"), "{err}");
 }
 
@@ -41,7 +45,10 @@ fn truncated_png_names_the_path() {
     let bytes = std::fs::read(&path).expect("read");
     std::fs::write(&path, &bytes[..bytes.len() / 2]).expect("cut");
     let err = frame_error(&dataset, 1);
-    assert!(matches!(err, Error::ImageDecode { .. }), "{err}");
+    assert!(
+        matches!(err, Error::Frames(frames::Error::ImageDecode { .. })),
+        "{err}"
+    );
     assert!(err.to_string().contains("000001-label.png"), "{err}");
 }
 
@@ -49,7 +56,7 @@ fn truncated_png_names_the_path() {
 fn wrong_size_label_is_rejected() {
     let (dir, dataset) = tiny(1);
     let path = dir.path().join("data/0000/000001-label.png");
-    ycb_data::files::write_label_png(
+    frames::files::write_label_png(
         &path,
         &vec![0; ((TINY_W + 1) * TINY_H) as usize],
         TINY_W + 1,
@@ -57,12 +64,12 @@ fn wrong_size_label_is_rejected() {
     )
     .expect("w");
     match frame_error(&dataset, 1) {
-        Error::ImageSize {
+        Error::Frames(frames::Error::ImageSize {
             path: p,
             found_width,
             expected_width,
             ..
-        } => {
+        }) => {
             assert_eq!((found_width, expected_width), (TINY_W + 1, TINY_W));
             assert!(p.ends_with("000001-label.png"));
         }
@@ -75,16 +82,16 @@ fn a_colour_image_of_the_wrong_size_is_named_rather_than_the_depth_image() {
     let (dir, dataset) = tiny(1);
     let path = dir.path().join("data/0000/000001-color.png");
     let (w, h) = (TINY_W + 2, TINY_H - 1);
-    ycb_data::files::write_rgb8_png(&path, &vec![90; (w * h * 3) as usize], w, h).expect("w");
+    frames::files::write_rgb8_png(&path, &vec![90; (w * h * 3) as usize], w, h).expect("w");
     let err = frame_error(&dataset, 1);
     match &err {
-        Error::ImageSize {
+        Error::Frames(frames::Error::ImageSize {
             path: p,
             found_width,
             found_height,
             expected_width,
             expected_height,
-        } => {
+        }) => {
             assert!(p.ends_with("000001-color.png"), "{err}");
             assert_eq!(
                 (
@@ -114,7 +121,7 @@ fn an_empty_point_model_is_refused_naming_the_file() {
     for text in ["", "\n  \n\n"] {
         std::fs::write(&points, text).expect("write");
         let err = dataset
-            .model(ycb_data::ClassId(1))
+            .model(ClassId(1))
             .expect_err("a model without points");
         assert!(matches!(err, Error::NoPoints { .. }), "{err}");
         assert_eq!(
@@ -130,10 +137,10 @@ fn an_empty_point_model_is_refused_naming_the_file() {
 #[test]
 fn label_ids_outside_the_class_range_are_rejected() {
     let (dir, dataset) = tiny(1);
-    let mut label = tiny_label(&tiny_meta(1));
+    let mut label = tiny_label(&tiny_meta(1).frame);
     label[(5 * TINY_W + 3) as usize] = 30;
     let path = dir.path().join("data/0000/000001-label.png");
-    ycb_data::files::write_label_png(&path, &label, TINY_W, TINY_H).expect("w");
+    frames::files::write_label_png(&path, &label, TINY_W, TINY_H).expect("w");
     match frame_error(&dataset, 1) {
         Error::LabelOutOfRange { value, u, v, .. } => assert_eq!((value, u, v), (30, 3, 5)),
         other => panic!("expected LabelOutOfRange, got {other}"),
@@ -143,14 +150,14 @@ fn label_ids_outside_the_class_range_are_rejected() {
 #[test]
 fn label_classes_missing_from_the_meta_are_rejected_or_skipped() {
     let (dir, dataset) = tiny(2);
-    let meta = tiny_meta(1);
+    let meta = tiny_meta(1).frame;
     let mut label = tiny_label(&meta);
     let stranger = (1..=21u8)
         .find(|c| !meta.cls_indexes.iter().any(|m| m.0 == *c))
         .expect("a free class");
     label[0] = stranger;
     let path = dir.path().join("data/0000/000001-label.png");
-    ycb_data::files::write_label_png(&path, &label, TINY_W, TINY_H).expect("w");
+    frames::files::write_label_png(&path, &label, TINY_W, TINY_H).expect("w");
     match frame_error(&dataset, 1) {
         Error::LabelMetaMismatch {
             class_id, pixels, ..
@@ -175,7 +182,14 @@ fn label_classes_missing_from_the_meta_are_rejected_or_skipped() {
     }
     config.on_bad_frame = BadFramePolicy::Fail;
     let sampler = BatchSampler::new(std::sync::Arc::new(dataset), config).expect("sampler");
-    assert!((0..6).any(|i| matches!(sampler.batch(i), Err(Error::LabelMetaMismatch { .. }))));
+    // Through the loader, the reader's own error travels inside the shared one.
+    let mismatch = |e: &frames::Error| match e {
+        frames::Error::Reader(e) => {
+            matches!(e.downcast_ref(), Some(Error::LabelMetaMismatch { .. }))
+        }
+        _ => false,
+    };
+    assert!((0..6).any(|i| sampler.batch(i).is_err_and(|e| mismatch(&e))));
 }
 
 #[test]
@@ -346,7 +360,7 @@ fn files_linked_to_an_endless_stream_are_refused_at_their_limit() {
         std::fs::create_dir_all(points.parent().expect("a parent")).expect("mkdir");
         std::os::unix::fs::symlink(zero, &points).expect("symlink");
         let err = dataset
-            .model(ycb_data::ClassId(1))
+            .model(ClassId(1))
             .expect_err("an endless point model");
         expect_too_large(
             err,
@@ -512,7 +526,10 @@ fn optional_files_that_are_not_regular_files_are_refused_naming_the_path() {
     let err = dataset
         .image_set("nosuch")
         .expect_err("an absent image set");
-    assert!(matches!(err, Error::Io { .. }), "{err}");
+    assert!(
+        matches!(err, Error::Frames(frames::Error::Io { .. })),
+        "{err}"
+    );
     assert!(
         err.to_string()
             .ends_with("nosuch.txt: image set not found here nor under data/"),
@@ -532,7 +549,10 @@ fn optional_files_that_are_not_regular_files_are_refused_naming_the_path() {
 
 #[cfg(unix)]
 fn expect_not_regular(err: Error, path: &Path, found: &str) {
-    assert!(matches!(err, Error::NotRegularFile { .. }), "{err}");
+    assert!(
+        matches!(err, Error::Frames(frames::Error::NotRegularFile { .. })),
+        "{err}"
+    );
     assert_eq!(
         err.to_string(),
         format!("{}: is not a regular file but {found}", path.display())
@@ -540,7 +560,10 @@ fn expect_not_regular(err: Error, path: &Path, found: &str) {
 }
 
 fn expect_too_large(err: Error, message_end: &str) {
-    assert!(matches!(err, Error::FileTooLarge { .. }), "{err}");
+    assert!(
+        matches!(err, Error::Frames(frames::Error::FileTooLarge { .. })),
+        "{err}"
+    );
     assert!(err.to_string().ends_with(message_end), "{err}");
 }
 
@@ -576,7 +599,10 @@ fn a_png_header_claiming_a_huge_size_is_refused_before_decoding() {
     for (width, height) in [(100_000, 100_000), (20_000, 1)] {
         std::fs::write(&path, png_claiming(&valid, width, height)).expect("write");
         let err = frame_error(&dataset, 1);
-        assert!(matches!(err, Error::ImageDecode { .. }), "{err}");
+        assert!(
+            matches!(err, Error::Frames(frames::Error::ImageDecode { .. })),
+            "{err}"
+        );
         let text = err.to_string();
         assert!(
             text.contains("000001-color.png")

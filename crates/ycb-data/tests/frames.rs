@@ -2,7 +2,8 @@
 
 use std::collections::BTreeMap;
 
-use ycb_data::{ClassId, Dataset, EXTENTS_M, FrameId};
+use frames::FrameId;
+use ycb_data::{Dataset, EXTENTS_M, class_name, frame_file};
 
 use crate::common::{TINY_H, TINY_W, sample_dir, tiny_label, tiny_meta, write_tiny_dataset};
 
@@ -24,7 +25,7 @@ fn real_frame_png_statistics_match_pil() {
     assert_eq!(color_sum, want["color_png"]["sum"].as_u64().expect("sum"));
 
     let (_, _, depth) =
-        ycb_data::files::read_depth_png(&id.file(&dir, "-depth.png")).expect("depth");
+        frames::files::read_depth_png(&frame_file(&dir, &id, "-depth.png")).expect("depth");
     let depth_sum: u64 = depth.iter().map(|v| u64::from(*v)).sum();
     assert_eq!(depth_sum, want["depth_png"]["sum"].as_u64().expect("sum"));
     let nonzero = depth.iter().filter(|v| **v > 0).count() as u64;
@@ -53,7 +54,7 @@ fn real_frame_png_statistics_match_pil() {
         .collect();
     assert_eq!(counts, want_counts);
 
-    let names: Vec<&str> = frame.boxes.iter().map(|b| b.class_id.name()).collect();
+    let names: Vec<&str> = frame.boxes.iter().map(|b| class_name(b.class_id)).collect();
     assert_eq!(names, ["009_gelatin_box", "025_mug", "061_foam_brick"]);
     assert_eq!(frame.boxes[0].box_px, [185.27, 131.89, 324.51, 322.94]);
 }
@@ -94,7 +95,7 @@ fn tiny_dataset_reads_back_what_was_written() {
     );
 
     let real = dataset.frame(&train[1]).expect("real frame");
-    let meta = tiny_meta(2);
+    let meta = tiny_meta(2).frame;
     assert_eq!(real.meta.cls_indexes, meta.cls_indexes);
     assert_eq!(real.label, tiny_label(&meta));
     assert_eq!((real.width, real.height), (TINY_W, TINY_H));
@@ -120,57 +121,7 @@ fn tiny_dataset_reads_back_what_was_written() {
         syn.label.iter().map(|l| *l == 0).collect::<Vec<_>>()
     );
     assert!(syn.boxes.is_empty());
-    assert_eq!(syn.meta.factor_depth, 1000.0);
-}
-
-#[test]
-fn frame_ids_parse_and_print() {
-    let cases = [
-        (
-            "0048/000001",
-            FrameId::Video {
-                video: 48,
-                frame: 1,
-            },
-            "0048/000001",
-        ),
-        (
-            "data/0091/001234",
-            FrameId::Video {
-                video: 91,
-                frame: 1234,
-            },
-            "0091/001234",
-        ),
-        (
-            "data_syn/079999",
-            FrameId::Synthetic { index: 79999 },
-            "data_syn/079999",
-        ),
-        (
-            "train_pbr/000049/000999",
-            FrameId::Bop {
-                split: ycb_data::SplitName::new("train_pbr").expect("split"),
-                scene: 49,
-                image: 999,
-            },
-            "train_pbr/000049/000999",
-        ),
-    ];
-    for (text, id, printed) in cases {
-        assert_eq!(text.parse::<FrameId>().expect("parses"), id);
-        assert_eq!(id.to_string(), printed);
-    }
-    for bad in [
-        "",
-        "0048",
-        "0048/",
-        "x/000001",
-        "data_syn/1/2",
-        "0048/-1",
-        "te st/1/2",
-    ] {
-        assert!(bad.parse::<FrameId>().is_err(), "{bad:?}");
-    }
-    assert!(ClassId::from_name("024_bowl").expect("bowl").is_symmetric());
+    let syn_meta = ycb_data::mat::read_meta(&frame_file(dir.path(), &syn.id, "-meta.mat"))
+        .expect("synthetic meta");
+    assert_eq!(syn_meta.factor_depth, 1000.0);
 }

@@ -41,13 +41,14 @@ fn meta_matches_scipy() {
         return;
     };
     let want = expected(&dir);
-    let meta = read_meta(&dir.join("data/0000/000001-meta.mat")).expect("the sample meta reads");
+    let file = read_meta(&dir.join("data/0000/000001-meta.mat")).expect("the sample meta reads");
+    let meta = &file.frame;
 
     let cls: Vec<f64> = meta.cls_indexes.iter().map(|c| f64::from(c.0)).collect();
     assert_eq!(cls, numbers(&want["cls_indexes"]["values_column_major"]));
     assert_eq!(shape(&want["cls_indexes"]), vec![cls.len(), 1]);
     assert_eq!(
-        meta.factor_depth,
+        file.factor_depth,
         numbers(&want["factor_depth"]["values_column_major"])[0]
     );
 
@@ -56,7 +57,7 @@ fn meta_matches_scipy() {
         &numbers(&want["intrinsic_matrix"]["values_column_major"]),
         "K",
     );
-    let rt = meta
+    let rt = file
         .rotation_translation_matrix
         .expect("the real meta has a camera pose");
     assert_close(
@@ -88,7 +89,7 @@ fn meta_matches_scipy() {
         "center",
     );
 
-    let vm = meta.vertmap.as_ref().expect("the real meta has a vertmap");
+    let vm = file.vertmap.as_ref().expect("the real meta has a vertmap");
     assert_eq!(shape(&want["vertmap"]), vec![vm.height, vm.width, 3]);
     let sum: f64 = vm.data.iter().map(|v| f64::from(*v)).sum();
     let abs_sum: f64 = vm.data.iter().map(|v| f64::from(v.abs())).sum();

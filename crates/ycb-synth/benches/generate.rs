@@ -3,8 +3,8 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
 use ycb_synth::{
-    ClassSubset, Intrinsics, Light, ObjectPose, ObjectsPerFrame, SceneOptions, SynthConfig,
-    generate, render_frame, sample_camera, sample_scene,
+    ClassSubset, Light, ObjectPose, ObjectsPerFrame, SceneOptions, SynthConfig, generate,
+    render_frame, sample_camera, sample_scene,
 };
 
 /// Frames written per generation iteration.
@@ -27,7 +27,7 @@ fn bench(c: &mut Criterion) {
             cam_from_obj: cam_from_world * world_from_obj,
         })
         .collect();
-    let k = Intrinsics::ycb_first_camera(640, 480);
+    let k = ycb_data::ycb_first_camera(640, 480);
     let mut group = c.benchmark_group("synth_640x480");
     group.throughput(Throughput::Elements(1));
     group.bench_function("render_frame_5_objects", |b| {

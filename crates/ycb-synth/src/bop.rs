@@ -40,10 +40,11 @@ use bop_data::{
     gt_info, model_file_name, write_camera, write_depth, write_mask, write_models_info, write_ply,
     write_scene_camera, write_scene_gt, write_scene_gt_info, write_targets,
 };
+use frames::ClassId;
+use frames::files::{depth_png_from_m, write_rgb8_png};
 use nalgebra::{Matrix3, Matrix4, Point3, Vector3};
 use rayon::prelude::*;
-use ycb_data::files::{depth_png_from_m, write_rgb8_png};
-use ycb_data::{ClassId, SYMMETRIC_CLASSES};
+use ycb_data::{SYMMETRIC_CLASSES, object_classes};
 
 use crate::error::Result;
 use crate::generate::{
@@ -51,7 +52,7 @@ use crate::generate::{
     load_backgrounds, run_jobs, sample_videos, scene_options, stream_rng,
 };
 use crate::objects::{albedo, object_mesh, object_points};
-use crate::raster::{Intrinsics, Light, render_frame};
+use crate::raster::{Light, render_frame};
 
 /// A depth PNG value times this is millimetres (`depth_scale`): 0.1 mm per unit, so the values
 /// are those of YCB-Video's depth PNGs (10,000 per metre).
@@ -123,7 +124,7 @@ pub fn generate_bop(
         None => Vec::new(),
     };
     let plan = VideoPlan::new(cfg);
-    let intrinsics = Intrinsics::ycb_first_camera(cfg.width, cfg.height);
+    let intrinsics = ycb_data::ycb_first_camera(cfg.width, cfg.height);
 
     claim_output_folder(root)?;
     let objects = write_models(root)?;
@@ -295,7 +296,7 @@ fn image_targets(scene_id: u32, im_id: u32, image: &ImageAnnotations) -> Vec<Tar
 /// `models/` and `models_eval/`: each object's PLY and `models_info.json`; returns the number of
 /// objects.
 fn write_models(root: &Path) -> Result<usize> {
-    let models: Vec<(u32, PlyMesh, ModelInfo)> = ClassId::objects()
+    let models: Vec<(u32, PlyMesh, ModelInfo)> = object_classes()
         .collect::<Vec<_>>()
         .into_par_iter()
         .filter_map(|class| {
@@ -420,6 +421,7 @@ fn symmetries(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ycb_data::class_extents_m;
 
     fn info(class: u8) -> ModelInfo {
         let class = ClassId(class);
@@ -465,9 +467,9 @@ mod tests {
 
     #[test]
     fn models_info_gives_the_extents_in_millimetres() {
-        for class in ClassId::objects() {
+        for class in object_classes() {
             let i = info(class.0);
-            let e = class.extents_m().unwrap_or_default();
+            let e = class_extents_m(class).unwrap_or_default();
             for (axis, extent_m) in e.iter().enumerate() {
                 let extent_mm = extent_m * 1000.0;
                 // The bowl's x and y share one scale, so they match only roughly.
@@ -475,7 +477,7 @@ mod tests {
                 let (min, size) = (i.min_mm[axis], i.size_mm[axis]);
                 assert!(
                     (size - extent_mm).abs() <= tolerance * extent_mm,
-                    "{class} axis {axis}: {size} mm"
+                    "{class:?} axis {axis}: {size} mm"
                 );
                 // Centred on the bounding box.
                 assert!((min + size / 2.0).abs() < 1e-3);

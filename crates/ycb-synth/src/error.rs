@@ -57,9 +57,12 @@ pub enum SynthError {
         /// The configured minimum.
         min_pixels: usize,
     },
-    /// Writing a file in the dataset layout failed.
+    /// Writing a file in the YCB-Video layout failed.
     #[error(transparent)]
     Dataset(#[from] ycb_data::Error),
+    /// Writing or reading a file failed, or a background image could not be decoded.
+    #[error(transparent)]
+    Frames(#[from] frames::Error),
     /// Writing a file of the BOP layout failed, or a value it cannot hold.
     #[error(transparent)]
     Bop(#[from] bop_data::Error),

@@ -3,20 +3,21 @@
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 
+use frames::files::{
+    depth_png_from_m, remove_if_present, write_atomic, write_depth_png, write_label_png,
+    write_rgb8_png, write_rgba8_png,
+};
+use frames::meta::matrix_from_isometry;
+use frames::{FrameMeta, Intrinsics};
 use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use ycb_data::files::{
-    depth_png_from_m, remove_if_present, write_atomic, write_depth_png, write_label_png,
-    write_rgb8_png, write_rgba8_png,
-};
-use ycb_data::meta::matrix_from_isometry;
-use ycb_data::{CLASS_NAMES, ClassId, FrameMeta, NUM_CLASSES, Vertmap};
+use ycb_data::{CLASS_NAMES, MetaFile, NUM_CLASSES, Vertmap, class_name, object_classes};
 
 use crate::error::{Result, SynthError};
 use crate::objects::{object_mesh, object_points};
-use crate::raster::{Intrinsics, ObjectPose, RenderedFrame, render_frame};
+use crate::raster::{ObjectPose, RenderedFrame, render_frame};
 use crate::scene::{
     BackgroundStyle, ClassSubset, ObjectsPerFrame, Scene, SceneOptions, background_pixel,
     sample_camera, sample_light, sample_scene,
@@ -231,7 +232,7 @@ pub fn generate(cfg: &SynthConfig, progress: &mut dyn FnMut(usize, usize)) -> Re
 
     let context = FrameContext {
         cfg,
-        intrinsics: Intrinsics::ycb_first_camera(cfg.width, cfg.height),
+        intrinsics: ycb_data::ycb_first_camera(cfg.width, cfg.height),
         scene_options,
         scenes: &scenes,
         backgrounds: &backgrounds,
@@ -463,8 +464,8 @@ fn write_static_files(root: &Path) -> Result<()> {
         &root.join("image_sets").join("classes.txt"),
         names.iter().copied(),
     )?;
-    for class in ClassId::objects() {
-        let dir = root.join("models").join(class.name());
+    for class in object_classes() {
+        let dir = root.join("models").join(class_name(class));
         create_dir(&dir)?;
         let mut text = String::new();
         for p in object_points(class).unwrap_or_default() {
@@ -675,26 +676,28 @@ impl FrameContext<'_> {
     }
 
     /// The frame's annotations; the vertmap moves into them, so that it is never copied.
-    fn meta(&self, frame: ComposedFrame) -> FrameMeta {
+    fn meta(&self, frame: ComposedFrame) -> MetaFile {
         let k = self.intrinsics.matrix();
         let r = frame.rendered;
-        FrameMeta {
-            cls_indexes: frame.poses.iter().map(|p| p.class).collect(),
-            poses: frame
-                .poses
-                .iter()
-                .map(|p| matrix_from_isometry(&p.cam_from_obj))
-                .collect(),
-            center: frame
-                .poses
-                .iter()
-                .map(|p| {
-                    let c = k * p.cam_from_obj.translation.vector;
-                    [c.x / c.z, c.y / c.z]
-                })
-                .collect(),
+        MetaFile {
+            frame: FrameMeta {
+                cls_indexes: frame.poses.iter().map(|p| p.class).collect(),
+                poses: frame
+                    .poses
+                    .iter()
+                    .map(|p| matrix_from_isometry(&p.cam_from_obj))
+                    .collect(),
+                center: frame
+                    .poses
+                    .iter()
+                    .map(|p| {
+                        let c = k * p.cam_from_obj.translation.vector;
+                        [c.x / c.z, c.y / c.z]
+                    })
+                    .collect(),
+                intrinsic_matrix: k,
+            },
             factor_depth: FACTOR_DEPTH,
-            intrinsic_matrix: k,
             rotation_translation_matrix: Some(matrix_from_isometry(&frame.cam_from_world)),
             vertmap: Some(Vertmap {
                 width: r.width,
@@ -724,7 +727,7 @@ impl FrameContext<'_> {
             }
             text.push_str(&format!(
                 "{} {:.2} {:.2} {:.2} {:.2}\n",
-                pose.class.name(),
+                class_name(pose.class),
                 lo[0].clamp(0.0, w),
                 lo[1].clamp(0.0, h),
                 hi[0].clamp(0.0, w),

@@ -24,5 +24,5 @@ pub use error::{Result, SynthError};
 pub use generate::{FACTOR_DEPTH, MARKER_FILE, Summary, SynthConfig, generate};
 pub use mesh::Mesh;
 pub use objects::{POINTS_PER_MODEL, albedo, object_mesh, object_points};
-pub use raster::{Intrinsics, Light, ObjectPose, RenderedFrame, render_frame};
+pub use raster::{Light, ObjectPose, RenderedFrame, render_frame};
 pub use scene::{ClassSubset, ObjectsPerFrame, Scene, SceneOptions, sample_camera, sample_scene};

@@ -11,10 +11,11 @@
 use std::f32::consts::PI;
 use std::sync::OnceLock;
 
+use frames::ClassId;
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use ycb_data::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_OBJECTS};
+use ycb_data::{CLASS_NAMES, EXTENTS_M, NUM_OBJECTS, object_classes};
 
 use crate::mesh::{Mesh, MeshBuilder, cuboid, cylinder, extrude, lathe, tube};
 
@@ -32,7 +33,7 @@ const TUBE_SEGMENTS: usize = 16;
 pub fn object_mesh(class: ClassId) -> Option<&'static Mesh> {
     static MESHES: OnceLock<Vec<Mesh>> = OnceLock::new();
     let meshes = MESHES.get_or_init(|| {
-        ClassId::objects()
+        object_classes()
             .zip(&OBJECTS)
             .map(|(class, object)| build_mesh(class, object))
             .collect()
@@ -966,12 +967,13 @@ fn glyphs(u: f32, v: f32, cell_m: f32, seed: u32) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ycb_data::is_symmetric;
 
     #[test]
     fn every_object_has_a_closed_mesh_with_the_dataset_extents() {
-        for class in ClassId::objects() {
-            let mesh = object_mesh(class).unwrap_or_else(|| panic!("no mesh for {class}"));
-            assert!(mesh.signed_volume() > 0.0, "{class}: faces point inwards");
+        for class in object_classes() {
+            let mesh = object_mesh(class).unwrap_or_else(|| panic!("no mesh for {class:?}"));
+            assert!(mesh.signed_volume() > 0.0, "{class:?}: faces point inwards");
             let (lo, hi) = mesh.bounds();
             let e = EXTENTS_M[class.index()];
             for axis in 0..3 {
@@ -979,7 +981,7 @@ mod tests {
                 let tolerance = if class.0 == 13 { 0.01 } else { 1e-4 };
                 assert!(
                     (f64::from(extent) - e[axis]).abs() < tolerance * e[axis].max(0.01) + 1e-5,
-                    "{class} axis {axis}: extent {extent} vs {}",
+                    "{class:?} axis {axis}: extent {extent} vs {}",
                     e[axis]
                 );
             }
@@ -991,21 +993,21 @@ mod tests {
     #[test]
     fn symmetric_textures_are_invariant_under_their_symmetry() {
         let half_turn_y = |p: Point3<f32>| Point3::new(-p.x, p.y, -p.z);
-        for class in ClassId::objects().filter(|c| c.is_symmetric()) {
+        for class in object_classes().filter(|c| is_symmetric(*c)) {
             for p in object_points(class).unwrap_or_default() {
                 let q = if class.0 == 13 {
                     Point3::new(-p.y, p.x, p.z)
                 } else {
                     half_turn_y(p)
                 };
-                assert_eq!(albedo(class, p), albedo(class, q), "{class} at {p:?}");
+                assert_eq!(albedo(class, p), albedo(class, q), "{class:?} at {p:?}");
             }
         }
     }
 
     #[test]
     fn asymmetric_textures_change_under_a_half_turn() {
-        for class in ClassId::objects().filter(|c| !c.is_symmetric()) {
+        for class in object_classes().filter(|c| !is_symmetric(*c)) {
             let pts = object_points(class).unwrap_or_default();
             let changed = pts
                 .iter()
@@ -1013,7 +1015,7 @@ mod tests {
                 .count();
             assert!(
                 changed * 20 > pts.len(),
-                "{class}: only {changed} of {} samples change",
+                "{class:?}: only {changed} of {} samples change",
                 pts.len()
             );
         }

@@ -6,10 +6,9 @@
 //! YCB-Video ([`Sampling::ImagePoints`]), so that back-projecting a pixel with its depth gives
 //! exactly the surface point it shows.
 
+use frames::{ClassId, Intrinsics};
 use mesh_raster::{Pinhole, Sampling, ZBuffer};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
-use ycb_data::ClassId;
-pub use ycb_data::Intrinsics;
 
 use crate::objects::{albedo, object_mesh};
 
@@ -184,7 +183,7 @@ mod tests {
             Translation3::new(0.0, 0.0, 1.0),
             UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2),
         );
-        let k = Intrinsics::ycb_first_camera(160, 120);
+        let k = ycb_data::ycb_first_camera(160, 120);
         let frame = render_frame(
             &[ObjectPose {
                 class,

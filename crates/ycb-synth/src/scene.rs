@@ -7,15 +7,16 @@ use std::f64::consts::{PI, TAU};
 use std::fmt;
 use std::str::FromStr;
 
+use frames::{ClassId, Intrinsics};
 use nalgebra::{
     Isometry3, Matrix3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3,
 };
 use rand::Rng;
-use ycb_data::{ClassId, NUM_OBJECTS};
+use ycb_data::{NUM_OBJECTS, class_extents_m, class_from_name, object_class, object_classes};
 
 use crate::error::{Result, SynthError};
 use crate::objects::object_mesh;
-use crate::raster::{Intrinsics, Light};
+use crate::raster::Light;
 
 /// How many objects a scene holds: an inclusive range `min..=max` within 1..=21.
 ///
@@ -92,7 +93,7 @@ impl ClassSubset {
     pub fn new(classes: impl IntoIterator<Item = ClassId>) -> Result<Self> {
         let mut bits = 0u32;
         for c in classes {
-            if ClassId::object(c.0).is_none() {
+            if object_class(c.0).is_none() {
                 return Err(SynthError::Config {
                     reason: format!("class id {} is not an object id (1..={NUM_OBJECTS})", c.0),
                 });
@@ -109,7 +110,7 @@ impl ClassSubset {
 
     /// The classes in ascending id order.
     pub fn classes(self) -> Vec<ClassId> {
-        ClassId::objects()
+        object_classes()
             .filter(|c| self.bits & (1 << c.0) != 0)
             .collect()
     }
@@ -138,8 +139,8 @@ impl FromStr for ClassSubset {
                 let item = item.trim();
                 item.parse::<u8>()
                     .ok()
-                    .and_then(ClassId::object)
-                    .or_else(|| ClassId::from_name(item))
+                    .and_then(object_class)
+                    .or_else(|| class_from_name(item))
                     .ok_or_else(|| SynthError::Config {
                         reason: format!(
                             "`{item}` in `{s}` is neither an object id 1..={NUM_OBJECTS} nor a YCB-Video object name such as 004_sugar_box"
@@ -217,7 +218,7 @@ fn random_rotation(rng: &mut impl Rng) -> UnitQuaternion<f64> {
 /// A face-down resting orientation: one of the six model axes points down, chosen with probability
 /// proportional to the area of the face it leaves on the table, then a random turn about z.
 fn resting_rotation(class: ClassId, rng: &mut impl Rng) -> UnitQuaternion<f64> {
-    let e = class.extents_m().unwrap_or([0.1; 3]);
+    let e = class_extents_m(class).unwrap_or([0.1; 3]);
     let face_area = [e[1] * e[2], e[0] * e[2], e[0] * e[1]];
     let total: f64 = face_area.iter().sum::<f64>() * 2.0;
     let mut pick = rng.random::<f64>() * total;
@@ -538,7 +539,7 @@ mod tests {
                             .fold(f64::INFINITY, f64::min)
                     })
                     .unwrap_or(f64::NAN);
-                assert!(lowest.abs() < 1e-6, "{class} rests at z = {lowest}");
+                assert!(lowest.abs() < 1e-6, "{class:?} rests at z = {lowest}");
             }
             let cam_from_world = sample_camera(&scene, &mut rng);
             let centre = cam_from_world * scene.centre;

@@ -70,7 +70,7 @@ fn mask(path: &Path) -> Vec<bool> {
 
 fn depth(scene: &BopScene, im_id: u32) -> Vec<u16> {
     let (w, h, d) =
-        ycb_data::files::read_depth_png(&scene.depth_path(im_id)).unwrap_or_else(|e| panic!("{e}"));
+        frames::files::read_depth_png(&scene.depth_path(im_id)).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((w, h), (WIDTH as u32, HEIGHT as u32));
     d
 }
@@ -95,7 +95,7 @@ fn the_layout_holds_the_scenes_models_and_camera_the_summary_names() {
     );
     let data = open();
     let camera = read_camera(&data.camera_path()).unwrap_or_else(|e| panic!("{e}"));
-    let k = ycb_synth::Intrinsics::ycb_first_camera(WIDTH, HEIGHT);
+    let k = ycb_data::ycb_first_camera(WIDTH, HEIGHT);
     assert_eq!((camera.width, camera.height), (64, 48));
     assert_eq!(camera.fx_fy_cx_cy, [k.fx, k.fy, k.cx, k.cy]);
     assert_eq!(camera.depth_scale, 0.1);
@@ -110,8 +110,9 @@ fn the_layout_holds_the_scenes_models_and_camera_the_summary_names() {
         for (&obj_id, model) in &info {
             let mesh = read_ply(&folder.join(bop_data::model_file_name(obj_id)))
                 .unwrap_or_else(|e| panic!("{e}"));
-            let class = ycb_data::ClassId(obj_id as u8);
-            let synth = ycb_synth::object_mesh(class).unwrap_or_else(|| panic!("{class}"));
+            let class = frames::ClassId(obj_id as u8);
+            let synth = ycb_synth::object_mesh(class)
+                .unwrap_or_else(|| panic!("{} ({})", class.0, ycb_data::class_name(class)));
             assert_eq!(mesh.faces, synth.triangles);
             assert_eq!(mesh.vertices_mm.len(), synth.positions.len());
             // Millimetres, and the info describes the vertices as read.
@@ -120,7 +121,9 @@ fn the_layout_holds_the_scenes_models_and_camera_the_summary_names() {
                 .iter()
                 .flatten()
                 .fold(0.0f64, |m, x| m.max(x.abs()));
-            let half_extent = class.extents_m().unwrap_or_default().map(|e| e * 500.0);
+            let half_extent = ycb_data::class_extents_m(class)
+                .unwrap_or_default()
+                .map(|e| e * 500.0);
             assert!((max_abs - half_extent.iter().fold(0.0, |m: f64, x| m.max(*x))).abs() < 1.0);
             for axis in 0..3 {
                 let lo = mesh
@@ -132,7 +135,7 @@ fn the_layout_holds_the_scenes_models_and_camera_the_summary_names() {
             }
             let symmetric =
                 !model.symmetries_discrete.is_empty() || !model.symmetries_continuous.is_empty();
-            assert_eq!(symmetric, class.is_symmetric(), "object {obj_id}");
+            assert_eq!(symmetric, ycb_data::is_symmetric(class), "object {obj_id}");
         }
     }
 }

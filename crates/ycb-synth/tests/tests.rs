@@ -8,11 +8,10 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use frames::{ClassId, Frame, FrameId, FrameOptions};
 use nalgebra::{Point3, Vector3};
-use ycb_data::{ClassId, Dataset, Frame, FrameId, FrameOptions};
-use ycb_synth::{
-    FACTOR_DEPTH, Intrinsics, Mesh, ObjectsPerFrame, SynthConfig, generate, object_mesh,
-};
+use ycb_data::{Dataset, MetaFile, frame_file, ycb_first_camera};
+use ycb_synth::{FACTOR_DEPTH, Mesh, ObjectsPerFrame, SynthConfig, generate, object_mesh};
 
 const WIDTH: usize = 160;
 const HEIGHT: usize = 120;
@@ -59,7 +58,18 @@ fn open() -> Dataset {
     Dataset::open(dataset().0.path()).unwrap_or_else(|e| panic!("open: {e}"))
 }
 
-/// Every frame of the dataset, read in full (vertmap included).
+/// A class as messages name it: its id and YCB-Video name.
+fn named(class: ClassId) -> String {
+    format!("{} ({})", class.0, ycb_data::class_name(class))
+}
+
+/// A frame's whole `-meta.mat`, with the fields no `Frame` carries (`factor_depth`, `vertmap`).
+fn meta_file(frame: &Frame) -> MetaFile {
+    let path = frame_file(dataset().0.path(), &frame.id, "-meta.mat");
+    ycb_data::mat::read_meta(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Every frame of the dataset, read in full (vertmap included and checked).
 fn all_frames() -> Vec<Frame> {
     let ds = open();
     let mut ids: Vec<FrameId> = ds.image_set("trainval").unwrap_or_else(|e| panic!("{e}"));
@@ -118,11 +128,12 @@ fn the_reader_reads_every_generated_frame_and_model() {
             let pixels = frame.label.iter().filter(|&&l| l == class.0).count();
             assert!(
                 pixels >= MIN_PIXELS,
-                "{}: {class} shows {pixels} pixels",
-                frame.id
+                "{}: {} shows {pixels} pixels",
+                frame.id,
+                named(*class)
             );
         }
-        assert_eq!(frame.meta.factor_depth, FACTOR_DEPTH);
+        assert_eq!(meta_file(frame).factor_depth, FACTOR_DEPTH);
         match frame.id {
             FrameId::Synthetic { .. } => {
                 let alpha = frame
@@ -168,7 +179,7 @@ fn the_reader_reads_every_generated_frame_and_model() {
 
 #[test]
 fn center_is_the_projection_of_the_translation() {
-    let k = Intrinsics::ycb_first_camera(WIDTH, HEIGHT).matrix();
+    let k = ycb_first_camera(WIDTH, HEIGHT).matrix();
     for frame in all_frames() {
         assert!(
             (frame.meta.intrinsic_matrix - k).abs().max() < 1e-12,
@@ -197,7 +208,7 @@ const SURFACE_TOLERANCE_M: f64 = 5e-4;
 
 #[test]
 fn label_pixels_back_project_onto_the_model_surface() {
-    let intrinsics = Intrinsics::ycb_first_camera(WIDTH, HEIGHT);
+    let intrinsics = ycb_first_camera(WIDTH, HEIGHT);
     let mut checked = 0;
     for frame in all_frames() {
         for (i, &l) in frame.label.iter().enumerate() {
@@ -220,8 +231,9 @@ fn label_pixels_back_project_onto_the_model_surface() {
             let d = distance_to_surface(mesh_of(class), &p_obj);
             assert!(
                 d < SURFACE_TOLERANCE_M,
-                "{}: pixel ({u}, {v}) of {class} is {d} m off its surface",
-                frame.id
+                "{}: pixel ({u}, {v}) of {} is {d} m off its surface",
+                frame.id,
+                named(class)
             );
             checked += 1;
         }
@@ -231,10 +243,10 @@ fn label_pixels_back_project_onto_the_model_surface() {
 
 #[test]
 fn the_vertmap_agrees_with_the_pose_and_the_depth() {
-    let intrinsics = Intrinsics::ycb_first_camera(WIDTH, HEIGHT);
+    let intrinsics = ycb_first_camera(WIDTH, HEIGHT);
     for frame in all_frames() {
-        let vertmap = frame
-            .meta
+        let file = meta_file(&frame);
+        let vertmap = file
             .vertmap
             .as_ref()
             .unwrap_or_else(|| panic!("{}: no vertmap", frame.id));
@@ -290,7 +302,7 @@ fn boxes_contain_every_visible_pixel_of_their_object() {
                         u >= x1 - 0.01 && u <= x2 + 0.01 && v >= y1 - 0.01 && v <= y2 + 0.01,
                         "{}: pixel ({u}, {v}) of {} lies outside its box {:?}",
                         frame.id,
-                        b.class_id,
+                        named(b.class_id),
                         b.box_px
                     );
                 }
@@ -394,7 +406,7 @@ fn backgrounds_from_a_folder_fill_the_background_pixels() {
 }
 
 fn mesh_of(class: ClassId) -> &'static Mesh {
-    object_mesh(class).unwrap_or_else(|| panic!("no mesh for {class}"))
+    object_mesh(class).unwrap_or_else(|| panic!("no mesh for {}", named(class)))
 }
 
 /// Distance from `p` to the nearest triangle of `mesh` (brute force over triangles near `p`).

@@ -13,10 +13,11 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Matrix3x4};
 
-use crate::classes::ClassId;
+use frames::files::{read_limited, write_atomic};
+use frames::{ClassId, FrameMeta};
+
 use crate::error::{Error, Result};
-use crate::files::{read_limited, write_atomic};
-use crate::meta::{FrameMeta, Vertmap};
+use crate::meta::{MetaFile, Vertmap};
 
 /// Values of a numeric MAT array, column-major.
 #[derive(Clone, Debug, PartialEq)]
@@ -118,12 +119,12 @@ const META_FILE: &str = "a meta file";
 const MAT_FILE: &str = "a MAT file";
 
 /// Reads a `-meta.mat` file with every field.
-pub fn read_meta(path: &Path) -> Result<FrameMeta> {
+pub fn read_meta(path: &Path) -> Result<MetaFile> {
     read_meta_with(path, &ReadOptions::full())
 }
 
 /// Reads a `-meta.mat` file with the given options.
-pub fn read_meta_with(path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
+pub fn read_meta_with(path: &Path, options: &ReadOptions) -> Result<MetaFile> {
     parse_meta_with(
         &read_limited(path, MAX_META_FILE_BYTES, META_FILE)?,
         path,
@@ -132,7 +133,7 @@ pub fn read_meta_with(path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
 }
 
 /// Parses the bytes of a `-meta.mat` file; `path` only names the file in errors.
-pub fn parse_meta(bytes: &[u8], path: &Path) -> Result<FrameMeta> {
+pub fn parse_meta(bytes: &[u8], path: &Path) -> Result<MetaFile> {
     parse_meta_with(bytes, path, &ReadOptions::full())
 }
 
@@ -147,7 +148,7 @@ const META_FIELDS: [&str; 7] = [
 ];
 
 /// Parses the bytes of a `-meta.mat` file with the given options; `path` only names the file in errors.
-pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Result<FrameMeta> {
+pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Result<MetaFile> {
     let wanted = |name: &str| META_FIELDS.contains(&name) && (options.vertmap || name != "vertmap");
     let limit = reader::InflateLimit {
         bytes: MAX_META_FILE_BYTES,
@@ -238,12 +239,14 @@ pub fn parse_meta_with(bytes: &[u8], path: &Path, options: &ReadOptions) -> Resu
         None
     };
 
-    Ok(FrameMeta {
-        cls_indexes,
-        poses,
-        center,
+    Ok(MetaFile {
+        frame: FrameMeta {
+            cls_indexes,
+            poses,
+            center,
+            intrinsic_matrix,
+        },
         factor_depth,
-        intrinsic_matrix,
         rotation_translation_matrix,
         vertmap,
     })
@@ -377,7 +380,8 @@ fn index_from_linear(mut i: usize, dims: &[usize]) -> Vec<usize> {
 }
 
 /// The variables of a meta file, in the layout of the dataset's own files.
-pub fn meta_arrays(meta: &FrameMeta) -> Result<Vec<MatArray>> {
+pub fn meta_arrays(file: &MetaFile) -> Result<Vec<MatArray>> {
+    let meta = &file.frame;
     let n = meta.cls_indexes.len();
     if meta.poses.len() != n || meta.center.len() != n {
         return Err(Error::FieldShape {
@@ -398,14 +402,14 @@ pub fn meta_arrays(meta: &FrameMeta) -> Result<Vec<MatArray>> {
             vec![n, 1],
             meta.cls_indexes.iter().map(|c| f64::from(c.0)).collect(),
         ),
-        double("factor_depth", vec![1, 1], vec![meta.factor_depth]),
+        double("factor_depth", vec![1, 1], vec![file.factor_depth]),
         double(
             "intrinsic_matrix",
             vec![3, 3],
             meta.intrinsic_matrix.as_slice().to_vec(),
         ),
     ];
-    if let Some(rt) = &meta.rotation_translation_matrix {
+    if let Some(rt) = &file.rotation_translation_matrix {
         arrays.push(double(
             "rotation_translation_matrix",
             vec![3, 4],
@@ -426,7 +430,7 @@ pub fn meta_arrays(meta: &FrameMeta) -> Result<Vec<MatArray>> {
         .flat_map(|axis| meta.center.iter().map(move |c| c[axis]))
         .collect();
     arrays.push(double("center", vec![n, 2], center_cm));
-    if let Some(vm) = &meta.vertmap {
+    if let Some(vm) = &file.vertmap {
         let plane = vm.width * vm.height;
         if vm.data.len() != plane * 3 {
             return Err(Error::FieldShape {
@@ -454,19 +458,19 @@ pub fn meta_arrays(meta: &FrameMeta) -> Result<Vec<MatArray>> {
 }
 
 /// Encodes a meta as MAT v5 bytes.
-pub fn encode_meta(meta: &FrameMeta, options: &WriteOptions) -> Result<Vec<u8>> {
+pub fn encode_meta(meta: &MetaFile, options: &WriteOptions) -> Result<Vec<u8>> {
     encode_arrays(&meta_arrays(meta)?, options)
 }
 
 /// Writes a `-meta.mat` file, compressed, atomically (temporary file, then rename).
-pub fn write_meta(path: &Path, meta: &FrameMeta) -> Result<()> {
+pub fn write_meta(path: &Path, meta: &MetaFile) -> Result<()> {
     write_meta_with(path, meta, &WriteOptions::compressed())
 }
 
 /// Writes a `-meta.mat` file with the given options, atomically.
-pub fn write_meta_with(path: &Path, meta: &FrameMeta, options: &WriteOptions) -> Result<()> {
+pub fn write_meta_with(path: &Path, meta: &MetaFile, options: &WriteOptions) -> Result<()> {
     let bytes = encode_meta(meta, options).map_err(|e| with_path(e, path))?;
-    write_atomic(path, &bytes)
+    Ok(write_atomic(path, &bytes)?)
 }
 
 fn with_path(error: Error, path: &Path) -> Error {
@@ -512,7 +516,7 @@ pub fn encode_arrays(arrays: &[MatArray], options: &WriteOptions) -> Result<Vec<
 /// Writes numeric arrays to a MAT v5 file atomically (for result files).
 pub fn write_arrays(path: &Path, arrays: &[MatArray], options: &WriteOptions) -> Result<()> {
     let bytes = encode_arrays(arrays, options).map_err(|e| with_path(e, path))?;
-    write_atomic(path, &bytes)
+    Ok(write_atomic(path, &bytes)?)
 }
 
 /// Parses every numeric variable of MAT v5 bytes; other classes (struct, cell, char) are skipped.

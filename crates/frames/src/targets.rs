@@ -9,9 +9,9 @@
 
 use nalgebra::Isometry3;
 
-use crate::classes::ClassId;
 use crate::error::{Error, Result};
 use crate::meta::{FrameMeta, wxyz_from_rotation};
+use crate::objects::ClassId;
 
 /// Vertex-target weight on an object's pixels (`VERTEX_W_INSIDE`, PoseCNN config.py).
 pub const VERTEX_WEIGHT_INSIDE: f32 = 10.0;
@@ -228,7 +228,7 @@ pub fn build_targets(
     })
 }
 
-impl crate::dataset::Frame {
+impl crate::frame::Frame {
     /// The training targets of this frame.
     pub fn targets(&self) -> Result<TrainingTargets> {
         build_targets(

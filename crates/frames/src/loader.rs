@@ -17,8 +17,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use crate::augment::{AugmentConfig, BackgroundSource, augment, composite};
-use crate::dataset::{FrameId, FrameOptions};
 use crate::error::{Error, Result};
+use crate::frame::{FrameId, FrameOptions};
 use crate::resize::downsample_frame;
 use crate::source::FrameSource;
 use crate::targets::TrainingTargets;

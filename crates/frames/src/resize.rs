@@ -6,9 +6,8 @@
 
 use image::RgbImage;
 
-use crate::dataset::{BoxAnnotation, Frame};
 use crate::error::{Error, Result};
-use crate::meta::Vertmap;
+use crate::frame::{BoxAnnotation, Frame};
 
 /// A coordinate in the downsampled image.
 fn scale_coordinate(x: f64, factor: f64) -> f64 {
@@ -16,7 +15,7 @@ fn scale_coordinate(x: f64, factor: f64) -> f64 {
 }
 
 /// Downsamples a frame by an integer factor: colour by the block mean (box filter); label,
-/// instance map, depth, alpha and vertmap by the block's centre sample (nearest, so no class or depth is invented).
+/// instance map, depth and alpha by the block's centre sample (nearest, so no class or depth is invented).
 /// A trailing partial block is dropped. `factor` 1 returns a copy.
 pub fn downsample_frame(frame: &Frame, factor: u32) -> Result<Frame> {
     if factor == 0 || factor > frame.width || factor > frame.height {
@@ -84,14 +83,6 @@ pub fn downsample_frame(frame: &Frame, factor: u32) -> Result<Frame> {
     for c in &mut meta.center {
         *c = c.map(|x| scale_coordinate(x, fs));
     }
-    meta.vertmap = meta.vertmap.as_ref().map(|vm| Vertmap {
-        width: nw,
-        height: nh,
-        data: (0..nh)
-            .flat_map(|v| (0..nw).map(move |u| (v * f + centre) * vm.width + u * f + centre))
-            .flat_map(|i| [vm.data[3 * i], vm.data[3 * i + 1], vm.data[3 * i + 2]])
-            .collect(),
-    });
     let boxes = frame
         .boxes
         .iter()

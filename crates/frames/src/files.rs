@@ -1,4 +1,5 @@
-//! Atomic file writes and the PNG encoders and decoders of the dataset's image formats.
+//! The bounded reads, atomic writes and PNG encoders and decoders that every dataset reader
+//! shares (limits included), so that each file kind is read and written one way.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -59,7 +60,7 @@ pub fn read_at_most(
 }
 
 /// [`read_at_most`] with this crate's errors; `what` names the kind of file (`a meta file`).
-pub(crate) fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
+pub fn read_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<Vec<u8>> {
     read_at_most(path, limit_bytes).map_err(|e| match e {
         BoundedReadError::Io(e) => Error::io(path, e),
         BoundedReadError::TooLarge => Error::FileTooLarge {
@@ -118,11 +119,7 @@ fn kind_of_file(file_type: &std::fs::FileType) -> &'static str {
 }
 
 /// [`read_limited`] for a UTF-8 text file.
-pub(crate) fn read_text_limited(
-    path: &Path,
-    limit_bytes: u64,
-    what: &'static str,
-) -> Result<String> {
+pub fn read_text_limited(path: &Path, limit_bytes: u64, what: &'static str) -> Result<String> {
     String::from_utf8(read_limited(path, limit_bytes, what)?).map_err(|_| {
         Error::io(
             path,

@@ -1,14 +1,29 @@
 //! `ObjectSet`: the objects of whichever dataset is open, as data: ids, names, extents,
-//! diameters and which are symmetric. YCB-Video's 21 classes are one catalogue among others.
+//! diameters and which are symmetric; and [`ClassId`], the network's name for one of them.
 //!
 //! The network's classes are dense: class 0 is background and class `k` (1..=N) is the set's
 //! k-th object; `dataset_id` keeps the id the dataset's files use (YCB-Video's class id, BOP's
-//! `obj_id`), so results can be written back in the dataset's own terms.
+//! `obj_id`), so results can be written back in the dataset's own terms. Each reader builds its
+//! dataset's set (YCB-Video's 21 classes are `ycb_data::ycb_video_objects()`).
 
 use serde::{Deserialize, Serialize};
 
-use crate::classes::{CLASS_NAMES, ClassId, EXTENTS_M, NUM_CLASSES, SYMMETRIC_CLASSES};
 use crate::error::{Error, Result};
+
+/// A network class: 0 is background, 1..=N are the open dataset's objects in its
+/// [`ObjectSet`] order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ClassId(pub u8);
+
+impl ClassId {
+    /// The background class.
+    pub const BACKGROUND: ClassId = ClassId(0);
+
+    /// The id as a table index.
+    pub fn index(self) -> usize {
+        usize::from(self.0)
+    }
+}
 
 /// The most objects a set holds: class ids are `u8` and 0 is background.
 pub const MAX_OBJECTS: usize = 255;
@@ -66,21 +81,6 @@ impl ObjectSet {
             }
         }
         Ok(Self { objects })
-    }
-
-    /// YCB-Video's 21 classes (`classes.txt` order, `extents.txt`, the symmetric list of the
-    /// YCB-Video toolbox), with dataset id = class id.
-    pub fn ycb_video() -> Self {
-        let objects = (1..NUM_CLASSES)
-            .map(|k| ObjectInfo {
-                dataset_id: k as u32,
-                name: CLASS_NAMES[k].to_string(),
-                extents_m: EXTENTS_M[k],
-                diameter_m: None,
-                symmetric: SYMMETRIC_CLASSES.contains(&ClassId(k as u8)),
-            })
-            .collect();
-        Self { objects }
     }
 
     /// The objects in class order (entry k−1 is class k).
@@ -158,18 +158,6 @@ impl ObjectSet {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_ycb_catalogue_is_the_class_table() {
-        let set = ObjectSet::ycb_video();
-        assert_eq!(set.num_classes(), NUM_CLASSES);
-        assert_eq!(set.class_names(), CLASS_NAMES);
-        let symmetric: Vec<u8> = SYMMETRIC_CLASSES.iter().map(|c| c.0).collect();
-        assert_eq!(set.symmetric_classes(), symmetric);
-        assert_eq!(set.extents_by_class(), EXTENTS_M);
-        assert_eq!(set.class_of(13), Some(ClassId(13)));
-        assert_eq!(set.name(ClassId(4)), "005_tomato_soup_can");
-    }
 
     #[test]
     fn dataset_ids_map_to_dense_classes() {

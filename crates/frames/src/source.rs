@@ -1,13 +1,13 @@
 //! `FrameSource`: what every dataset reader offers the pipeline, whatever its file layout.
 //!
-//! YCB-Video's [`Dataset`](crate::Dataset) and the BOP reader (`bop_data::BopFrames`) both
+//! YCB-Video's reader (`ycb_data::Dataset`) and the BOP reader (`bop_data::BopFrames`) both
 //! implement it, so training, evaluation and inference above the readers are format-blind:
 //! they see [`Frame`]s in metres, [`ObjectModel`]s in metres and the [`ObjectSet`].
 
 use std::path::{Path, PathBuf};
 
-use crate::dataset::{Frame, FrameId, FrameOptions, ObjectModel};
 use crate::error::Result;
+use crate::frame::{Frame, FrameId, FrameOptions, ObjectModel};
 use crate::objects::ObjectSet;
 
 /// A dataset the pipeline can train on, evaluate on and take objects from.
