@@ -58,7 +58,9 @@ pub(crate) fn run() -> Result<()> {
         mpi_test.args(MPI_TEST_COMMAND);
         run_checked(mpi_test)?;
     } else {
-        eprintln!("xtask ci: the MPI prerequisites are missing; skipping the `--features mpi` tests");
+        eprintln!(
+            "xtask ci: the MPI prerequisites are missing; skipping the `--features mpi` tests"
+        );
     }
 
     // With MPI present the lints see the `mpi` feature's code too; the default build's is
