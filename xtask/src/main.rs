@@ -12,6 +12,7 @@ mod bench_torch;
 mod ci;
 mod cuda_bundle;
 mod demo;
+mod lmo;
 mod reproduce;
 mod run;
 mod tidy;
@@ -32,6 +33,9 @@ tasks:
                      docs/reproduction.md (28 min measured on 2 cores; --quick: a smoke run that
                      writes runs/reproduce/reproduction.md; --eval-only: evaluate the last run's
                      models again; --report-only: rewrite the document from its reports)
+  lmo [--data-only]  rebuild the real-image model from ../shared/data/lmo-real (LMO_REAL_DIR): split
+                     the photographs into blocks, render their masks, train, evaluate on the test
+                     block (runs/lmo; docs/real-images.md)
   train [ARGS]       `convposecnn train` in a release build; default --out runs/<name>
   eval [ARGS]        `convposecnn eval` in a release build; default --out runs/<name>/eval
   bench [ARGS]       `convposecnn bench` in a release build
@@ -53,6 +57,7 @@ fn main() -> Result<()> {
         "tidy" => tidy::run(),
         "demo" => demo::run(rest),
         "reproduce" => reproduce::run(rest),
+        "lmo" => lmo::run(rest),
         "train" => run::train(rest),
         "eval" => run::eval(rest),
         "bench" => run::bench(rest),

@@ -329,8 +329,9 @@ struct EvalArgs {
 /// Estimate the poses in one image and draw them.
 ///
 /// Writes to --out: `poses.json` (class, rotation as w,x,y,z and 3×3 row-major, translation in metres,
-/// score), `boxes.png` (the image with projected 3D boxes: prediction green, ground truth orange when
-/// the image has a `-meta.mat` sibling), `angular_error.png` (per-pixel angle in degrees between each
+/// score), `boxes.png` (the image with projected 3D boxes: prediction green with the object's number,
+/// ground truth orange when the image has a `-meta.mat` sibling), `segmentation.png` (the pixels
+/// the network gives each object, in one colour per object, named below), `angular_error.png` (per-pixel angle in degrees between each
 /// dense quaternion and its object's aggregate, or the ground truth when known, 0 to 45°) and
 /// `quat_norm.png` (per-pixel norm of the dense quaternions); a PoseCNN run shows its one RoI
 /// quaternion per object on the object's pixels. Each picture has a legend or a colour scale with

@@ -1,28 +1,8 @@
 //! `convposecnn bop-eval` on the real LM-O sample: it prints the average recalls and writes
 //! `scores_bop19.json`; malformed results files fail naming the file and line, with nothing written.
 
-use crate::common::{arg, assert_clean_failure, run_ok};
-use std::path::{Path, PathBuf};
-
-/// The real LM-O sample (`BOP_LMO_SAMPLE`, default `../shared/data/bop-lmo-sample` beside the
-/// workspace), or `None` with a message when it is absent.
-fn lmo_sample(test: &str) -> Option<PathBuf> {
-    let dir = std::env::var_os("BOP_LMO_SAMPLE").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/bop-lmo-sample"),
-        PathBuf::from,
-    );
-    if dir.join("test/000002/scene_gt.json").is_file() {
-        return Some(dir);
-    }
-    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
-    {
-        eprintln!(
-            "{test}: skipped, the LM-O sample is not at {}",
-            dir.display()
-        );
-    }
-    None
-}
+use crate::common::{arg, assert_clean_failure, lmo_sample, run_ok};
+use std::path::Path;
 
 /// The first estimate of the ground-truth results file of image 3, as a CSV line.
 fn golden_row(sample: &Path) -> String {

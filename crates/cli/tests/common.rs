@@ -300,3 +300,23 @@ pub(crate) fn run_slow_tests(test: &str) -> bool {
     }
     on
 }
+
+/// The real LM-O sample (`BOP_LMO_SAMPLE`, default `../shared/data/bop-lmo-sample` beside the
+/// workspace), or `None` with a message when it is absent.
+pub(crate) fn lmo_sample(test: &str) -> Option<PathBuf> {
+    let dir = std::env::var_os("BOP_LMO_SAMPLE").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/bop-lmo-sample"),
+        PathBuf::from,
+    );
+    if dir.join("test/000002/scene_gt.json").is_file() {
+        return Some(dir);
+    }
+    #[allow(clippy::print_stderr, reason = "a skipped test must say why")]
+    {
+        eprintln!(
+            "{test}: skipped, the LM-O sample is not at {}",
+            dir.display()
+        );
+    }
+    None
+}

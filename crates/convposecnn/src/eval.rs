@@ -51,6 +51,42 @@ fn evaluated_targets(
     Ok(written)
 }
 
+/// The BOP errors asked for, without VSD when an evaluated image has no depth image: VSD
+/// compares rendered with measured depth, and real photographs often come without (the other
+/// two errors, and the BOP19 recalls of each, need none). The user is told.
+fn errors_the_images_allow(opts: &EvalOptions, ids: &[FrameId]) -> Vec<crate::bop19::BopError> {
+    use crate::bop19::BopError;
+    if !opts.bop_errors.contains(&BopError::Vsd) {
+        return opts.bop_errors.clone();
+    }
+    let Ok(dataset) = bop_data::BopDataset::open(&opts.data) else {
+        return opts.bop_errors.clone();
+    };
+    let without_depth = ids
+        .iter()
+        .map(bop_ids)
+        .filter(|&(scene, image)| {
+            !dataset
+                .scene(&opts.split, scene)
+                .depth_path(image)
+                .is_file()
+        })
+        .count();
+    if without_depth == 0 {
+        return opts.bop_errors.clone();
+    }
+    log::warn!(
+        "{without_depth} of the {} evaluated images have no depth image: VSD, which needs it, is \
+         not scored, and so neither is the BOP19 average recall (MSSD and MSPD are)",
+        ids.len()
+    );
+    opts.bop_errors
+        .iter()
+        .copied()
+        .filter(|e| *e != BopError::Vsd)
+        .collect()
+}
+
 /// The report's view of the BOP19 scores.
 fn bop19_figures(scores: &BopScores) -> Bop19Figures {
     Bop19Figures {
@@ -524,13 +560,14 @@ pub fn evaluate_with(
     };
     let bop_scores = match bop_targets {
         Some(targets) if !opts.bop_errors.is_empty() => {
+            let errors = errors_the_images_allow(opts, &ids);
             let scores = crate::bop19::score(
                 &BopEvalOptions {
                     dataset: opts.data.clone(),
                     results: bop_csv.clone(),
                     targets: Some(targets),
                     split: opts.split.clone(),
-                    errors: opts.bop_errors.clone(),
+                    errors,
                     out: opts.out.join(BOP19_FOLDER),
                 },
                 progress,

@@ -113,7 +113,8 @@ fn sibling_meta(image: &Path) -> Option<PathBuf> {
     meta.is_file().then_some(meta)
 }
 
-/// Estimates the poses in one image and writes `poses.json`, `boxes.png`, `angular_error.png` and `quat_norm.png`.
+/// Estimates the poses in one image and writes `poses.json`, `boxes.png`, `segmentation.png`,
+/// `angular_error.png` and `quat_norm.png`.
 pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let spec = opts.agg;
     refuse_outputs_over_inputs(
@@ -230,7 +231,13 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     };
     let out = &opts.out;
     // `poses.json` goes last, so its presence means the pictures beside it belong to it.
-    let [poses_name, boxes_name, error_name, norm_name] = OUTPUT_FILES;
+    let [
+        poses_name,
+        boxes_name,
+        segmentation_name,
+        error_name,
+        norm_name,
+    ] = OUTPUT_FILES;
     let poses_path = out.join(poses_name);
     remove_if_present(&poses_path)?;
     let mut boxes = image.clone();
@@ -247,8 +254,23 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
             GREEN,
         );
     }
+    // Each box is labelled with its object's number; the legend names the numbers.
+    let mut labelled: Vec<(Rgb<u8>, String)> = Vec::new();
+    for p in &poses {
+        let class = ClassId(p.class_id);
+        let number = run
+            .objects
+            .get(class)
+            .map_or(u32::from(p.class_id), |o| o.dataset_id)
+            .to_string();
+        draw_label(&mut boxes, &number, class_colour(p.class_id), p, &camera);
+        labelled.push((
+            class_colour(p.class_id),
+            format!("{number}: {}", run.objects.name(class)),
+        ));
+    }
     let boxes_path = out.join(boxes_name);
-    let legend: Vec<(Rgb<u8>, &str)> = if gt.is_empty() {
+    let mut legend: Vec<(Rgb<u8>, &str)> = if gt.is_empty() {
         vec![(GREEN, "estimated pose (the object's 3d box)")]
     } else {
         vec![
@@ -256,7 +278,19 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
             (ORANGE, "ground truth (the image's -meta.mat)"),
         ]
     };
+    legend.extend(labelled.iter().map(|(c, n)| (*c, n.as_str())));
     write_png(&boxes_path, &with_legend(&boxes, &legend))?;
+    let segmentation_path = out.join(segmentation_name);
+    let (overlay, present) = segmentation_overlay(&image, &fields);
+    let mut names: Vec<(Rgb<u8>, String)> = present
+        .iter()
+        .map(|&c| (class_colour(c), run.objects.name(ClassId(c)).to_string()))
+        .collect();
+    if names.is_empty() {
+        names.push((Rgb([0, 0, 0]), "no object pixel".to_string()));
+    }
+    let entries: Vec<(Rgb<u8>, &str)> = names.iter().map(|(c, n)| (*c, n.as_str())).collect();
+    write_png(&segmentation_path, &with_legend(&overlay, &entries))?;
     let error_path = out.join(error_name);
     let error_scale = ColourScale {
         title: if gt.is_empty() {
@@ -287,14 +321,21 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     write_json_atomic(&poses_path, &file)?;
     Ok(InferOutcome {
         poses: file,
-        files: vec![poses_path, boxes_path, error_path, norm_path],
+        files: vec![
+            poses_path,
+            boxes_path,
+            segmentation_path,
+            error_path,
+            norm_path,
+        ],
     })
 }
 
 /// The files `infer` writes into `--out`, in the order of [`InferOutcome::files`].
-pub const OUTPUT_FILES: [&str; 4] = [
+pub const OUTPUT_FILES: [&str; 5] = [
     "poses.json",
     "boxes.png",
+    "segmentation.png",
     "angular_error.png",
     "quat_norm.png",
 ];
@@ -462,6 +503,71 @@ fn draw_box(
             }
         }
     }
+}
+
+/// `text` at the projection of the object's origin, in `colour` on a dark backing.
+fn draw_label(
+    img: &mut RgbImage,
+    text: &str,
+    colour: Rgb<u8>,
+    pose: &PoseEstimate,
+    k: &CameraIntrinsics,
+) {
+    let t = pose.cam_from_obj.translation.vector.cast::<f64>();
+    if t.z <= 1e-3 {
+        return;
+    }
+    let u = f64::from(k.fx) * t.x / t.z + f64::from(k.cx);
+    let v = f64::from(k.fy) * t.y / t.z + f64::from(k.cy);
+    if !(u.is_finite() && v.is_finite()) {
+        return;
+    }
+    let (x, y) = (u.round() as i64 - 2, v.round() as i64 - 3);
+    crate::report::font::draw_text(img, x + 1, y + 1, text, 1, Rgb([0, 0, 0]));
+    crate::report::font::draw_text(img, x, y, text, 1, colour);
+}
+
+/// Distinct colours for the object classes, class 1 first; more classes cycle through them.
+const CLASS_COLOURS: [Rgb<u8>; 10] = [
+    Rgb([230, 25, 75]),
+    Rgb([60, 180, 75]),
+    Rgb([255, 225, 25]),
+    Rgb([0, 130, 200]),
+    Rgb([245, 130, 48]),
+    Rgb([145, 30, 180]),
+    Rgb([70, 240, 240]),
+    Rgb([240, 50, 230]),
+    Rgb([210, 245, 60]),
+    Rgb([250, 190, 212]),
+];
+
+/// The colour of an object class (1 and up) in `segmentation.png`.
+fn class_colour(class: u8) -> Rgb<u8> {
+    CLASS_COLOURS[usize::from(class.max(1) - 1) % CLASS_COLOURS.len()]
+}
+
+/// The network's input, dimmed, with each pixel the network gives an object mixed half and half
+/// with that object's colour; and the classes that have a pixel, in id order.
+fn segmentation_overlay(image: &RgbImage, fields: &DenseFields) -> (RgbImage, Vec<u8>) {
+    let mut present = std::collections::BTreeSet::new();
+    let picture = RgbImage::from_fn(image.width(), image.height(), |u, v| {
+        let Rgb(px) = *image.get_pixel(u, v);
+        let (fu, fv) = (u as usize, v as usize);
+        let label = if fu < fields.width && fv < fields.height {
+            fields.labels[fv * fields.width + fu]
+        } else {
+            0
+        };
+        if label == 0 {
+            return Rgb(px.map(|c| c / 2));
+        }
+        present.insert(label);
+        let Rgb(colour) = class_colour(label);
+        Rgb(std::array::from_fn(|i| {
+            ((u16::from(px[i]) + u16::from(colour[i])) / 2) as u8
+        }))
+    });
+    (picture, present.into_iter().collect())
 }
 
 /// A blue → green → yellow → red ramp for t in 0..=1.

@@ -1,7 +1,7 @@
 //! Evaluation reports: the `report.json` contract, `report.md`, accuracy–threshold curves and the BOP19 CSV.
 
 mod files;
-mod font;
+pub(crate) mod font;
 pub mod markdown;
 pub mod plot;
 
