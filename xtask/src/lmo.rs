@@ -40,7 +40,7 @@ const TEST_BLOCKS: [usize; 3] = [2, 7, 12];
 const VAL_BLOCKS: [usize; 2] = [4, 10];
 
 /// The training of the shipped model (docs/real-images.md gives the reason for each setting).
-pub(crate) const TRAINING: [&str; 30] = [
+pub(crate) const TRAINING: [&str; 32] = [
     "--train-split",
     "train_real",
     "--val-split",
@@ -57,6 +57,8 @@ pub(crate) const TRAINING: [&str; 30] = [
     "100",
     "--seg-hard-threshold",
     "0.9",
+    "--seg-score",
+    "linear",
     "--val-every",
     "500",
     "--val-frames",
@@ -64,7 +66,7 @@ pub(crate) const TRAINING: [&str; 30] = [
     "--checkpoint-every",
     "500",
     "--iters",
-    "12000",
+    "10000",
     "--time-limit-min",
     "90",
     "--seed",
@@ -310,6 +312,7 @@ fn write_split(source: &Path, out: &Path) -> Result<()> {
         let index = ids.iter().position(|&i| i == id).unwrap_or(0);
         split_of_block(index / BLOCK)
     };
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for file in ["camera.json", "models", "models_eval"] {
         copy_all(&source.join(file), &out.join(file))?;
     }

@@ -21,7 +21,8 @@ use convposecnn::options::paper;
 use convposecnn::options::{
     AggSpec, Architecture, BenchOptions, ConvAlgorithm, DatasetFormat, DeviceKind, EvalOptions,
     EvalSource, ImageSize, InferOptions, Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss,
-    SplitPurpose, SubpixelRefinement, SynthOptions, TrainOptions, parse_intrinsics,
+    SegmentationScore, SplitPurpose, SubpixelRefinement, SynthOptions, TrainOptions,
+    parse_intrinsics,
 };
 use convposecnn::run_folder::RunConfig;
 use std::path::PathBuf;
@@ -164,6 +165,11 @@ struct TrainArgs {
     /// pixels dominate.
     #[arg(long, value_name = "P")]
     seg_hard_threshold: Option<f64>,
+    /// The segmentation scores before the softmax: `relu` (PoseCNN's) or `linear`. From random
+    /// weights a ReLU'd class can die, its scores below zero at every pixel, and is then never
+    /// predicted (docs/real-images.md); `linear` cannot.
+    #[arg(long, value_name = "relu|linear", default_value = "relu")]
+    seg_score: SegmentationScore,
     /// torchvision ImageNet VGG16 weights (`.pth` or `.safetensors`) for the backbone; without it the
     /// backbone starts from random weights.
     #[arg(long, value_name = "PATH")]
@@ -563,6 +569,7 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
             arch: a.arch,
             lr: a.lr,
             seg_hard_threshold: a.seg_hard_threshold,
+            seg_score: a.seg_score,
             lr_step: a.lr_step.unwrap_or(u64::MAX),
             batch: a.batch,
             seed: a.seed,

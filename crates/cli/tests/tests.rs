@@ -14,5 +14,6 @@ mod limits;
 mod output;
 mod pipeline;
 mod posecnn;
+mod real_model;
 mod run_folder;
 mod untrusted_weights;

@@ -186,6 +186,60 @@ impl FromStr for Architecture {
     }
 }
 
+/// The activation of the segmentation branch's class scores before the softmax.
+///
+/// PoseCNN puts a ReLU there, in TF (`vgg16_convs.py:140-141`: `relu` is not disabled) and in
+/// PyTorch (`PoseCNN.py:85`); the presets keep it (`posecnn-facts.md` §1.2). `Linear` is this
+/// project's departure for networks trained from random weights: a class whose scores fall
+/// below zero at every pixel gets no gradient through the ReLU and is never predicted again,
+/// which was measured on the real LM-O photographs (`docs/real-images.md`). Part of
+/// [`ModelConfig`]; a ReLU configuration does not write the field, so its checkpoints stay
+/// byte-identical to those written before the choice existed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SegmentationScore {
+    /// PoseCNN's ReLU'd class scores.
+    #[default]
+    Relu,
+    /// Linear class scores, which may be negative.
+    Linear,
+}
+
+impl SegmentationScore {
+    /// The user-facing name, `relu` or `linear`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SegmentationScore::Relu => "relu",
+            SegmentationScore::Linear => "linear",
+        }
+    }
+
+    /// Whether this is PoseCNN's ReLU (what checkpoints leave unwritten).
+    pub fn is_relu(&self) -> bool {
+        *self == SegmentationScore::Relu
+    }
+}
+
+impl std::fmt::Display for SegmentationScore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for SegmentationScore {
+    type Err = Error;
+
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s {
+            "relu" => Ok(SegmentationScore::Relu),
+            "linear" => Ok(SegmentationScore::Linear),
+            _ => Err(Error::InvalidSegmentationScore {
+                value: s.to_string(),
+            }),
+        }
+    }
+}
+
 /// Width of PoseCNN's fc6 and fc7 in the full network (TF vgg16_convs.py:175-200; VGG16's
 /// classifier widths, so that its ImageNet fc6/fc7 weights fit).
 pub const POSECNN_FC_UNITS: usize = 4096;
@@ -235,6 +289,9 @@ pub struct ModelConfig {
     /// `None` for ConvPoseCNN.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub roi_fc_units: Option<usize>,
+    /// The activation of the segmentation scores ([`SegmentationScore`]); absent when ReLU.
+    #[serde(default, skip_serializing_if = "SegmentationScore::is_relu")]
+    pub seg_score: SegmentationScore,
 }
 
 impl ModelConfig {
@@ -260,6 +317,7 @@ impl ModelConfig {
             input_normalisation: InputNormalisation::PoseCnn,
             architecture: Architecture::ConvPoseCnn,
             roi_fc_units: None,
+            seg_score: SegmentationScore::Relu,
         }
     }
 

@@ -37,6 +37,12 @@ pub enum Error {
         /// The name as given.
         value: String,
     },
+    /// A segmentation score activation other than `relu` or `linear`.
+    #[error("unknown segmentation score `{value}`: `relu` (PoseCNN's) or `linear`")]
+    InvalidSegmentationScore {
+        /// The name as given.
+        value: String,
+    },
     /// A checkpoint of the other architecture.
     #[error(
         "checkpoint holds a {found} network, but the model is {expected}: a {found} checkpoint has no {expected} rotation branch"

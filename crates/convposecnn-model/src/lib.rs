@@ -33,7 +33,7 @@ pub use ops::{conv, pool, upsample};
 
 pub use backbone::{BackboneFeatures, VGG16_CONVS, Vgg16Features};
 pub use checkpoint::{Checkpoint, checkpoint_from_bytes, checkpoint_to_bytes};
-pub use config::{Architecture, InputNormalisation, ModelConfig, Preset};
+pub use config::{Architecture, InputNormalisation, ModelConfig, Preset, SegmentationScore};
 pub use error::{Error, Result};
 pub use loss::{
     LossConfig, LossCounts, LossTerms, PartialLosses, RotationLoss, ShapeMatchObject,

@@ -31,7 +31,8 @@ pub const TORCHVISION_STD_RGB: [f32; 3] = [0.229, 0.224, 0.225];
 /// Everything the network predicts for a batch.
 #[derive(Debug, Clone)]
 pub struct ModelOutput {
-    /// `[B, num_classes, H, W]` class scores after PoseCNN's ReLU (feed them to log-softmax).
+    /// `[B, num_classes, H, W]` class scores, after PoseCNN's ReLU unless the configuration's
+    /// `seg_score` is linear (feed them to log-softmax).
     pub seg_logits: Tensor,
     /// `[B, 3·num_classes, H, W]`; channel `3c + k` is nx, ny, ln z (metres) of class c.
     pub vertex: Tensor,

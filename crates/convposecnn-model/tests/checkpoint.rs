@@ -183,3 +183,30 @@ fn presets_are_spelt_small_and_full_but_checkpoints_keep_their_stored_tags() -> 
     }
     Ok(())
 }
+
+#[test]
+fn the_segmentation_score_is_recorded_only_when_linear() -> Result<()> {
+    use convposecnn_model::SegmentationScore;
+    let relu = ModelConfig::small();
+    let linear = ModelConfig {
+        seg_score: SegmentationScore::Linear,
+        ..ModelConfig::small()
+    };
+    // PoseCNN's ReLU leaves the checkpoint configuration as it was before the choice existed.
+    let relu_json = serde_json::to_string(&relu).map_err(candle_core::Error::wrap)?;
+    assert!(!relu_json.contains("seg_score"), "{relu_json}");
+    let linear_json = serde_json::to_string(&linear).map_err(candle_core::Error::wrap)?;
+    assert!(
+        linear_json.contains("\"seg_score\":\"linear\""),
+        "{linear_json}"
+    );
+    let back: ModelConfig = serde_json::from_str(&linear_json).map_err(candle_core::Error::wrap)?;
+    assert_eq!(back.seg_score, SegmentationScore::Linear);
+    assert_eq!(
+        "linear".parse::<SegmentationScore>().ok(),
+        Some(SegmentationScore::Linear)
+    );
+    assert!("tanh".parse::<SegmentationScore>().is_err());
+
+    Ok(())
+}

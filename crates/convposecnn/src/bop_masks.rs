@@ -119,7 +119,7 @@ impl MaskSummary {
     }
 }
 
-/// More visible pixels than `scene_gt_info.json` says, by at least this share of its count and…
+/// More visible pixels than `scene_gt_info.json` says, by more than this share of its count and…
 pub const OVER_COUNT_FRACTION: f64 = 0.2;
 /// …at least this many pixels: the instances reported as hidden by something unannotated.
 pub const OVER_COUNT_MIN_PIXELS: i64 = 200;
@@ -169,7 +169,8 @@ impl std::fmt::Display for MaskSummary {
         writeln!(
             f,
             "{} instances show over {:.0} % and {OVER_COUNT_MIN_PIXELS} px more than the reference: \
-             something that is not annotated hides them",
+             in the real depth, something not annotated hides them (or the depth is off by more \
+             than {VISIBILITY_DELTA_MM} mm there)",
             over.len(),
             OVER_COUNT_FRACTION * 100.0
         )?;

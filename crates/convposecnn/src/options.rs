@@ -17,6 +17,8 @@ use std::str::FromStr;
 pub use convposecnn_model::Architecture;
 /// The network size, `small` or `full` (the model crate's one spelling).
 pub use convposecnn_model::Preset;
+/// The segmentation scores' activation, `relu` or `linear` (the model crate's one spelling).
+pub use convposecnn_model::SegmentationScore;
 
 /// The orientation loss of the dense quaternion branch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

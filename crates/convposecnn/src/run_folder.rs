@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::network::{Network, device};
 use crate::options::{DatasetFormat, DeviceKind, Preset, RotLoss};
 use convposecnn_model::SgdMomentum;
-use convposecnn_model::{Architecture, ModelConfig};
+use convposecnn_model::{Architecture, ModelConfig, SegmentationScore};
 use frames::ObjectSet;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -51,6 +51,10 @@ pub struct RunConfig {
     /// Hard-pixel threshold of the segmentation loss (`None`: every pixel, as PoseCNN-TF).
     #[serde(default)]
     pub seg_hard_threshold: Option<f64>,
+    /// The segmentation scores' activation: PoseCNN's ReLU, or linear (`--seg-score`). Absent
+    /// from the run.json of earlier runs, which had the ReLU.
+    #[serde(default, skip_serializing_if = "SegmentationScore::is_relu")]
+    pub seg_score: SegmentationScore,
     /// Steps between learning-rate drops by a factor 0.1 (`u64::MAX`: never).
     pub lr_step: u64,
     /// Images per batch.
@@ -133,6 +137,7 @@ impl RunConfig {
     pub fn model_config(&self) -> ModelConfig {
         ModelConfig {
             num_classes: self.object_set().num_classes(),
+            seg_score: self.seg_score,
             ..ModelConfig::for_architecture(self.preset, self.arch)
         }
     }

@@ -133,7 +133,7 @@ fn evenly_spaced<T: Clone>(ids: &[T], n: usize) -> Vec<T> {
 type ShowSetting = fn(&RunConfig) -> String;
 
 /// The flags a resumed run's saved settings override, each with how it prints a setting.
-const RESUMED_SETTINGS: [(&str, ShowSetting); 21] = [
+const RESUMED_SETTINGS: [(&str, ShowSetting); 22] = [
     ("--preset", |c| c.preset.to_string()),
     ("--arch", |c| c.arch.to_string()),
     ("--format", |c| {
@@ -162,6 +162,7 @@ const RESUMED_SETTINGS: [(&str, ShowSetting); 21] = [
         }
     }),
     ("--seg-hard-threshold", |c| optional(c.seg_hard_threshold)),
+    ("--seg-score", |c| c.seg_score.to_string()),
     ("--backgrounds", |c| {
         c.backgrounds
             .as_ref()
