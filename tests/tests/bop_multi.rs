@@ -47,6 +47,7 @@ fn write_dataset(root: &Path) {
             [0.0, 0.0, 20.0],
         ],
         faces: vec![[0, 1, 2], [0, 1, 3], [1, 2, 3], [2, 0, 3]],
+        colors: Vec::new(),
     };
     write_ply(&root.join(format!("models/obj_{OBJ:06}.ply")), &mesh).unwrap();
     write_camera(

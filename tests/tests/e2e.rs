@@ -14,6 +14,8 @@ mod copies;
 mod fuzz_corpus;
 /// Hough voting on the real sample frame's ground-truth fields.
 mod hough_real;
+/// `synth --models-of`: renders of the real LM-O models as a split the reader and loader take.
+mod model_renders;
 /// `convposecnn::synth` and `convposecnn::evaluate` called as a library.
 mod orchestrator;
 /// The sample locator itself.

@@ -1,5 +1,5 @@
-//! A small bounded reader of PLY meshes as the BOP datasets ship them: vertex positions and
-//! triangles, ASCII or binary little-endian.
+//! A small bounded reader of PLY meshes as the BOP datasets ship them: vertex positions,
+//! triangles and, where the file has them, vertex colours; ASCII or binary little-endian.
 //!
 //! The values are those of bop_toolkit's `inout.load_ply`, which the BOP evaluation reads its
 //! models with:
@@ -17,6 +17,11 @@
 //! line with too few or too many values, an index outside the vertices, a coordinate that is
 //! not finite. Element counts are checked against the bytes that follow the header before
 //! anything is allocated for them.
+//!
+//! Vertex colours are the `red`, `green` and `blue` properties when a file declares all three
+//! (LM-O's and YCB-Video's BOP models do, as `uchar`): integers are taken clamped to 0..=255,
+//! floats as 0..=1 scaled to 255. The evaluation never uses them; the renderer of
+//! `synth --models-of` paints the models with them.
 
 use std::path::Path;
 
@@ -30,6 +35,8 @@ pub struct PlyMesh {
     pub vertices_mm: Vec<[f64; 3]>,
     /// Triangles, each three indices into `vertices_mm` (all checked to be in range).
     pub faces: Vec<[u32; 3]>,
+    /// One RGB colour per vertex where the file has `red`, `green` and `blue`; else empty.
+    pub colors: Vec<[u8; 3]>,
 }
 
 /// The longest PLY header read, in bytes: real headers take a few hundred.
@@ -152,8 +159,9 @@ struct Element {
 /// What each element is for.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Role {
-    /// `vertex`: the indices of the `x`, `y` and `z` properties.
-    Vertex([usize; 3]),
+    /// `vertex`: the indices of the `x`, `y` and `z` properties, and of `red`, `green` and
+    /// `blue` when all three are there.
+    Vertex([usize; 3], Option<[usize; 3]>),
     /// `face`: the index of the `vertex_indices` (or `vertex_index`) list.
     Face(usize),
     Other,
@@ -338,7 +346,14 @@ fn role_of(element: &Element) -> std::result::Result<Role, String> {
                 }
                 *slot = k;
             }
-            Ok(Role::Vertex(xyz))
+            let scalar = |name: &str| {
+                find(name).filter(|&k| matches!(element.properties[k], Property::Scalar { .. }))
+            };
+            let rgb = match (scalar("red"), scalar("green"), scalar("blue")) {
+                (Some(r), Some(g), Some(b)) => Some([r, g, b]),
+                _ => None,
+            };
+            Ok(Role::Vertex(xyz, rgb))
         }
         "face" => {
             let k = find("vertex_indices")
@@ -450,26 +465,30 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
             continue;
         }
         match role {
-            Role::Vertex(_) => mesh.vertices_mm.reserve_exact(count),
+            Role::Vertex(..) => mesh.vertices_mm.reserve_exact(count),
             Role::Face(_) => mesh.faces.reserve_exact(count),
             Role::Other => {}
         }
         for item in 0..count {
             let what = || format!("{} {item}", element.name);
             let mut xyz = [0.0; 3];
+            let mut rgb = [0u8; 3];
             let mut face = None;
             for (k, property) in element.properties.iter().enumerate() {
                 match property {
                     Property::Scalar { ty, .. } => {
                         let end = pos + ty.size();
                         let slice = body.get(pos..end).ok_or_else(|| cut(pos, what()))?;
-                        if let Role::Vertex(axes) = role
-                            && let Some(axis) = axes.iter().position(|&a| a == k)
-                        {
-                            xyz[axis] = match read_num(slice, *ty) {
-                                Num::Int(i) => i as f64,
-                                Num::Float(f) => f,
-                            };
+                        if let Role::Vertex(axes, colour) = role {
+                            if let Some(axis) = axes.iter().position(|&a| a == k) {
+                                xyz[axis] = match read_num(slice, *ty) {
+                                    Num::Int(i) => i as f64,
+                                    Num::Float(f) => f,
+                                };
+                            }
+                            if let Some(channel) = channel_of(colour, k) {
+                                rgb[channel] = colour_byte(read_num(slice, *ty));
+                            }
                         }
                         pos = end;
                     }
@@ -517,9 +536,13 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
                 }
             }
             match role {
-                Role::Vertex(_) => mesh
-                    .vertices_mm
-                    .push(finite_vertex(xyz, path, || format!("vertex {item}"))?),
+                Role::Vertex(_, colour) => {
+                    mesh.vertices_mm
+                        .push(finite_vertex(xyz, path, || format!("vertex {item}"))?);
+                    if colour.is_some() {
+                        mesh.colors.push(rgb);
+                    }
+                }
                 Role::Face(_) => {
                     // A face element's every item reads its index list above.
                     if let Some(tri) = face {
@@ -538,6 +561,19 @@ fn read_binary(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
         );
     }
     Ok(mesh)
+}
+
+/// Which colour channel property `k` of a vertex is, if any.
+fn channel_of(colour: &Option<[usize; 3]>, k: usize) -> Option<usize> {
+    colour.as_ref()?.iter().position(|&c| c == k)
+}
+
+/// A colour value as a byte: integers clamped to 0..=255, floats read as 0..=1.
+fn colour_byte(num: Num) -> u8 {
+    match num {
+        Num::Int(i) => i.clamp(0, 255) as u8,
+        Num::Float(f) => (f * 255.0).round().clamp(0.0, 255.0) as u8,
+    }
 }
 
 fn not_triangle(path: &Path, at: String, n: i64) -> Error {
@@ -601,7 +637,7 @@ fn read_ascii(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
             || format!("line {}", line_no + 1),
         )?;
         match role {
-            Role::Vertex(_) => mesh.vertices_mm.reserve_exact(count),
+            Role::Vertex(..) => mesh.vertices_mm.reserve_exact(count),
             Role::Face(_) => mesh.faces.reserve_exact(count),
             Role::Other => {}
         }
@@ -623,18 +659,31 @@ fn read_ascii(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
                     .ok_or_else(|| data_err(format!("the line ends before {what}")))
             };
             let mut xyz = [0.0; 3];
+            let mut rgb = [0u8; 3];
             let mut face = None;
             for (k, property) in element.properties.iter().enumerate() {
                 match property {
-                    Property::Scalar { name, .. } => {
+                    Property::Scalar { name, ty } => {
                         let word = next(&format!("`{}`", esc(name)))?;
-                        if let Role::Vertex(axes) = role
-                            && let Some(axis) = axes.iter().position(|&a| a == k)
-                        {
-                            // Python's float(text): the nearest f64, whatever the declared type.
-                            xyz[axis] = word.parse::<f64>().map_err(|_| {
+                        let Role::Vertex(axes, colour) = role else {
+                            continue;
+                        };
+                        let number = || {
+                            word.parse::<f64>().map_err(|_| {
                                 data_err(format!("`{name}` value `{}` is not a number", esc(word)))
-                            })?;
+                            })
+                        };
+                        if let Some(axis) = axes.iter().position(|&a| a == k) {
+                            // Python's float(text): the nearest f64, whatever the declared type.
+                            xyz[axis] = number()?;
+                        }
+                        if let Some(channel) = channel_of(colour, k) {
+                            let value = number()?;
+                            rgb[channel] = colour_byte(if ty.is_int() {
+                                Num::Int(value as i64)
+                            } else {
+                                Num::Float(value)
+                            });
                         }
                     }
                     Property::List { name, .. } => {
@@ -682,9 +731,14 @@ fn read_ascii(header: &Header, body: &[u8], path: &Path) -> Result<PlyMesh> {
                 )));
             }
             match role {
-                Role::Vertex(_) => mesh.vertices_mm.push(finite_vertex(xyz, path, || {
-                    format!("line {line_no}, vertex {item}")
-                })?),
+                Role::Vertex(_, colour) => {
+                    mesh.vertices_mm.push(finite_vertex(xyz, path, || {
+                        format!("line {line_no}, vertex {item}")
+                    })?);
+                    if colour.is_some() {
+                        mesh.colors.push(rgb);
+                    }
+                }
                 Role::Face(_) => {
                     if let Some(tri) = face {
                         mesh.faces.push(tri);

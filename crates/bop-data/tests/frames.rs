@@ -186,6 +186,7 @@ mod tiny {
                 [0.0, 0.0, 20.0],
             ],
             faces: vec![[0, 1, 2], [0, 1, 3], [1, 2, 3], [2, 0, 3]],
+            colors: Vec::new(),
         };
         for id in [3, 7] {
             write_ply(&root.join(format!("models/obj_{id:06}.ply")), &mesh).unwrap();

@@ -113,7 +113,8 @@ fn ascii_coordinates_are_the_text_parsed_to_f64_whatever_the_declared_type() {
         parse_ply(cloud.as_bytes(), Path::new("c.ply")).unwrap(),
         PlyMesh {
             vertices_mm: vec![[1.0, 2.0, 3.0]],
-            faces: vec![]
+            faces: vec![],
+            colors: Vec::new(),
         }
     );
 }
@@ -264,4 +265,59 @@ fn a_file_on_disk_is_named() {
         b"ply\nformat binary_big_endian 1.0\n",
     );
     message_naming(read_ply(&path), &path);
+}
+
+#[test]
+fn vertex_colours_are_read_in_both_encodings_and_only_when_all_three_are_declared() {
+    let ascii = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n\
+element face 0\nproperty list uchar int vertex_indices\nend_header\n\
+1 2 3 148 57 57 255\n4 5 6 0 255 300\n";
+    // 300 is out of a uchar's range: clamped, as any colour integer.
+    let mesh = parse_ply(ascii, Path::new("m.ply")).unwrap();
+    assert_eq!(mesh.colors, vec![[148, 57, 57], [0, 255, 255]]);
+    assert_eq!(mesh.vertices_mm[1], [4.0, 5.0, 6.0]);
+
+    let mut body = Vec::new();
+    for (xyz, rgb) in [
+        ([0f32, 0.0, 0.0], [0f32, 0.5, 1.0]),
+        ([1.0, 0.0, 0.0], [2.0, -1.0, 0.25]),
+    ] {
+        for c in xyz.iter().chain(&rgb) {
+            body.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    let bytes = binary(
+        "element vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
+         property float red\nproperty float green\nproperty float blue\n",
+        &body,
+    );
+    let mesh = parse_ply(&bytes, Path::new("m.ply")).unwrap();
+    // Float colours are 0..=1, clamped.
+    assert_eq!(mesh.colors, vec![[0, 128, 255], [255, 0, 64]]);
+
+    let no_blue = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+property uchar red\nproperty uchar green\nend_header\n1 2 3 4 5\n";
+    let mesh = parse_ply(no_blue, Path::new("m.ply")).unwrap();
+    assert!(mesh.colors.is_empty());
+}
+
+#[test]
+fn lm_o_models_carry_one_colour_per_vertex() {
+    let Some(dir) = crate::common::sample_dir("lm_o_models_carry_one_colour_per_vertex") else {
+        return;
+    };
+    let mesh = read_ply(&dir.join("models/obj_000001.ply")).unwrap();
+    assert_eq!(mesh.colors.len(), mesh.vertices_mm.len());
+    // The ape is brown-red: its mean colour has more red than green or blue.
+    let mean = |k: usize| {
+        mesh.colors.iter().map(|c| f64::from(c[k])).sum::<f64>() / mesh.colors.len() as f64
+    };
+    assert!(
+        mean(0) > mean(1) + 20.0 && mean(0) > mean(2) + 20.0,
+        "{} {} {}",
+        mean(0),
+        mean(1),
+        mean(2)
+    );
 }

@@ -261,6 +261,7 @@ fn a_ply_mesh_reads_back_its_f32_vertices_and_faces() {
             [f64::from(0.1f32), -1e-3f32 as f64, 1e20f32 as f64],
         ],
         faces: vec![[0, 1, 2], [2, 1, 0]],
+        colors: Vec::new(),
     };
     // The coordinates that are not f32 values are stored rounded to f32.
     let expected = PlyMesh {
@@ -270,6 +271,7 @@ fn a_ply_mesh_reads_back_its_f32_vertices_and_faces() {
             .map(|v| v.map(|x| f64::from(x as f32)))
             .collect(),
         faces: mesh.faces.clone(),
+        colors: Vec::new(),
     };
     write_ply(&path, &mesh).unwrap();
     assert_eq!(read_ply(&path).unwrap(), expected);
@@ -285,10 +287,12 @@ fn a_ply_mesh_reads_back_its_f32_vertices_and_faces() {
         PlyMesh {
             vertices_mm: vec![[0.0; 3]],
             faces: vec![[0, 0, 1]],
+            colors: Vec::new(),
         },
         PlyMesh {
             vertices_mm: vec![[1e300, 0.0, 0.0]],
             faces: Vec::new(),
+            colors: Vec::new(),
         },
     ] {
         let path = dir.path().join("bad.ply");

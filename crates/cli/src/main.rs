@@ -63,11 +63,38 @@ enum Command {
 /// sizes. Frames are split into train, val and keyframe (the held-out test set) image sets; in the
 /// BOP layout the training videos become train_pbr/ scenes and the held-out ones test/ scenes. The
 /// same seed gives byte-identical files.
+///
+/// With `--models-of DATASET`, it renders a BOP dataset's own models instead (its PLY meshes in
+/// their vertex colours, through its camera.json), upright on a table, and adds the images to
+/// that dataset as a new split (`--split`, train_pbr by default), with masks and annotations.
 #[derive(Debug, clap::Args)]
 struct SynthArgs {
     /// Folder to create the dataset in (created if missing).
-    #[arg(long, value_name = "DIR")]
-    out: PathBuf,
+    #[arg(long, value_name = "DIR", required_unless_present = "models_of")]
+    out: Option<PathBuf>,
+    /// Render the models of this BOP dataset and add the images to it as split `--split`
+    /// (`--frames` images; the size and camera are the dataset's).
+    #[arg(long, value_name = "DATASET", conflicts_with_all = ["out", "format", "classes", "width", "height"])]
+    models_of: Option<PathBuf>,
+    /// With `--models-of`: the split folder to write; it must not exist.
+    #[arg(
+        long,
+        value_name = "NAME",
+        default_value = "train_pbr",
+        requires = "models_of"
+    )]
+    split: String,
+    /// With `--models-of`: the camera's distance to the scene centre, `MIN,MAX` in millimetres
+    /// (LM-O's README: 346,1500).
+    #[arg(long, value_name = "MIN,MAX", default_value = "346,1500", value_parser = parse_range, requires = "models_of")]
+    distance_mm: [f64; 2],
+    /// With `--models-of`: the camera's elevation above the table, `MIN,MAX` in degrees
+    /// (LM-O's README: -14,89).
+    #[arg(long, value_name = "MIN,MAX", default_value = "-14,89", value_parser = parse_range, allow_hyphen_values = true, requires = "models_of")]
+    elevation_deg: [f64; 2],
+    /// With `--models-of`: images per scene (one arrangement of the objects, seen from new views).
+    #[arg(long, value_name = "N", default_value_t = 25, requires = "models_of")]
+    images_per_scene: usize,
     /// Number of frames to render.
     #[arg(long, value_name = "N", default_value_t = 200)]
     frames: usize,
@@ -226,9 +253,19 @@ struct TrainArgs {
     /// Write the checkpoint every N iterations (and always at the end).
     #[arg(long, value_name = "N", default_value_t = 250)]
     checkpoint_every: u64,
-    /// Probability of a synthetic `data_syn/` frame per sample, when the dataset has any.
+    /// Probability of a synthetic frame per sample (a `data_syn/` frame, or one of --syn-split),
+    /// when the dataset has any.
     #[arg(long, value_name = "P", default_value_t = paper::SYNTHETIC_PROBABILITY)]
     syn_ratio: f64,
+    /// The synthetic frames are the images of this split or image set (a BOP `train_pbr` of
+    /// renders, such as `synth --models-of` writes), taken with the backgrounds they were rendered
+    /// with; without it, the dataset's `data_syn/` frames, composited onto backgrounds.
+    #[arg(long, value_name = "NAME")]
+    syn_split: Option<String>,
+    /// What best.safetensors and --patience follow: `val-loss` (the lowest validation loss) or
+    /// `val-iou` (the highest validation segmentation IoU).
+    #[arg(long, value_name = "val-loss|val-iou", default_value = "val-loss")]
+    select_on: convposecnn::run_folder::Selection,
     /// Folder of JPG/PNG pictures composited behind synthetic frames (the paper used SUN2012 and
     /// ObjectNet3D photographs); without it, varied procedural textures. Saved in run.json.
     #[arg(long, value_name = "DIR")]
@@ -525,9 +562,41 @@ fn run(command: Command, typed: Vec<String>) -> Result<()> {
     }
 }
 
+/// `MIN,MAX`: two finite numbers.
+fn parse_range(text: &str) -> std::result::Result<[f64; 2], String> {
+    let numbers: Vec<f64> = text
+        .split(',')
+        .map(|part| part.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| format!("`{text}`: {e}; expected MIN,MAX"))?;
+    match numbers.as_slice() {
+        [lo, hi] if lo.is_finite() && hi.is_finite() && lo <= hi => Ok([*lo, *hi]),
+        _ => Err(format!("`{text}`: expected MIN,MAX with MIN <= MAX")),
+    }
+}
+
 fn synth(a: SynthArgs) -> Result<()> {
+    if let Some(dataset) = a.models_of {
+        let cfg = convposecnn::ModelRenderConfig {
+            split: a.split,
+            images: a.frames,
+            images_per_scene: a.images_per_scene,
+            seed: a.seed,
+            distance_mm: a.distance_mm,
+            elevation_deg: a.elevation_deg,
+            objects_per_scene: None,
+            backgrounds: a.backgrounds,
+            ..convposecnn::ModelRenderConfig::lm_o(&dataset, a.frames)
+        };
+        let summary = convposecnn::render_dataset_models(&cfg, &mut bars::Bars::default())
+            .with_context(|| format!("rendering the models of {}", dataset.display()))?;
+        diagnostics::print(&summary)?;
+        return Ok(());
+    }
+    // clap requires --out without --models-of.
+    let out = a.out.unwrap_or_default();
     let opts = SynthOptions {
-        out: a.out,
+        out,
         frames: a.frames,
         seed: a.seed,
         width: a.width,
@@ -580,6 +649,8 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
                 .val_split
                 .unwrap_or_else(|| format.default_split(SplitPurpose::Validate).to_string()),
             syn_ratio: a.syn_ratio,
+            syn_split: a.syn_split,
+            select_on: a.select_on,
             val_every: a.val_every,
             val_frames: a.val_frames,
             patience: a.patience,

@@ -187,3 +187,110 @@ fn a_run_of_ycb_videos_layout_is_refused_on_a_bop_dataset_of_the_same_ids() {
     );
     assert!(!out.join("report.json").exists(), "{message}");
 }
+
+/// The sample's camera and models alone: a BOP dataset with no images yet.
+fn lmo_models_only(sample: &Path, out: &Path) {
+    std::fs::create_dir_all(out.join("models")).expect("models/");
+    std::fs::copy(sample.join("camera.json"), out.join("camera.json")).expect("camera.json");
+    for entry in std::fs::read_dir(sample.join("models")).expect("models/") {
+        let path = entry.expect("an entry").path();
+        let name = path.file_name().expect("a name").to_owned();
+        std::fs::copy(&path, out.join("models").join(name)).expect("a model");
+    }
+}
+
+#[test]
+fn renders_of_a_datasets_models_train_as_synthetic_frames_selected_on_the_validation_iou() {
+    let Some(sample) = crate::common::lmo_sample("synth --models-of and train --syn-split") else {
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let data = dir.path().join("lmo");
+    lmo_models_only(&sample, &data);
+    for (split, frames, seed) in [("train_pbr", "4", "0"), ("val_pbr", "2", "1")] {
+        let said = run_ok(&[
+            "synth",
+            "--models-of",
+            arg(&data),
+            "--split",
+            split,
+            "--frames",
+            frames,
+            "--images-per-scene",
+            "2",
+            "--seed",
+            seed,
+            "--distance-mm",
+            "600,1200",
+            "--elevation-deg",
+            "-5,80",
+        ]);
+        assert!(said.contains(&format!("{frames} images")), "{said}");
+    }
+    let run = dir.path().join("run");
+    let said = run_ok(&[
+        "train",
+        "--data",
+        arg(&data),
+        "--out",
+        arg(&run),
+        "--train-split",
+        "val_pbr",
+        "--syn-split",
+        "train_pbr",
+        "--syn-ratio",
+        "0.5",
+        "--val-split",
+        "val_pbr",
+        "--val-frames",
+        "2",
+        "--select-on",
+        "val-iou",
+        "--preset",
+        "small",
+        "--downsample",
+        "8",
+        "--seg-score",
+        "linear",
+        "--iters",
+        "6",
+        "--val-every",
+        "2",
+        "--checkpoint-every",
+        "6",
+    ]);
+    assert!(said.contains("by val-iou"), "{said}");
+    let config = json(&run.join("run.json"));
+    assert_eq!(config["syn_split"], "train_pbr");
+    assert_eq!(config["select_on"], "val-iou");
+    // best.safetensors is the step of the first highest validation IoU.
+    let vals: Vec<(u64, f64)> = std::fs::read_to_string(run.join("train.jsonl"))
+        .expect("train.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("JSON"))
+        .filter(|v| v["kind"] == "val")
+        .map(|v| {
+            (
+                v["step"].as_u64().expect("step"),
+                v["seg_iou"].as_f64().unwrap_or(0.0),
+            )
+        })
+        .collect();
+    assert_eq!(vals.len(), 3, "{vals:?}");
+    let best = vals
+        .iter()
+        .fold(None::<(u64, f64)>, |b, &(s, i)| match b {
+            Some((_, bi)) if bi >= i => b,
+            _ => Some((s, i)),
+        })
+        .expect("a validation");
+    assert!(
+        said.contains(&format!("best.safetensors: step {}", best.0)),
+        "{said} {vals:?}"
+    );
+    // A split that exists is refused, naming it.
+    assert_clean_failure(
+        &["synth", "--models-of", arg(&data), "--frames", "1"],
+        &["train_pbr", "already exists"],
+    );
+}

@@ -46,7 +46,7 @@ pub use bop_masks::bop_masks;
 pub use error::{Error, Result};
 pub use eval::evaluate;
 pub use infer::infer;
-pub use synth::synth;
+pub use synth::{render_dataset_models, synth};
 pub use train::train;
 /// The class subset `convposecnn synth --classes` takes.
-pub use ycb_synth::ClassSubset;
+pub use ycb_synth::{ClassSubset, ModelRenderConfig};

@@ -65,8 +65,17 @@ pub struct RunConfig {
     pub train_split: String,
     /// Validation image set.
     pub val_split: String,
-    /// Probability of a `data_syn/` frame.
+    /// Probability of a synthetic frame per sample.
     pub syn_ratio: f64,
+    /// The image set or BOP split of rendered frames that `syn_ratio` draws from, taken with
+    /// their own backgrounds (`train_pbr`); `None`: the dataset's `data_syn/` frames, composited
+    /// onto backgrounds.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub syn_split: Option<String>,
+    /// What `best.safetensors` and early stopping follow (runs from before the field: the
+    /// validation loss).
+    #[serde(default, skip_serializing_if = "Selection::is_val_loss")]
+    pub select_on: Selection,
     /// Validation period in steps (0: at the end only).
     pub val_every: u64,
     /// Validation frames.
@@ -151,6 +160,52 @@ fn legacy_max_grad_norm() -> Option<f64> {
     Some(LEGACY_MAX_GRAD_NORM)
 }
 
+/// What a run's model selection (`best.safetensors`) and early stopping follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// The lowest validation loss (the weighted sum the run trains on).
+    #[default]
+    ValLoss,
+    /// The highest mean segmentation IoU over the validation frames' objects: on the real
+    /// LM-O photographs the validation loss reached its lowest long before the IoU stopped
+    /// rising (`docs/real-images.md`).
+    ValIou,
+}
+
+impl Selection {
+    /// The user-facing name, `val-loss` or `val-iou`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Selection::ValLoss => "val-loss",
+            Selection::ValIou => "val-iou",
+        }
+    }
+
+    /// Whether this is the validation loss (what run.json leaves unwritten).
+    pub fn is_val_loss(&self) -> bool {
+        *self == Selection::ValLoss
+    }
+}
+
+impl std::fmt::Display for Selection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Selection {
+    type Err = String;
+
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "val-loss" => Ok(Selection::ValLoss),
+            "val-iou" => Ok(Selection::ValIou),
+            other => Err(format!("`{other}`: expected val-loss or val-iou")),
+        }
+    }
+}
+
 /// `train_state.json`: everything besides weights and optimiser that an exact resume needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
@@ -160,6 +215,10 @@ pub struct TrainState {
     pub dropout_calls: u64,
     /// The lowest validation loss so far and its step.
     pub best_val_loss: Option<(f64, u64)>,
+    /// The highest validation segmentation IoU so far and its step (absent in runs from before
+    /// the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub best_val_iou: Option<(f64, u64)>,
     /// Validations in a row without improvement.
     pub bad_validations: u32,
     /// Whether early stopping ended the run.

@@ -107,3 +107,22 @@ pub fn synth(opts: &SynthOptions, progress: &mut dyn Progress) -> Result<SynthSu
         height: opts.height,
     })
 }
+
+/// `synth --models-of DATASET`: renders of a BOP dataset's own models, written as a new split of
+/// that dataset (`ycb_synth::render_models`).
+pub fn render_dataset_models(
+    cfg: &ycb_synth::ModelRenderConfig,
+    progress: &mut dyn Progress,
+) -> Result<ycb_synth::ModelRenderSummary> {
+    let mut started = false;
+    let mut report = |done: usize, total: usize| {
+        if !started {
+            progress.start("render", total as u64);
+            started = true;
+        }
+        progress.update(done as u64, "");
+    };
+    let summary = ycb_synth::render_models(cfg, &mut report);
+    progress.finish();
+    Ok(summary?)
+}

@@ -18,7 +18,7 @@ use crate::options::{RotLoss, TrainOptions};
 use crate::progress::Progress;
 use crate::run_folder::{
     BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, SAMPLER_VERSION,
-    TrainState, append_log, read_run_config, refuse_existing_run, save_progress,
+    Selection, TrainState, append_log, read_run_config, refuse_existing_run, save_progress,
     state_for_checkpoint, truncate_log,
 };
 use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
@@ -42,6 +42,10 @@ pub struct TrainSummary {
     pub last_loss: Option<f64>,
     /// The lowest validation loss and its step.
     pub best_val_loss: Option<(f64, u64)>,
+    /// The highest validation IoU and its step.
+    pub best_val_iou: Option<(f64, u64)>,
+    /// What `best.safetensors` followed.
+    pub select_on: Selection,
     /// Whether early stopping ended the run.
     pub stopped_early: bool,
     /// Whether the time limit ended this invocation before `iters` (resume to continue).
@@ -73,6 +77,16 @@ impl std::fmt::Display for TrainSummary {
         }
         if let Some((l, s)) = self.best_val_loss {
             write!(f, ", best validation loss {l:.4} at step {s}")?;
+        }
+        if let Some((iou, s)) = self.best_val_iou {
+            write!(f, ", best validation IoU {iou:.3} at step {s}")?;
+        }
+        let selected = match self.select_on {
+            Selection::ValLoss => self.best_val_loss.map(|(_, s)| s),
+            Selection::ValIou => self.best_val_iou.map(|(_, s)| s),
+        };
+        if let Some(s) = selected {
+            write!(f, " (best.safetensors: step {s}, by {})", self.select_on)?;
         }
         if self.stopped_early {
             write!(f, ", stopped early")?;
@@ -106,6 +120,7 @@ fn loader_config(config: &RunConfig, share: (usize, usize)) -> Result<LoaderConf
         first_position: share.0,
         synthetic_probability: config.syn_ratio,
         real_image_set: config.train_split.clone(),
+        synthetic_image_set: config.syn_split.clone(),
         background: match &config.backgrounds {
             Some(dir) => BackgroundSource::from_folder(dir)?,
             None => BackgroundSource::Procedural,
@@ -133,7 +148,7 @@ fn evenly_spaced<T: Clone>(ids: &[T], n: usize) -> Vec<T> {
 type ShowSetting = fn(&RunConfig) -> String;
 
 /// The flags a resumed run's saved settings override, each with how it prints a setting.
-const RESUMED_SETTINGS: [(&str, ShowSetting); 22] = [
+const RESUMED_SETTINGS: [(&str, ShowSetting); 24] = [
     ("--preset", |c| c.preset.to_string()),
     ("--arch", |c| c.arch.to_string()),
     ("--format", |c| {
@@ -146,6 +161,10 @@ const RESUMED_SETTINGS: [(&str, ShowSetting); 22] = [
     ("--seed", |c| c.seed.to_string()),
     ("--downsample", |c| c.downsample.to_string()),
     ("--syn-ratio", |c| c.syn_ratio.to_string()),
+    ("--syn-split", |c| {
+        c.syn_split.clone().unwrap_or_else(|| "none".to_string())
+    }),
+    ("--select-on", |c| c.select_on.to_string()),
     ("--train-split", |c| c.train_split.clone()),
     ("--val-split", |c| c.val_split.clone()),
     ("--val-every", |c| c.val_every.to_string()),
@@ -295,16 +314,19 @@ pub fn train_with(
         None => config.objects = Some(dataset.objects().clone()),
     }
     let train_ids = dataset.image_set(&config.train_split)?;
-    let synthetic = if config.syn_ratio > 0.0 {
-        dataset.synthetic_frames()?
-    } else {
-        Vec::new()
+    let synthetic = match &config.syn_split {
+        _ if config.syn_ratio == 0.0 => Vec::new(),
+        Some(split) => dataset.image_set(split)?,
+        None => dataset.synthetic_frames()?,
     };
     if train_ids.is_empty() && synthetic.is_empty() {
         return Err(Error::invalid(
             "training set",
             &config.train_split,
-            "lists no frames and there is no data_syn/",
+            match &config.syn_split {
+                Some(_) => "lists no frames and neither does --syn-split",
+                None => "lists no frames and there is no data_syn/",
+            },
         ));
     }
     // Rank 0 alone validates.
@@ -377,6 +399,7 @@ pub fn train_with(
             step: 0,
             dropout_calls: 0,
             best_val_loss: None,
+            best_val_iou: None,
             bad_validations: 0,
             stopped_early: false,
         }
@@ -485,8 +508,21 @@ pub fn train_with(
                     v.total,
                     seg_iou.map_or("-".to_string(), |i| format!("{i:.3}"))
                 );
-                if state.best_val_loss.is_none_or(|(best, _)| v.total < best) {
+                let lower_loss = state.best_val_loss.is_none_or(|(best, _)| v.total < best);
+                // Frames whose objects no pixel shows or predicts have no IoU: 0 here.
+                let iou = seg_iou.unwrap_or(0.0);
+                let higher_iou = state.best_val_iou.is_none_or(|(best, _)| iou > best);
+                if lower_loss {
                     state.best_val_loss = Some((v.total, state.step));
+                }
+                if higher_iou {
+                    state.best_val_iou = Some((iou, state.step));
+                }
+                let improved = match config.select_on {
+                    Selection::ValLoss => lower_loss,
+                    Selection::ValIou => higher_iou,
+                };
+                if improved {
                     state.bad_validations = 0;
                     trainer
                         .net
@@ -523,6 +559,8 @@ pub fn train_with(
         step: state.step,
         last_loss,
         best_val_loss: state.best_val_loss,
+        best_val_iou: state.best_val_iou,
+        select_on: config.select_on,
         stopped_early: state.stopped_early,
         timed_out,
         seconds: started.elapsed().as_secs_f64(),

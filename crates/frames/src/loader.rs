@@ -41,11 +41,15 @@ pub struct LoaderConfig {
     /// computes positions `p .. p + batch_size` of a larger global batch draws exactly the
     /// samples a single process of the whole batch draws there (0 for a single process).
     pub first_position: usize,
-    /// Probability that a sample is a `data_syn/` frame (the 0.8); only real frames are
-    /// drawn when `data_syn/` is empty, only synthetic ones when the real set is.
+    /// Probability that a sample is a synthetic frame (the paper's 0.8); only real frames are
+    /// drawn when there are no synthetic ones, only synthetic ones when the real set is empty.
     pub synthetic_probability: f64,
     /// Image set of the real frames (`train`).
     pub real_image_set: String,
+    /// Where the synthetic frames come from: `None`, the dataset's `data_syn/` frames, composited
+    /// onto backgrounds; `Some(set)`, the frames of an image set or BOP split of rendered images
+    /// (`train_pbr`), taken with the backgrounds they were rendered with.
+    pub synthetic_image_set: Option<String>,
     /// Backgrounds pasted behind synthetic frames.
     pub background: BackgroundSource,
     /// Colour augmentation, `None` for none.
@@ -73,6 +77,7 @@ impl LoaderConfig {
             first_position: 0,
             synthetic_probability: 0.8,
             real_image_set: "train".to_string(),
+            synthetic_image_set: None,
             background: BackgroundSource::Procedural,
             augment: Some(AugmentConfig::posecnn()),
             downsample: 1,
@@ -143,11 +148,18 @@ impl BatchSampler {
             }
             Err(e) => return Err(e),
         };
-        let synthetic = dataset.synthetic_frames()?;
+        let synthetic = match &config.synthetic_image_set {
+            Some(set) => dataset.image_set(set)?,
+            None => dataset.synthetic_frames()?,
+        };
         if real.is_empty() && synthetic.is_empty() {
+            let synthetic_source = match &config.synthetic_image_set {
+                Some(set) => format!("image set `{set}`"),
+                None => "data_syn/".to_string(),
+            };
             return Err(Error::Config {
                 reason: format!(
-                    "{}: neither image set `{}` nor data_syn/ has frames",
+                    "{}: neither image set `{}` nor {synthetic_source} has frames",
                     dataset.root().display(),
                     config.real_image_set
                 ),
@@ -224,7 +236,8 @@ impl BatchSampler {
         }))
     }
 
-    /// Loads, composites (synthetic frames), downsamples, augments and builds the targets of one frame.
+    /// Loads, composites (`data_syn/` frames), downsamples, augments and builds the targets of
+    /// one frame.
     pub fn build_sample(
         &self,
         id: &FrameId,
@@ -234,7 +247,7 @@ impl BatchSampler {
         let frame = self.dataset.frame_with(id, &FrameOptions::for_training())?;
         let frame = downsample_frame(&frame, self.config.downsample)?;
         let mut image = frame.color.clone();
-        if synthetic {
+        if synthetic && self.config.synthetic_image_set.is_none() {
             let background = self
                 .config
                 .background

@@ -336,6 +336,7 @@ fn bop_mesh(class: ClassId) -> Option<PlyMesh> {
     Some(PlyMesh {
         vertices_mm,
         faces: mesh.triangles.clone(),
+        colors: Vec::new(),
     })
 }
 

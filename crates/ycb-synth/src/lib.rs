@@ -15,6 +15,7 @@ pub mod bop;
 mod error;
 mod generate;
 mod mesh;
+mod model_renders;
 mod objects;
 mod raster;
 mod scene;
@@ -23,6 +24,9 @@ pub use bop::{BOP_DEPTH_SCALE, BOP_TEST_SPLIT, BOP_TRAIN_SPLIT, BopSummary, gene
 pub use error::{Result, SynthError};
 pub use generate::{FACTOR_DEPTH, MARKER_FILE, Summary, SynthConfig, generate};
 pub use mesh::Mesh;
+pub use model_renders::{ModelRenderConfig, ModelRenderSummary, render_models};
 pub use objects::{POINTS_PER_MODEL, albedo, object_mesh, object_points};
-pub use raster::{Light, ObjectPose, RenderedFrame, render_frame};
+pub use raster::{
+    Drawable, Light, ObjectPose, Paint, RenderedFrame, render_drawables, render_frame,
+};
 pub use scene::{ClassSubset, ObjectsPerFrame, Scene, SceneOptions, sample_camera, sample_scene};

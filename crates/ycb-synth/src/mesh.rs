@@ -15,6 +15,16 @@ pub struct Mesh {
 }
 
 impl Mesh {
+    /// A mesh of the given vertices and triangles: degenerate triangles dropped, area-weighted
+    /// vertex normals computed from the winding.
+    pub fn from_triangles(positions: Vec<Point3<f32>>, triangles: Vec<[u32; 3]>) -> Mesh {
+        MeshBuilder {
+            positions,
+            triangles,
+        }
+        .finish()
+    }
+
     /// The three corners of triangle `t`.
     pub fn corners(&self, t: usize) -> [Point3<f32>; 3] {
         let [a, b, c] = self.triangles[t];

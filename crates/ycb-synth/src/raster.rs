@@ -10,6 +10,7 @@ use frames::{ClassId, Intrinsics};
 use mesh_raster::{Pinhole, Sampling, ZBuffer};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
+use crate::mesh::Mesh;
 use crate::objects::{albedo, object_mesh};
 
 /// Triangles with a corner closer than this to the camera plane are skipped, in metres.
@@ -73,6 +74,32 @@ impl RenderedFrame {
     }
 }
 
+/// How a drawn mesh is coloured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Paint<'a> {
+    /// The stand-in's procedural texture ([`albedo`] of the class at the model point).
+    StandIn(ClassId),
+    /// One linear RGB colour (0..=1) per mesh vertex, interpolated across each triangle
+    /// (a BOP model's vertex colours).
+    PerVertex(&'a [[f32; 3]]),
+}
+
+/// One mesh to draw: the label its pixels get, the mesh, its colouring and its pose.
+#[derive(Clone, Copy, Debug)]
+pub struct Drawable<'a> {
+    /// The label map's value for its pixels (the class or BOP object id; not 0).
+    pub label: u8,
+    /// The triangles, in the model frame in metres.
+    pub mesh: &'a Mesh,
+    /// How its pixels are coloured.
+    pub paint: Paint<'a>,
+    /// Whether triangles turned away from the camera are skipped: only for closed meshes
+    /// wound counter-clockwise seen from outside, as the stand-ins are.
+    pub cull_back_faces: bool,
+    /// Model frame to camera frame.
+    pub cam_from_obj: Isometry3<f64>,
+}
+
 /// Renders `objects` with mutual occlusion into a `width`×`height` frame.
 ///
 /// Objects without a mesh (background, unknown ids) and triangles that reach behind the near plane
@@ -84,16 +111,41 @@ pub fn render_frame(
     height: usize,
     light: &Light,
 ) -> RenderedFrame {
+    let drawables: Vec<Drawable<'_>> = objects
+        .iter()
+        .filter_map(|object| {
+            Some(Drawable {
+                label: object.class.0,
+                mesh: object_mesh(object.class)?,
+                paint: Paint::StandIn(object.class),
+                cull_back_faces: true,
+                cam_from_obj: object.cam_from_obj,
+            })
+        })
+        .collect();
+    render_drawables(&drawables, intrinsics, width, height, light)
+}
+
+/// Renders meshes with mutual occlusion into a `width`×`height` frame: the nearest surface wins
+/// each pixel, shaded by Lambert plus ambient light at the vertices.
+pub fn render_drawables(
+    objects: &[Drawable<'_>],
+    intrinsics: &Intrinsics,
+    width: usize,
+    height: usize,
+    light: &Light,
+) -> RenderedFrame {
     let n = width * height;
     let camera = Pinhole::new(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy);
     let mut zbuffer = ZBuffer::new(width, height);
     let mut label = vec![0u8; n];
     let mut vertmap = vec![0f32; 3 * n];
     let mut shade = vec![0f32; n];
-    for object in objects {
-        let Some(mesh) = object_mesh(object.class) else {
-            continue;
-        };
+    // Which drawable shows at each pixel (index + 1), and the interpolated vertex colours.
+    let mut shown = vec![0u32; n];
+    let mut vertex_rgb = vec![0f32; 3 * n];
+    for (k, object) in objects.iter().enumerate() {
+        let mesh = object.mesh;
         let rotation: Matrix3<f32> = object
             .cam_from_obj
             .rotation
@@ -121,7 +173,9 @@ pub fn render_frame(
                 continue;
             }
             // Back faces: the outward normal points away from the camera.
-            if cam[a].dot(&(cam[b] - cam[a]).cross(&(cam[c] - cam[a]))) >= 0.0 {
+            if object.cull_back_faces
+                && cam[a].dot(&(cam[b] - cam[a]).cross(&(cam[c] - cam[a]))) >= 0.0
+            {
                 continue;
             }
             let z = [cam[a].z, cam[b].z, cam[c].z];
@@ -132,17 +186,30 @@ pub fn render_frame(
                 [0, 1, 2].map(|axis| [0, 1, 2].map(|k| model[k].coords[axis] * inv_z[k]));
             let corner_brightness = [brightness[a], brightness[b], brightness[c]];
             let b_over_z: [f32; 3] = [0, 1, 2].map(|k| corner_brightness[k] * inv_z[k]);
+            let rgb_over_z: Option<[[f32; 3]; 3]> = match object.paint {
+                Paint::StandIn(_) => None,
+                Paint::PerVertex(colours) => {
+                    let corner = [colours[a], colours[b], colours[c]];
+                    Some([0, 1, 2].map(|ch| [0, 1, 2].map(|k| corner[k][ch] * inv_z[k])))
+                }
+            };
             zbuffer.draw_triangle(
                 Sampling::ImagePoints,
                 [screen[a], screen[b], screen[c]],
                 z,
                 |f| {
                     let i = f.index;
-                    label[i] = object.class.0;
+                    label[i] = object.label;
+                    shown[i] = k as u32 + 1;
                     for axis in 0..3 {
                         vertmap[3 * i + axis] = f.interpolate(m_over_z[axis]);
                     }
                     shade[i] = f.interpolate(b_over_z);
+                    if let Some(rgb) = &rgb_over_z {
+                        for ch in 0..3 {
+                            vertex_rgb[3 * i + ch] = f.interpolate(rgb[ch]);
+                        }
+                    }
                 },
             );
         }
@@ -150,12 +217,21 @@ pub fn render_frame(
     let mut depth = zbuffer.into_depth();
     let mut color = vec![0u8; 3 * n];
     for i in 0..n {
-        if label[i] == 0 {
+        if shown[i] == 0 {
             depth[i] = 0.0;
             continue;
         }
-        let p = Point3::new(vertmap[3 * i], vertmap[3 * i + 1], vertmap[3 * i + 2]);
-        let rgb = albedo(ClassId(label[i]), p);
+        let rgb = match objects[shown[i] as usize - 1].paint {
+            Paint::StandIn(class) => {
+                let p = Point3::new(vertmap[3 * i], vertmap[3 * i + 1], vertmap[3 * i + 2]);
+                albedo(class, p)
+            }
+            Paint::PerVertex(_) => [
+                vertex_rgb[3 * i],
+                vertex_rgb[3 * i + 1],
+                vertex_rgb[3 * i + 2],
+            ],
+        };
         for k in 0..3 {
             color[3 * i + k] = (rgb[k] * shade[i] * 255.0).round().clamp(0.0, 255.0) as u8;
         }
@@ -212,5 +288,52 @@ mod tests {
             (count - expected).abs() < 0.08 * expected,
             "{count} pixels vs {expected}"
         );
+    }
+
+    #[test]
+    fn vertex_colours_interpolate_across_a_triangle_and_both_sides_draw_unculled() {
+        // A triangle 1 m ahead, red, green and blue at its corners, wound clockwise as seen
+        // from the camera: a back face, drawn only without culling.
+        let mesh = Mesh::from_triangles(
+            vec![
+                Point3::new(-0.3, 0.2, 0.0),
+                Point3::new(0.0, -0.3, 0.0),
+                Point3::new(0.3, 0.2, 0.0),
+            ],
+            vec![[0, 1, 2]],
+        );
+        let colours = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let k = ycb_data::ycb_first_camera(160, 120);
+        let light = Light {
+            direction_cam: Vector3::z(),
+            ambient: 1.0,
+            diffuse: 0.0,
+        };
+        let drawable = |cull_back_faces| Drawable {
+            label: 7,
+            mesh: &mesh,
+            paint: Paint::PerVertex(&colours),
+            cull_back_faces,
+            cam_from_obj: Isometry3::translation(0.0, 0.0, 1.0),
+        };
+        let culled = render_drawables(&[drawable(true)], &k, 160, 120, &light);
+        let drawn = render_drawables(&[drawable(false)], &k, 160, 120, &light);
+        assert_eq!(culled.pixel_count(ClassId(7)), 0);
+        assert!(drawn.pixel_count(ClassId(7)) > 500);
+        // At the centroid the three colours mix equally (ambient light 1: no shading).
+        let (u, v) = (k.cx.round() as usize, (k.cy + k.fy * (0.1 / 3.0) / 1.0).round() as usize);
+        let i = v * 160 + u;
+        assert_eq!(drawn.label[i], 7);
+        let rgb = &drawn.color[3 * i..3 * i + 3];
+        for &c in rgb {
+            assert!((f64::from(c) - 85.0).abs() < 12.0, "centroid colour {rgb:?}");
+        }
+        // Near the red corner, red dominates.
+        let (u, v) = (
+            (k.cx - k.fx * 0.25).round() as usize,
+            (k.cy + k.fy * 0.17).round() as usize,
+        );
+        let near_red = &drawn.color[3 * (v * 160 + u)..3 * (v * 160 + u) + 3];
+        assert!(near_red[0] > 180 && near_red[1] < 60 && near_red[2] < 60, "{near_red:?}");
     }
 }
