@@ -7,17 +7,20 @@
 //!    The BOP dataset `runs/lmo/data` gets one split folder each (`train_real`, `val_real`,
 //!    `test`), the test block's BOP19 targets, and the camera and models.
 //! 2. `convposecnn bop-masks` on each split: the photographs ship no masks.
-//! 3. `convposecnn train` with [`TRAINING`] into `runs/lmo/model`, validating on `val_real`
-//!    only, so that `best.safetensors` never sees a test image.
-//! 4. `convposecnn eval` on the test block, then `convposecnn bop-eval` (MSSD and MSPD: the
+//! 3. `convposecnn synth --models-of` with [`RENDERING`]: renders of the dataset's own 8 models
+//!    as `train_pbr`.
+//! 4. `convposecnn train` with [`TRAINING`] into `runs/lmo/model`, on the training photographs
+//!    and the renders, validating on `val_real` only, so that `best.safetensors` never sees a
+//!    test image.
+//! 5. `convposecnn eval` on the test block, then `convposecnn bop-eval` (MSSD and MSPD: the
 //!    photographs have no depth, which VSD needs).
 //!
-//! 5. The error budget of the test block ([`error_budget`]): per object, the median centre
+//! 6. The error budget of the test block ([`error_budget`]): per object, the median centre
 //!    error in pixels, depth error in centimetres and rotation error in degrees of the estimates
 //!    against the ground truth, and the targets with no estimate, so that a reader sees which
 //!    head fails.
 //!
-//! `--data-only` stops after step 2; `--eval-only [--checkpoint DIR]` runs steps 4 and 5 on the
+//! `--data-only` stops after step 3; `--eval-only [--checkpoint DIR]` runs steps 5 and 6 on the
 //! data of an earlier run with the model in `runs/lmo/model` or `DIR` (`models/lmo-small`).
 
 use std::path::{Path, PathBuf};
@@ -39,10 +42,19 @@ const TEST_BLOCKS: [usize; 3] = [2, 7, 12];
 /// The validation blocks (20 images).
 const VAL_BLOCKS: [usize; 2] = [4, 10];
 
+/// The renders of the models (LM-O's README distances and elevations, the command's defaults).
+pub(crate) const RENDERING: [&str; 6] = ["--split", "train_pbr", "--frames", "2000", "--seed", "0"];
+
 /// The training of the shipped model (docs/real-images.md gives the reason for each setting).
-pub(crate) const TRAINING: [&str; 32] = [
+pub(crate) const TRAINING: [&str; 38] = [
     "--train-split",
     "train_real",
+    "--syn-split",
+    "train_pbr",
+    "--syn-ratio",
+    "0.5",
+    "--select-on",
+    "val-iou",
     "--val-split",
     "val_real",
     "--preset",
@@ -66,7 +78,7 @@ pub(crate) const TRAINING: [&str; 32] = [
     "--checkpoint-every",
     "500",
     "--iters",
-    "10000",
+    "20000",
     "--time-limit-min",
     "90",
     "--seed",
@@ -121,6 +133,9 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             "bop-masks",
         )?;
     }
+    let mut render = vec!["--models-of", &d];
+    render.extend(RENDERING);
+    step("renders of the models", &render, "synth")?;
     if args.iter().any(|a| a == "--data-only") {
         return Ok(());
     }

@@ -394,8 +394,10 @@ struct InferArgs {
     #[arg(long, value_name = "PNG")]
     image: PathBuf,
     /// Camera intrinsics of the image in pixels at its own size, `fx,fy,cx,cy` (negative principal
-    /// points are allowed). Defaults to the image's `-meta.mat` sibling, else YCB-Video's first
-    /// camera scaled to the image size.
+    /// points are allowed). Defaults to the image's `-meta.mat` sibling; else, for a BOP image
+    /// `SCENE/rgb/IMID.png`, its scene's scene_camera.json; else the camera.json of the BOP
+    /// dataset the run trained on, which the run folder keeps; else YCB-Video's first camera
+    /// scaled to the image size. poses.json says which (`intrinsics_from`).
     #[arg(long, value_name = "fx,fy,cx,cy", allow_hyphen_values = true, value_parser = parse_intrinsics)]
     intrinsics: Option<Intrinsics>,
     /// The largest network input, `WxH`: a larger image is shrunk, keeping its aspect ratio, until

@@ -103,14 +103,13 @@ fn infer_with_the_shipped_model_finds_the_objects_of_a_real_photograph() {
     };
     let out = tempfile::tempdir().unwrap();
     let image = sample.join(format!("test/000002/rgb/{IMAGE:06}.png"));
+    // No --intrinsics: the image's scene_camera.json gives LM-O's camera.
     run_ok(&[
         "infer",
         "--checkpoint",
         arg(&shipped_model()),
         "--image",
         arg(&image),
-        "--intrinsics",
-        LMO_INTRINSICS,
         "--out",
         arg(out.path()),
     ]);
@@ -118,4 +117,36 @@ fn infer_with_the_shipped_model_finds_the_objects_of_a_real_photograph() {
     let found = poses["poses"].as_array().map_or(0, Vec::len);
     assert!(found >= MIN_FOUND, "{found} objects found: {poses}");
     assert!(out.path().join("boxes.png").is_file());
+    assert!(
+        poses["intrinsics_from"]
+            .as_str()
+            .is_some_and(|s| s.ends_with("scene_camera.json")),
+        "{}",
+        poses["intrinsics_from"]
+    );
+    let lmo: Vec<f64> = LMO_INTRINSICS
+        .split(',')
+        .map(|v| v.parse().expect("a number"))
+        .collect();
+    assert_eq!(poses["image_intrinsics"], serde_json::json!(lmo));
+
+    // The same photograph outside its scene: the camera the model's run folder keeps, the same
+    // intrinsics, so the same poses.
+    let alone = tempfile::tempdir().unwrap();
+    let copy = alone.path().join("photo.png");
+    std::fs::copy(&image, &copy).expect("a copy");
+    let out2 = alone.path().join("out");
+    run_ok(&[
+        "infer",
+        "--checkpoint",
+        arg(&shipped_model()),
+        "--image",
+        arg(&copy),
+        "--out",
+        arg(&out2),
+    ]);
+    let again = json(&out2.join("poses.json"));
+    assert_eq!(again["intrinsics_from"], "the run's camera.json");
+    assert_eq!(again["image_intrinsics"], poses["image_intrinsics"]);
+    assert_eq!(again["poses"], poses["poses"]);
 }

@@ -62,6 +62,9 @@ pub struct PosesFile {
     pub aggregation: String,
     /// The image's intrinsics, at its own size: fx, fy, cx, cy. The poses are in this camera.
     pub image_intrinsics: [f64; 4],
+    /// Where they came from: `--intrinsics`, the image's `-meta.mat`, its BOP scene's
+    /// `scene_camera.json`, the run's `camera.json`, or YCB-Video's first camera.
+    pub intrinsics_from: String,
     /// The same intrinsics scaled to `network_size_px`, as Hough voting and the pictures use them.
     pub intrinsics: [f32; 4],
     /// One entry per detected object, in the image's camera.
@@ -113,6 +116,62 @@ fn sibling_meta(image: &Path) -> Option<PathBuf> {
     meta.is_file().then_some(meta)
 }
 
+/// The image's intrinsics at its own size, and where they came from, in this order: `--intrinsics`;
+/// the `-meta.mat` beside a YCB-Video image; the `scene_camera.json` of the BOP scene an image
+/// `SCENE/rgb/IMID.png` belongs to; the camera of the BOP dataset the run trained on (its
+/// `camera.json`, scaled to the image's size); YCB-Video's first camera scaled to the image.
+fn image_intrinsics(
+    opts: &InferOptions,
+    meta: Option<&FrameMeta>,
+    run_camera: Option<&bop_data::DatasetCamera>,
+    (w0, h0): (u32, u32),
+) -> Result<([f64; 4], String)> {
+    if let Some(k) = &opts.intrinsics {
+        return Ok(([k.fx, k.fy, k.cx, k.cy], "--intrinsics".to_string()));
+    }
+    if let Some(m) = meta {
+        return Ok((m.fx_fy_cx_cy(), "the image's -meta.mat".to_string()));
+    }
+    if let Some((path, k)) = bop_scene_camera(&opts.image)? {
+        return Ok((k, path.display().to_string()));
+    }
+    if let Some(camera) = run_camera {
+        let k = scaled_intrinsics(camera.fx_fy_cx_cy, (camera.width, camera.height), (w0, h0));
+        return Ok((k, "the run's camera.json".to_string()));
+    }
+    let k = ycb_data::ycb_first_camera(w0 as usize, h0 as usize);
+    Ok((
+        [k.fx, k.fy, k.cx, k.cy],
+        "YCB-Video's first camera (no camera given; pass --intrinsics)".to_string(),
+    ))
+}
+
+/// The `cam_K` of a BOP image `SCENE/rgb/IMID.png` (or `gray/`) from `SCENE/scene_camera.json`,
+/// when the image sits in such a scene and the file lists it.
+fn bop_scene_camera(image: &Path) -> Result<Option<(PathBuf, [f64; 4])>> {
+    let folder = image.parent();
+    let in_bop_scene = folder
+        .and_then(|f| f.file_name())
+        .is_some_and(|n| n == "rgb" || n == "gray");
+    let im_id = image
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .and_then(|s| s.parse::<u32>().ok());
+    let (Some(scene), Some(im_id), true) = (folder.and_then(Path::parent), im_id, in_bop_scene)
+    else {
+        return Ok(None);
+    };
+    let path = scene.join("scene_camera.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let cameras = bop_data::read_scene_camera(&path)?;
+    Ok(cameras.get(&im_id).map(|c| {
+        let k = c.k;
+        (path.clone(), [k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]])
+    }))
+}
+
 /// Estimates the poses in one image and writes `poses.json`, `boxes.png`, `segmentation.png`,
 /// `angular_error.png` and `quat_norm.png`.
 pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
@@ -151,14 +210,8 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         Some(path) => Some(ycb_data::mat::read_meta(&path)?.frame),
         None => None,
     };
-    let full = match (&opts.intrinsics, &meta) {
-        (Some(k), _) => [k.fx, k.fy, k.cx, k.cy],
-        (None, Some(m)) => m.fx_fy_cx_cy(),
-        (None, None) => {
-            let k = ycb_data::ycb_first_camera(w0 as usize, h0 as usize);
-            [k.fx, k.fy, k.cx, k.cy]
-        }
-    };
+    let (full, intrinsics_from) =
+        image_intrinsics(opts, meta.as_ref(), run.camera.as_ref(), (w0, h0))?;
     let scaled = scaled_intrinsics(full, (w0, h0), size);
     let camera = CameraIntrinsics {
         fx: scaled[0] as f32,
@@ -226,6 +279,7 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         network_size_px: [size.0, size.1],
         aggregation: method,
         image_intrinsics: full,
+        intrinsics_from,
         intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
         poses: poses.iter().map(|p| pose_json(p, &run.objects)).collect(),
     };

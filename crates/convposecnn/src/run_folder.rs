@@ -29,6 +29,9 @@ pub const LOG_FILE: &str = "train.jsonl";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 /// A run folder's weights with the lowest validation loss.
 pub const BEST_FILE: &str = "best.safetensors";
+/// The camera of the BOP dataset a run trained on (its `camera.json`, copied when the run
+/// starts): `infer`'s default intrinsics for photographs of that camera.
+pub const CAMERA_FILE: &str = "camera.json";
 
 /// The warm-up of runs whose `run.json` predates `warmup_steps`: they all warmed up over 100 steps.
 const LEGACY_WARMUP_STEPS: u64 = 100;
@@ -524,6 +527,19 @@ pub struct LoadedRun {
     pub checkpoint: PathBuf,
     /// Its step.
     pub step: u64,
+    /// The camera of the BOP dataset it trained on, where the run folder keeps one
+    /// ([`CAMERA_FILE`]).
+    pub camera: Option<bop_data::DatasetCamera>,
+}
+
+/// Copies the dataset's `camera.json`, where it has one (the BOP layout), into the run folder.
+pub(crate) fn keep_dataset_camera(dataset_root: &Path, run: &Path) -> Result<()> {
+    let path = dataset_root.join(CAMERA_FILE);
+    if path.is_file() {
+        let camera = bop_data::read_camera(&path)?;
+        bop_data::write_camera(&run.join(CAMERA_FILE), &camera)?;
+    }
+    Ok(())
 }
 
 /// Loads a run folder's (or a checkpoint file's) network; `run.json` must sit beside the checkpoint.
@@ -553,12 +569,19 @@ pub fn load_run(path: &Path, kind: DeviceKind) -> Result<LoadedRun> {
             },
             other => other,
         })?;
+    let camera_path = folder.join(CAMERA_FILE);
+    let camera = if camera_path.is_file() {
+        Some(bop_data::read_camera(&camera_path)?)
+    } else {
+        None
+    };
     Ok(LoadedRun {
         network,
         objects: config.object_set(),
         downsample: config.downsample,
         checkpoint,
         step,
+        camera,
     })
 }
 

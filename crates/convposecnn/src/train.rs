@@ -18,7 +18,8 @@ use crate::options::{RotLoss, TrainOptions};
 use crate::progress::Progress;
 use crate::run_folder::{
     BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, SAMPLER_VERSION,
-    Selection, TrainState, append_log, read_run_config, refuse_existing_run, save_progress,
+    Selection, TrainState, append_log, keep_dataset_camera, read_run_config, refuse_existing_run,
+    save_progress,
     state_for_checkpoint, truncate_log,
 };
 use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
@@ -393,6 +394,7 @@ pub fn train_with(
             // Another process may have started a run here between the first check and the lock.
             refuse_existing_run(run)?;
             write_json_atomic(&run.join(RUN_FILE), &config)?;
+            keep_dataset_camera(dataset.root(), run)?;
             write_atomic(&log_path, b"")?;
         }
         TrainState {
