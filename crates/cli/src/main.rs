@@ -20,7 +20,7 @@ use convposecnn::estimate::QuaternionSelection;
 use convposecnn::options::paper;
 use convposecnn::options::{
     AggSpec, Architecture, BenchOptions, ConvAlgorithm, DatasetFormat, DeviceKind, EvalOptions,
-    EvalSource, ImageSize, InferOptions, Intrinsics, ObjectsPerFrame, Preset, Recipe, RotLoss,
+    EvalSource, ImageSize, InferOptions, Intrinsics, ObjectsPerFrame, Preset, Recipe, RotationLoss,
     SegmentationScore, SplitPurpose, SubpixelRefinement, SynthOptions, TrainOptions,
     parse_intrinsics,
 };
@@ -176,7 +176,7 @@ struct TrainArgs {
         value_name = "l2|qloss|shape|shape-posecnn",
         default_value = "qloss"
     )]
-    rot_loss: RotLoss,
+    rot_loss: RotationLoss,
     /// The rotation branch: `convposecnn` (dense quaternions, the paper's) or `posecnn`
     /// (PoseCNN's RoI head on the Hough layer's boxes, trained on ground-truth boxes with
     /// ShapeMatch; --rot-loss then defaults to shape-posecnn).
@@ -633,7 +633,7 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
             downsample: a.downsample,
             // PoseCNN trains with its own ShapeMatch unless another is asked for.
             rot_loss: if a.arch == Architecture::PoseCnn && !typed.iter().any(|t| t == "rot_loss") {
-                RotLoss::ShapePosecnn
+                RotationLoss::ShapeMatchPosecnn
             } else {
                 a.rot_loss
             },

@@ -37,6 +37,12 @@ pub enum Error {
         /// The name as given.
         value: String,
     },
+    /// A rotation loss other than `l2`, `qloss`, `shape` or `shape-posecnn`.
+    #[error("invalid rotation loss `{value}`: expected `l2`, `qloss`, `shape` or `shape-posecnn`")]
+    InvalidRotationLoss {
+        /// The name as given.
+        value: String,
+    },
     /// A segmentation score activation other than `relu` or `linear`.
     #[error("unknown segmentation score `{value}`: `relu` (PoseCNN's) or `linear`")]
     InvalidSegmentationScore {

@@ -35,8 +35,10 @@ pub struct TargetTensors {
     pub quaternion: Tensor,
 }
 
-/// The orientation loss.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The orientation loss; its names (`l2`, `qloss`, `shape`, `shape-posecnn`) are those of
+/// `--rot-loss` and `run.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum RotationLoss {
     /// The paper's pixel-wise L2 ("Losses and Training"): the mean over ground-truth object pixels
     /// of `|q − g|²`, with q the **raw** network output (not normalised) and g the unit target.
@@ -57,12 +59,59 @@ pub enum RotationLoss {
     /// model points in metres, with no margin, on the naive per-object average q̃ of the dense raw
     /// outputs ("the normalized sum of all quaternions": summed raw, normalised once).
     /// [`LossConfig::paper`] weights it by α_rot = 100 (paper, "Training").
+    #[serde(rename = "shape")]
     ShapeMatch,
     /// PoseCNN-TF's PLoss/SLoss on the same naive per-object average: the points are first
     /// rescaled by [`posecnn_point_scale`] (`lib/gt_synthesize_layer/minibatch.py:48-58`), and each
     /// point costs `max(0, d² − 0.01) / (2m)` (`average_distance_loss_op_gpu.cu.cc:177-181`).
     /// [`LossConfig::paper`] weights it by α_rot = 1 (PoseCNN `POSE_W`, `fcn/train.py:489-517`).
+    #[serde(rename = "shape-posecnn")]
     ShapeMatchPosecnn,
+}
+
+impl RotationLoss {
+    /// The user-facing name: `l2`, `qloss`, `shape` or `shape-posecnn`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RotationLoss::L2 => "l2",
+            RotationLoss::Qloss => "qloss",
+            RotationLoss::ShapeMatch => "shape",
+            RotationLoss::ShapeMatchPosecnn => "shape-posecnn",
+        }
+    }
+
+    /// Whether the loss compares rotated model points (ShapeMatch in either form), so that
+    /// training needs each object's points.
+    pub fn needs_model_points(self) -> bool {
+        matches!(
+            self,
+            RotationLoss::ShapeMatch | RotationLoss::ShapeMatchPosecnn
+        )
+    }
+}
+
+impl std::fmt::Display for RotationLoss {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for RotationLoss {
+    type Err = crate::Error;
+
+    fn from_str(s: &str) -> std::result::Result<Self, crate::Error> {
+        [
+            RotationLoss::L2,
+            RotationLoss::Qloss,
+            RotationLoss::ShapeMatch,
+            RotationLoss::ShapeMatchPosecnn,
+        ]
+        .into_iter()
+        .find(|loss| loss.name() == s)
+        .ok_or_else(|| crate::Error::InvalidRotationLoss {
+            value: s.to_string(),
+        })
+    }
 }
 
 /// Loss weights and options.
@@ -785,6 +834,26 @@ pub fn partial_losses(
 mod tests {
     use super::*;
     use candle_core::{Device, Var};
+
+    #[test]
+    fn rotation_loss_names_parse_print_and_serialise_alike_and_only_shapematch_needs_points() {
+        for (loss, name, points) in [
+            (RotationLoss::L2, "l2", false),
+            (RotationLoss::Qloss, "qloss", false),
+            (RotationLoss::ShapeMatch, "shape", true),
+            (RotationLoss::ShapeMatchPosecnn, "shape-posecnn", true),
+        ] {
+            assert_eq!(name.parse::<RotationLoss>().ok(), Some(loss));
+            assert_eq!(loss.to_string(), name);
+            assert_eq!(
+                serde_json::to_string(&loss).ok(),
+                Some(format!("\"{name}\""))
+            );
+            assert_eq!(loss.needs_model_points(), points, "{name}");
+        }
+        let refused = "Shape".parse::<RotationLoss>().map_err(|e| e.to_string());
+        assert!(refused.is_err_and(|e| e.contains("`Shape`") && e.contains("shape-posecnn")));
+    }
 
     /// Two pixels: q_a = 3·(1, 0, 0, 0), the identity, and q_b = (cos 45°, 0, 0, sin 45°), a
     /// quarter turn about z; a third pixel, outside the mask, is far off.

@@ -20,49 +20,9 @@ pub use convposecnn_model::Preset;
 /// The segmentation scores' activation, `relu` or `linear` (the model crate's one spelling).
 pub use convposecnn_model::SegmentationScore;
 
-/// The orientation loss of the dense quaternion branch.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RotLoss {
-    /// Pixel-wise L2 between predicted and ground-truth quaternions.
-    L2,
-    /// Pixel-wise log(ε + 1 − |q̄·q|).
-    Qloss,
-    /// ShapeMatch (PLoss, SLoss for symmetric classes) on the naive per-object average, in the
-    /// paper's form: metres, no margin, α_rot = 100.
-    Shape,
-    /// PoseCNN's ShapeMatch variant: rescaled points, a 0.01 hinge margin and α_rot = 1.
-    #[serde(rename = "shape-posecnn")]
-    ShapePosecnn,
-}
-
-impl FromStr for RotLoss {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "l2" => Ok(Self::L2),
-            "qloss" => Ok(Self::Qloss),
-            "shape" => Ok(Self::Shape),
-            "shape-posecnn" => Ok(Self::ShapePosecnn),
-            _ => Err(Error::invalid(
-                "rotation loss",
-                s,
-                "expected `l2`, `qloss`, `shape` or `shape-posecnn`",
-            )),
-        }
-    }
-}
-
-impl std::fmt::Display for RotLoss {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::L2 => "l2",
-            Self::Qloss => "qloss",
-            Self::Shape => "shape",
-            Self::ShapePosecnn => "shape-posecnn",
-        })
-    }
-}
+/// The orientation loss, `l2`, `qloss`, `shape` or `shape-posecnn` (the model crate's one
+/// spelling).
+pub use convposecnn_model::RotationLoss;
 
 /// A dataset's file layout: YCB-Video's own (`data/`, `image_sets/`, `-meta.mat`) or the BOP
 /// format (`camera.json`, `models/models_info.json`, scene folders of `scene_gt.json`).

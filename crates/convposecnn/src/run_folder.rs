@@ -7,7 +7,7 @@
 use crate::atomic::{write_atomic, write_json_atomic};
 use crate::error::{Error, Result};
 use crate::network::{Network, device};
-use crate::options::{DatasetFormat, DeviceKind, Preset, RotLoss};
+use crate::options::{DatasetFormat, DeviceKind, Preset, RotationLoss};
 use convposecnn_model::SgdMomentum;
 use convposecnn_model::{Architecture, ModelConfig, SegmentationScore};
 use frames::ObjectSet;
@@ -48,7 +48,7 @@ pub struct RunConfig {
     /// Integer downsampling factor of the frames.
     pub downsample: u32,
     /// Orientation loss.
-    pub rot_loss: RotLoss,
+    pub rot_loss: RotationLoss,
     /// Base learning rate.
     pub lr: f64,
     /// Hard-pixel threshold of the segmentation loss (`None`: every pixel, as PoseCNN-TF).
@@ -474,9 +474,7 @@ impl RunConfig {
         if opts.lr_step == 0 {
             return Err(Error::invalid("lr-step", 0, "must be at least 1"));
         }
-        if opts.arch == Architecture::PoseCnn
-            && !matches!(opts.rot_loss, RotLoss::Shape | RotLoss::ShapePosecnn)
-        {
+        if opts.arch == Architecture::PoseCnn && !opts.rot_loss.needs_model_points() {
             return Err(Error::invalid(
                 "rot-loss",
                 opts.rot_loss,

@@ -6,28 +6,18 @@ use crate::distributed::Collective;
 use crate::error::{Error, Result};
 use crate::frames::target_tensors;
 use crate::network::{Network, model_err, padded};
-use crate::options::RotLoss;
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::ops::roi_pool::Roi;
 use convposecnn_model::{
-    Architecture, LossConfig, LossCounts, ModelOutput, RotationLoss, SgdMomentum, ShapeMatchObject,
+    Architecture, LossConfig, LossCounts, ModelOutput, SgdMomentum, ShapeMatchObject,
 };
 use frames::{FrameSource, Sample, TrainingTargets};
 use image::RgbImage;
 
 /// Model points used by ShapeMatch per object; PoseCNN uses all 2620, fewer keep CPU steps short.
 const SHAPE_MATCH_POINTS: usize = 500;
-
-pub(crate) fn rotation_loss(r: RotLoss) -> RotationLoss {
-    match r {
-        RotLoss::L2 => RotationLoss::L2,
-        RotLoss::Qloss => RotationLoss::Qloss,
-        RotLoss::Shape => RotationLoss::ShapeMatch,
-        RotLoss::ShapePosecnn => RotationLoss::ShapeMatchPosecnn,
-    }
-}
 
 /// One training or validation example: the network's input image and its targets.
 pub(crate) struct Example {
@@ -202,10 +192,7 @@ impl Trainer {
         let mut rois = Vec::new();
         let mut jitter = training_step.map(|step| roi_jitter_rng(self.jitter_seed, step));
         let mut objects = Vec::new();
-        if matches!(
-            self.loss.rotation,
-            RotationLoss::ShapeMatch | RotationLoss::ShapeMatchPosecnn
-        ) {
+        if self.loss.rotation.needs_model_points() {
             for (i, e) in batch.iter().enumerate() {
                 for o in &e.targets.objects {
                     let Some(Some(model)) = self.shape_points.get(o.class_id.index()) else {

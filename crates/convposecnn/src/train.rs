@@ -14,15 +14,14 @@ use crate::distributed::{Collective, SingleProcess, local_batch};
 use crate::error::{Error, Result};
 use crate::frames::load_frame;
 use crate::network::{Network, device, fields_from_output};
-use crate::options::{RotLoss, TrainOptions};
+use crate::options::TrainOptions;
 use crate::progress::Progress;
 use crate::run_folder::{
     BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, SAMPLER_VERSION,
     Selection, TrainState, append_log, keep_dataset_camera, read_run_config, refuse_existing_run,
-    save_progress,
-    state_for_checkpoint, truncate_log,
+    save_progress, state_for_checkpoint, truncate_log,
 };
-use crate::step::{Example, Losses, StepOutcome, Trainer, rotation_loss, shape_points};
+use crate::step::{Example, Losses, StepOutcome, Trainer, shape_points};
 use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::{Architecture, LossConfig, SgdConfig, SgdMomentum};
 use frames::augment::{AugmentConfig, BackgroundSource};
@@ -407,14 +406,14 @@ pub fn train_with(
         }
     };
     let start_step = state.step;
-    let points = if matches!(config.rot_loss, RotLoss::Shape | RotLoss::ShapePosecnn) {
+    let points = if config.rot_loss.needs_model_points() {
         shape_points(dataset.as_ref(), &net)?
     } else {
         Vec::new()
     };
     let loss = LossConfig {
         hard_pixel_threshold: config.seg_hard_threshold,
-        ..LossConfig::paper(rotation_loss(config.rot_loss))
+        ..LossConfig::paper(config.rot_loss)
     };
     let mut trainer = Trainer::new(
         net,

@@ -321,12 +321,18 @@ mod tests {
         assert_eq!(culled.pixel_count(ClassId(7)), 0);
         assert!(drawn.pixel_count(ClassId(7)) > 500);
         // At the centroid the three colours mix equally (ambient light 1: no shading).
-        let (u, v) = (k.cx.round() as usize, (k.cy + k.fy * (0.1 / 3.0) / 1.0).round() as usize);
+        let (u, v) = (
+            k.cx.round() as usize,
+            (k.cy + k.fy * (0.1 / 3.0) / 1.0).round() as usize,
+        );
         let i = v * 160 + u;
         assert_eq!(drawn.label[i], 7);
         let rgb = &drawn.color[3 * i..3 * i + 3];
         for &c in rgb {
-            assert!((f64::from(c) - 85.0).abs() < 12.0, "centroid colour {rgb:?}");
+            assert!(
+                (f64::from(c) - 85.0).abs() < 12.0,
+                "centroid colour {rgb:?}"
+            );
         }
         // Near the red corner, red dominates.
         let (u, v) = (
@@ -334,6 +340,9 @@ mod tests {
             (k.cy + k.fy * 0.17).round() as usize,
         );
         let near_red = &drawn.color[3 * (v * 160 + u)..3 * (v * 160 + u) + 3];
-        assert!(near_red[0] > 180 && near_red[1] < 60 && near_red[2] < 60, "{near_red:?}");
+        assert!(
+            near_red[0] > 180 && near_red[1] < 60 && near_red[2] < 60,
+            "{near_red:?}"
+        );
     }
 }
