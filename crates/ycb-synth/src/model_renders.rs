@@ -226,7 +226,7 @@ pub fn render_models(
         |&image| context.write_image(&partial, image),
         progress,
     )?;
-    let (instances, redrawn_views) = write_annotations(cfg, &partial, annotations)?;
+    let (instances, redrawn_views) = write_annotations(cfg, &camera, &partial, annotations)?;
     std::fs::rename(&partial, &split_dir).map_err(|e| SynthError::io(&split_dir, e))?;
     Ok(ModelRenderSummary {
         split_dir,
@@ -589,12 +589,12 @@ impl RenderContext<'_> {
 /// images; returns the instances and the redrawn views.
 fn write_annotations(
     cfg: &ModelRenderConfig,
+    camera: &DatasetCamera,
     root: &Path,
     annotations: Vec<ImageAnnotations>,
 ) -> Result<(usize, usize)> {
-    let camera = read_camera(&cfg.dataset.join("camera.json"))?;
     let scene_camera = SceneCamera {
-        k: intrinsics_of(&camera).matrix(),
+        k: intrinsics_of(camera).matrix(),
         depth_scale: BOP_DEPTH_SCALE,
     };
     let (mut instances, mut redraws) = (0, 0);
