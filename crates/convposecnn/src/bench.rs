@@ -9,7 +9,7 @@ use crate::options::{AggSpec, Architecture};
 use crate::options::{BenchOptions, check_batch, check_network_size};
 use crate::progress::Progress;
 use crate::step::{Example, ShapeModel, Trainer};
-use candle_core::Tensor;
+use candle_core::{Device, Tensor};
 use convposecnn_model::ModelConfig;
 use convposecnn_model::{LossConfig, RotationLoss, SgdConfig, SgdMomentum};
 use frames::TrainingTargets;
@@ -227,6 +227,41 @@ fn noisy_quaternion(base: [f32; 4], rng: &mut StdRng) -> [f32; 4] {
 
 /// Runs the benchmark.
 pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchReport> {
+    check_bench_size(opts)?;
+    convposecnn_model::conv::set_conv_algorithm(opts.conv);
+    let dev = device(opts.device)?;
+    let net = Network::new(
+        &ModelConfig::for_architecture(opts.preset, opts.arch),
+        &dev,
+        opts.seed,
+    )?;
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let image = RgbImage::from_fn(opts.resolution.0, opts.resolution.1, |_, _| {
+        image::Rgb([rng.random(), rng.random(), rng.random()])
+    });
+    let batch = training_batch(opts, &image);
+    let mut trainer = bench_trainer(opts, net, &dev, &mut rng)?;
+    let mut steps = Steps::start(progress, u64::from(opts.train_iters + opts.frames + 2));
+    let step_times = time_training(opts, &mut trainer, &batch, &dev, &mut steps)?;
+    let net = trainer.net;
+    let forward = time_forward(opts, &net, &image, &dev, &mut steps)?;
+    steps.finish();
+    let (frame, fields, samples) = timing_frame(opts.seed, &mut rng);
+    let pipeline = time_pipeline(opts, &net, &image, &dev, &frame, &fields, &mut rng)?;
+    bench_report(
+        opts,
+        &net,
+        Measured {
+            step_times,
+            forward,
+            pipeline,
+            samples,
+        },
+    )
+}
+
+/// Refuses a benchmark with a zero size, and one too large to allocate before anything is.
+fn check_bench_size(opts: &BenchOptions) -> Result<()> {
     let (w, h) = (opts.resolution.0 as usize, opts.resolution.1 as usize);
     if w == 0 || h == 0 || opts.batch == 0 || opts.train_iters == 0 || opts.frames == 0 {
         return Err(Error::invalid(
@@ -240,24 +275,30 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     }
     // Before anything is allocated: a 100000-pixel side or a batch of a million is refused here.
     check_network_size("benchmark resolution", opts.resolution.0, opts.resolution.1)?;
-    check_batch(opts.batch)?;
-    let aggs = &opts.aggs;
-    convposecnn_model::conv::set_conv_algorithm(opts.conv);
-    let dev = device(opts.device)?;
-    let posecnn = opts.arch == Architecture::PoseCnn;
-    let net = Network::new(
-        &ModelConfig::for_architecture(opts.preset, opts.arch),
-        &dev,
-        opts.seed,
-    )?;
-    let mut rng = StdRng::seed_from_u64(opts.seed);
-    let image = RgbImage::from_fn(w as u32, h as u32, |_, _| {
-        image::Rgb([rng.random(), rng.random(), rng.random()])
-    });
+    check_batch(opts.batch)
+}
 
-    let targets = bench_targets(w, h);
-    // PoseCNN trains its RoI head with ShapeMatch on the two objects' ground-truth boxes.
-    let (loss, shape_models) = if posecnn {
+/// The training batch: `opts.batch` copies of `image` with [`bench_targets`].
+fn training_batch(opts: &BenchOptions, image: &RgbImage) -> Vec<Example> {
+    let targets = bench_targets(opts.resolution.0 as usize, opts.resolution.1 as usize);
+    (0..opts.batch)
+        .map(|_| Example {
+            color: image.clone(),
+            targets: targets.clone(),
+        })
+        .collect()
+}
+
+/// The step `train` takes, with the paper's loss and PoseCNN's optimiser, no warm-up or clipping.
+/// PoseCNN trains its RoI head with ShapeMatch on the two objects' ground-truth boxes, whose
+/// model points are drawn from `rng`.
+fn bench_trainer(
+    opts: &BenchOptions,
+    net: Network,
+    dev: &Device,
+    rng: &mut StdRng,
+) -> Result<Trainer> {
+    let (loss, shape_models) = if opts.arch == Architecture::PoseCnn {
         let models = (0..3)
             .map(|class| {
                 (class > 0)
@@ -265,7 +306,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
                         let points: Vec<f32> = (0..3 * 200)
                             .map(|_| rng.random_range(-0.05f32..0.05))
                             .collect();
-                        Tensor::from_vec(points, (200, 3), &dev)
+                        Tensor::from_vec(points, (200, 3), dev)
                             .map(|t| ShapeModel::new(t, 0.1, false))
                             .map_err(model_err("building model points"))
                     })
@@ -276,64 +317,118 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
     } else {
         (LossConfig::paper(RotationLoss::Qloss), Vec::new())
     };
-    let batch: Vec<Example> = (0..opts.batch)
-        .map(|_| Example {
-            color: image.clone(),
-            targets: targets.clone(),
-        })
-        .collect();
-    // The step `train` takes, with the paper's loss and PoseCNN's optimiser, no warm-up or clipping.
     let optimizer = SgdMomentum::new(
         convposecnn_model::trainable_vars(&net.varmap, &[]),
         SgdConfig::posecnn(),
     );
-    let mut trainer = Trainer::new(net, loss, shape_models, optimizer, 0, None, opts.seed);
-    let total = u64::from(opts.train_iters + opts.frames + 2);
-    progress.start("bench", total);
-    let mut done = 0;
+    Ok(Trainer::new(
+        net,
+        loss,
+        shape_models,
+        optimizer,
+        0,
+        None,
+        opts.seed,
+    ))
+}
+
+/// The benchmark's progress: one step per training iteration and timed frame, and per warm-up.
+struct Steps<'a> {
+    progress: &'a mut dyn Progress,
+    done: u64,
+}
+
+impl<'a> Steps<'a> {
+    /// Starts the progress of `total` steps.
+    fn start(progress: &'a mut dyn Progress, total: u64) -> Self {
+        progress.start("bench", total);
+        Self { progress, done: 0 }
+    }
+
+    /// Counts one more step done, reporting `what` it was.
+    fn advance(&mut self, what: &str) {
+        self.done += 1;
+        self.progress.update(self.done, what);
+    }
+
+    /// Ends the progress.
+    fn finish(&mut self) {
+        self.progress.finish();
+    }
+}
+
+/// The times of `opts.train_iters` training steps on `batch`, after one untimed warm-up.
+fn time_training(
+    opts: &BenchOptions,
+    trainer: &mut Trainer,
+    batch: &[Example],
+    dev: &Device,
+    steps: &mut Steps<'_>,
+) -> Result<Vec<Duration>> {
     let mut steps_done = 0;
     let mut train_step = || -> Result<()> {
-        trainer.step(&batch, steps_done, &crate::distributed::SingleProcess)?;
+        trainer.step(batch, steps_done, &crate::distributed::SingleProcess)?;
         steps_done += 1;
         // A GPU queues work asynchronously: wait for it, so the time is the step's.
         dev.synchronize()
             .map_err(model_err("waiting for the device"))
     };
     train_step()?;
-    done += 1;
-    progress.update(done, "training warm-up");
+    steps.advance("training warm-up");
     let mut step_times = Vec::new();
     for _ in 0..opts.train_iters {
         let started = Instant::now();
         train_step()?;
         step_times.push(started.elapsed());
-        done += 1;
-        progress.update(done, "training");
+        steps.advance("training");
     }
-    let train_it_per_s =
-        f64::from(opts.train_iters) / step_times.iter().sum::<Duration>().as_secs_f64();
-    let net = trainer.net;
+    Ok(step_times)
+}
 
-    net.dense_fields(&[&image])?;
-    done += 1;
-    progress.update(done, "forward warm-up");
-    let mut network_times = Vec::new();
+/// The times of the forward passes of one image.
+struct ForwardTimes {
+    /// Each pass of the network alone.
+    network: Vec<Duration>,
+    /// Mean seconds of a pass with the move of its outputs into fields.
+    forward_s: f64,
+}
+
+/// Times `opts.frames` forward passes of `image`, after one untimed warm-up.
+fn time_forward(
+    opts: &BenchOptions,
+    net: &Network,
+    image: &RgbImage,
+    dev: &Device,
+    steps: &mut Steps<'_>,
+) -> Result<ForwardTimes> {
+    let (w, h) = (opts.resolution.0 as usize, opts.resolution.1 as usize);
+    net.dense_fields(&[image])?;
+    steps.advance("forward warm-up");
+    let mut network = Vec::new();
     let mut frame_total = Duration::ZERO;
     for _ in 0..opts.frames {
         let started = Instant::now();
-        let out = net.forward(&[&image], false)?;
+        let out = net.forward(&[image], false)?;
         dev.synchronize()
             .map_err(model_err("waiting for the device"))?;
-        network_times.push(started.elapsed());
+        network.push(started.elapsed());
         fields_from_output(&out, w, h)?;
         frame_total += started.elapsed();
-        done += 1;
-        progress.update(done, "forward");
+        steps.advance("forward");
     }
-    let forward_s = frame_total.as_secs_f64() / f64::from(opts.frames);
-    progress.finish();
+    Ok(ForwardTimes {
+        network,
+        forward_s: frame_total.as_secs_f64() / f64::from(opts.frames),
+    })
+}
 
-    let frame = hough_vote::testing::synthetic_frame(opts.seed);
+/// The frame the Hough layer and the aggregations are timed on: `hough_vote::testing`'s, with
+/// noisy dense quaternions drawn from `rng`; and the number of its dense samples.
+fn timing_frame(
+    seed: u64,
+    rng: &mut StdRng,
+) -> (hough_vote::testing::SyntheticFrame, DenseFields, usize) {
+    let frame = hough_vote::testing::synthetic_frame(seed);
     let area = frame.width * frame.height;
     let mut quaternion = vec![0f32; 4 * frame.num_classes * area];
     let mut samples = 0;
@@ -344,7 +439,7 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         samples += 1;
         let c = f32::from(class);
         let base = [1.0, 0.1 * c, -0.05 * c, 0.02 * c];
-        let q = noisy_quaternion(base, &mut rng);
+        let q = noisy_quaternion(base, rng);
         for (j, v) in q.iter().enumerate() {
             quaternion[(4 * usize::from(class) + j) * area + p] = *v;
         }
@@ -358,27 +453,62 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         vertex: frame.vertex.clone(),
         quaternion,
     };
+    (frame, fields, samples)
+}
+
+/// The summed times over the timed frames of the pose estimation's stages.
+struct PipelineTimes {
+    hough_s: f64,
+    /// Per timed aggregation (none for PoseCNN).
+    agg_s: Vec<f64>,
+    /// PoseCNN's RoI head; 0 for ConvPoseCNN.
+    roi_s: f64,
+    /// The detections of the last frame.
+    objects: usize,
+}
+
+/// The aggregations timed: `opts.aggs`, none for PoseCNN (its rotations come from the RoI head).
+fn timed_aggs(opts: &BenchOptions) -> &[AggSpec] {
+    if opts.arch == Architecture::PoseCnn {
+        &[]
+    } else {
+        &opts.aggs
+    }
+}
+
+/// Estimates the poses of the timing `frame` from `fields` `opts.frames` times and sums the
+/// stages' times.
+fn time_pipeline(
+    opts: &BenchOptions,
+    net: &Network,
+    image: &RgbImage,
+    dev: &Device,
+    frame: &hough_vote::testing::SyntheticFrame,
+    fields: &DenseFields,
+    rng: &mut StdRng,
+) -> Result<PipelineTimes> {
     let cfg = EstimateConfig {
         hough: hough_vote::HoughConfig::posecnn(),
         selection: QuaternionSelection::Segmentation,
-        aggs: aggs.clone(),
+        aggs: opts.aggs.clone(),
     };
-    let mut hough_s = 0.0;
-    let timed_aggs: &[AggSpec] = if posecnn { &[] } else { aggs };
-    let mut agg_s = vec![0.0; timed_aggs.len()];
-    let mut roi_s = 0.0;
-    let mut objects = 0;
+    let mut times = PipelineTimes {
+        hough_s: 0.0,
+        agg_s: vec![0.0; timed_aggs(opts).len()],
+        roi_s: 0.0,
+        objects: 0,
+    };
     // PoseCNN's RoI head runs on the features of the benchmark image, with the boxes the Hough
     // layer finds in the timing frame (clipped to the image by the pooling).
-    let roi_output = if posecnn {
-        Some(net.forward(&[&image], false)?)
+    let roi_output = if opts.arch == Architecture::PoseCnn {
+        Some(net.forward(&[image], false)?)
     } else {
         None
     };
     for _ in 0..opts.frames {
         let r = match &roi_output {
             Some(out) => estimate_roi_poses(
-                &fields,
+                fields,
                 &frame.extents_m,
                 &frame.camera,
                 &cfg.hough,
@@ -389,19 +519,41 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
                     Ok(q)
                 },
             )?,
-            None => estimate_poses(&fields, &frame.extents_m, &frame.camera, &cfg, &mut rng),
+            None => estimate_poses(fields, &frame.extents_m, &frame.camera, &cfg, rng),
         };
-        hough_s += r.hough_time.as_secs_f64();
-        objects = r.detections.len();
+        times.hough_s += r.hough_time.as_secs_f64();
+        times.objects = r.detections.len();
         match &roi_output {
-            Some(_) => roi_s += r.methods.first().map_or(0.0, |m| m.time.as_secs_f64()),
+            Some(_) => times.roi_s += r.methods.first().map_or(0.0, |m| m.time.as_secs_f64()),
             None => {
-                for (s, m) in agg_s.iter_mut().zip(&r.methods) {
+                for (s, m) in times.agg_s.iter_mut().zip(&r.methods) {
                     *s += m.time.as_secs_f64();
                 }
             }
         }
     }
+    Ok(times)
+}
+
+/// What the benchmark measured.
+struct Measured {
+    step_times: Vec<Duration>,
+    forward: ForwardTimes,
+    pipeline: PipelineTimes,
+    /// Dense samples of the timing frame.
+    samples: usize,
+}
+
+/// The report of the measurements and of `net`'s size.
+fn bench_report(opts: &BenchOptions, net: &Network, measured: Measured) -> Result<BenchReport> {
+    let Measured {
+        step_times,
+        forward,
+        pipeline,
+        samples,
+    } = measured;
+    let train_it_per_s =
+        f64::from(opts.train_iters) / step_times.iter().sum::<Duration>().as_secs_f64();
     let n = f64::from(opts.frames);
     let bytes = convposecnn_model::checkpoint_to_bytes(&net.varmap, None, 0, net.model.config())
         .map_err(|source| Error::Model {
@@ -412,19 +564,19 @@ pub fn bench(opts: &BenchOptions, progress: &mut dyn Progress) -> Result<BenchRe
         preset: opts.preset.to_string(),
         arch: opts.arch.to_string(),
         conv: opts.conv.to_string(),
-        roi_head_s: posecnn.then_some(roi_s / n),
+        roi_head_s: (opts.arch == Architecture::PoseCnn).then_some(pipeline.roi_s / n),
         resolution: opts.resolution,
         batch: opts.batch,
         train_it_per_s,
         train_step_s: median_s(step_times),
-        forward_s,
-        network_forward_s: median_s(network_times),
-        hough_s: hough_s / n,
-        objects,
+        forward_s: forward.forward_s,
+        network_forward_s: median_s(forward.network),
+        hough_s: pipeline.hough_s / n,
+        objects: pipeline.objects,
         samples,
-        aggregations: timed_aggs
+        aggregations: timed_aggs(opts)
             .iter()
-            .zip(agg_s)
+            .zip(pipeline.agg_s)
             .map(|(a, s)| (a.to_string(), s / n))
             .collect(),
         parameters: net.parameter_count(),

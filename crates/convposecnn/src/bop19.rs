@@ -13,12 +13,13 @@ use crate::error::{Error, Result};
 use crate::progress::Progress;
 use adds_metrics::bop19::vsd::{Misalignment, Visibility, VsdConfig, VsdDepths};
 use adds_metrics::bop19::{
-    self, ErrorJob, EvalModel, GtInstance, MAX_SYM_DISC_STEP, MatchEstimate, MatchGroup,
+    self, ErrorJob, EvalModel, GtInstance, MAX_SYM_DISC_STEP, MatchEstimate, MatchGroup, PoseErrors,
 };
 use bop_data::{BopDataset, ResultRow};
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::time::Instant;
@@ -231,10 +232,101 @@ struct Evaluated<'a> {
     gt_ids: Vec<usize>,
 }
 
+/// The files [`score`] reads before it writes anything.
+struct ScoreInputs {
+    /// The dataset's name in the results file's name; it picks VSD's δ.
+    dataset_kind: String,
+    dataset: BopDataset,
+    rows: Vec<ResultRow>,
+    targets: Vec<bop_data::Target>,
+    infos: BTreeMap<u32, bop_data::ModelInfo>,
+    camera: bop_data::DatasetCamera,
+}
+
+/// Each target's `inst_count` by scene, image and object.
+type TargetsByScene = BTreeMap<u32, BTreeMap<u32, BTreeMap<u32, usize>>>;
+
+/// The estimates by (scene, image, object), in file order.
+type EstimatesByTarget<'a> = BTreeMap<(u32, u32, u32), Vec<&'a ResultRow>>;
+
+/// Match groups: each its image's index into [`Walk::validity`] and its estimates.
+type Groups = Vec<(usize, Vec<MatchEstimate>)>;
+
+/// What the evaluation of every image reads: the options, the dataset, the estimates and the
+/// models.
+struct ImageContext<'a> {
+    opts: &'a BopEvalOptions,
+    dataset: &'a BopDataset,
+    estimates: &'a EstimatesByTarget<'a>,
+    models: &'a BTreeMap<u32, EvalModel>,
+    /// The meshes of VSD's renders; empty without VSD.
+    meshes: &'a BTreeMap<u32, mesh_raster::Mesh>,
+    vsd_config: VsdConfig<'a>,
+    /// The camera's image width, which MSPD is normalised by.
+    width_factor: f64,
+}
+
+/// What the walk over the targeted images gathers for the recalls and the errors files.
+struct Walk {
+    /// Per error type (MSSD, MSPD), its match groups.
+    groups: BTreeMap<BopError, Groups>,
+    /// VSD's match groups, per τ.
+    vsd_groups: Vec<Groups>,
+    /// Per image, which of its ground truths count.
+    validity: Vec<Vec<bool>>,
+    /// The errors files' entries, by error type and scene.
+    files: BTreeMap<(BopError, u32), Vec<EstimateErrors>>,
+    valid_targets: usize,
+    evaluated_count: usize,
+}
+
+/// One image's errors of its evaluated estimates against the ground truths of their objects, in
+/// job order (object, estimate, ground truth); `point` and `vsd` are empty when not computed.
+struct ImageErrors<'a> {
+    scene_id: u32,
+    im_id: u32,
+    /// The image's index into [`Walk::validity`].
+    image_ix: usize,
+    image: &'a ImageGts,
+    point: Vec<PoseErrors>,
+    vsd: Vec<Vec<f64>>,
+}
+
 /// Evaluates `opts.results` and writes `scores_bop19.json` and the per-estimate errors
 /// (`errors/<error>_<scene>.json`, bop_toolkit's layout) into `opts.out`.
 pub fn score(opts: &BopEvalOptions, progress: &mut dyn Progress) -> Result<BopScores> {
     let started = Instant::now();
+    let inputs = read_inputs(opts)?;
+    prepare_output_dir(&opts.out)?;
+    let by_scene = targets_by_image(&inputs.targets);
+    let estimates = estimates_by_target(&inputs.rows);
+    let (models, meshes) = load_models(&inputs, opts.errors.contains(&BopError::Vsd))?;
+    let taus = bop19::vsd_taus();
+    let context = ImageContext {
+        opts,
+        dataset: &inputs.dataset,
+        estimates: &estimates,
+        models: &models,
+        meshes: &meshes,
+        vsd_config: VsdConfig {
+            delta_mm: bop19::vsd::vsd_delta_mm(&inputs.dataset_kind),
+            taus: &taus,
+            misalignment: Misalignment::RelativeToDiameter(0.0),
+            visibility: Visibility::Bop19,
+        },
+        width_factor: f64::from(inputs.camera.width),
+    };
+    let walk = walk_images(&context, &by_scene, progress)?;
+    let per_error = per_error_scores(&opts.errors, &walk);
+    write_error_files(&opts.out, &taus, &walk.files)?;
+    let scores = bop_scores(per_error, &walk, &inputs.rows, started);
+    write_json_atomic(&opts.out.join("scores_bop19.json"), &scores)?;
+    Ok(scores)
+}
+
+/// Reads the results, the targets and the dataset's models info and camera, and checks that the
+/// results and the targets name only the dataset's objects and the results only targeted images.
+fn read_inputs(opts: &BopEvalOptions) -> Result<ScoreInputs> {
     let dataset_kind = dataset_name(&opts.results)?;
     let dataset = BopDataset::open(&opts.dataset)?;
     let rows = bop_data::read_results_csv(&opts.results)?;
@@ -257,12 +349,21 @@ pub fn score(opts: &BopEvalOptions, progress: &mut dyn Progress) -> Result<BopSc
         });
     }
     let camera = bop_data::read_camera(&dataset.camera_path())?;
-    prepare_output_dir(&opts.out)?;
+    Ok(ScoreInputs {
+        dataset_kind,
+        dataset,
+        rows,
+        targets,
+        infos,
+        camera,
+    })
+}
 
-    // Targets by scene, image and object (a later entry for the same object wins, as the
-    // script's dict does); estimates by (scene, image, object) in file order.
-    let mut by_scene: BTreeMap<u32, BTreeMap<u32, BTreeMap<u32, usize>>> = BTreeMap::new();
-    for t in &targets {
+/// The targets by scene, image and object; a later entry for the same object wins, as the
+/// script's dict does.
+fn targets_by_image(targets: &[bop_data::Target]) -> TargetsByScene {
+    let mut by_scene = TargetsByScene::new();
+    for t in targets {
         by_scene
             .entry(t.scene_id)
             .or_default()
@@ -270,299 +371,421 @@ pub fn score(opts: &BopEvalOptions, progress: &mut dyn Progress) -> Result<BopSc
             .or_default()
             .insert(t.obj_id, t.inst_count as usize);
     }
-    let mut estimates: BTreeMap<(u32, u32, u32), Vec<&ResultRow>> = BTreeMap::new();
-    for row in &rows {
+    by_scene
+}
+
+/// The estimates of `rows` by (scene, image, object), in file order.
+fn estimates_by_target(rows: &[ResultRow]) -> EstimatesByTarget<'_> {
+    let mut estimates = EstimatesByTarget::new();
+    for row in rows {
         estimates
             .entry((row.scene_id, row.im_id, row.obj_id))
             .or_default()
             .push(row);
     }
+    estimates
+}
 
-    // The models of the targeted objects: models_eval points for MSSD/MSPD, and its mesh for
-    // VSD's renders (bop_toolkit renders models_eval too).
-    let target_objects: BTreeSet<u32> = targets.iter().map(|t| t.obj_id).collect();
-    let needs_vsd = opts.errors.contains(&BopError::Vsd);
-    let mut models: BTreeMap<u32, EvalModel> = BTreeMap::new();
-    let mut meshes: BTreeMap<u32, mesh_raster::Mesh> = BTreeMap::new();
+/// The models of the targeted objects: models_eval points for MSSD/MSPD and, with `needs_vsd`,
+/// its mesh for VSD's renders (bop_toolkit renders models_eval too).
+fn load_models(
+    inputs: &ScoreInputs,
+    needs_vsd: bool,
+) -> Result<(BTreeMap<u32, EvalModel>, BTreeMap<u32, mesh_raster::Mesh>)> {
+    let target_objects: BTreeSet<u32> = inputs.targets.iter().map(|t| t.obj_id).collect();
+    let mut models = BTreeMap::new();
+    let mut meshes = BTreeMap::new();
     for &obj in &target_objects {
-        let info = &infos[&obj];
-        let path = dataset.model_eval_path(obj);
+        let info = &inputs.infos[&obj];
+        let path = inputs.dataset.model_eval_path(obj);
         let ply = bop_data::read_ply(&path)?;
         if needs_vsd {
-            let vertices = ply
-                .vertices_mm
-                .iter()
-                .map(|p| nalgebra::Point3::new(p[0] as f32, p[1] as f32, p[2] as f32))
-                .collect();
-            let mesh =
-                mesh_raster::Mesh::new(vertices, ply.faces.clone()).map_err(|e| Error::Run {
-                    path: path.clone(),
-                    reason: e.to_string(),
-                })?;
-            meshes.insert(obj, mesh);
+            meshes.insert(obj, vsd_mesh(&ply, &path)?);
         }
-        let discrete: Vec<_> = info.symmetries_discrete.clone();
-        let continuous: Vec<bop19::ContinuousSymmetry> = info
-            .symmetries_continuous
-            .iter()
-            .map(|c| bop19::ContinuousSymmetry {
-                axis: Vector3::from(c.axis),
-                offset: Vector3::from(c.offset_mm),
-            })
-            .collect();
-        models.insert(
-            obj,
-            EvalModel {
-                points: ply.vertices_mm,
-                symmetries: bop19::symmetry_transformations(
-                    &discrete,
-                    &continuous,
-                    MAX_SYM_DISC_STEP,
-                ),
-                diameter_mm: info.diameter_mm,
-            },
-        );
+        models.insert(obj, eval_model(info, ply.vertices_mm));
     }
+    Ok((models, meshes))
+}
 
-    let taus = bop19::vsd_taus();
-    let vsd_config = VsdConfig {
-        delta_mm: bop19::vsd::vsd_delta_mm(&dataset_kind),
-        taus: &taus,
-        misalignment: Misalignment::RelativeToDiameter(0.0),
-        visibility: Visibility::Bop19,
+/// The mesh of a models_eval PLY (read from `path`) for VSD's renders.
+fn vsd_mesh(ply: &bop_data::PlyMesh, path: &Path) -> Result<mesh_raster::Mesh> {
+    let vertices = ply
+        .vertices_mm
+        .iter()
+        .map(|p| nalgebra::Point3::new(p[0] as f32, p[1] as f32, p[2] as f32))
+        .collect();
+    mesh_raster::Mesh::new(vertices, ply.faces.clone()).map_err(|e| Error::Run {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+/// The MSSD/MSPD model of an object: its models_eval points and the symmetries of its info.
+fn eval_model(info: &bop_data::ModelInfo, points: Vec<[f64; 3]>) -> EvalModel {
+    let discrete: Vec<_> = info.symmetries_discrete.clone();
+    let continuous: Vec<bop19::ContinuousSymmetry> = info
+        .symmetries_continuous
+        .iter()
+        .map(|c| bop19::ContinuousSymmetry {
+            axis: Vector3::from(c.axis),
+            offset: Vector3::from(c.offset_mm),
+        })
+        .collect();
+    EvalModel {
+        points,
+        symmetries: bop19::symmetry_transformations(&discrete, &continuous, MAX_SYM_DISC_STEP),
+        diameter_mm: info.diameter_mm,
+    }
+}
+
+/// Evaluates every targeted image, scene by scene, reporting each done image to `progress`.
+fn walk_images(
+    context: &ImageContext<'_>,
+    by_scene: &TargetsByScene,
+    progress: &mut dyn Progress,
+) -> Result<Walk> {
+    let mut walk = Walk {
+        groups: BTreeMap::new(),
+        vsd_groups: vec![Vec::new(); context.vsd_config.taus.len()],
+        validity: Vec::new(),
+        files: BTreeMap::new(),
+        valid_targets: 0,
+        evaluated_count: 0,
     };
-    let width_factor = f64::from(camera.width);
-
-    // Per error type: the match groups' estimates; per image the gt validity.
-    let mut groups: BTreeMap<BopError, Vec<(usize, Vec<MatchEstimate>)>> = BTreeMap::new();
-    let mut vsd_groups: Vec<Vec<(usize, Vec<MatchEstimate>)>> = vec![Vec::new(); taus.len()];
-    let mut validity: Vec<Vec<bool>> = Vec::new();
-    let mut files: BTreeMap<(BopError, u32), Vec<EstimateErrors>> = BTreeMap::new();
-    let mut valid_targets = 0;
-    let mut evaluated_count = 0;
     let total_images: usize = by_scene.values().map(BTreeMap::len).sum();
     progress.start("bop-eval", total_images as u64);
     let mut done = 0;
-    for (&scene_id, scene_targets) in &by_scene {
-        let scene = dataset.scene(&opts.split, scene_id);
-        let scene_gt = bop_data::read_scene_gt(&scene.scene_gt_path())?;
-        let scene_camera = bop_data::read_scene_camera(&scene.scene_camera_path())?;
-        let scene_info = bop_data::read_scene_gt_info(&scene.scene_gt_info_path())?;
+    for (&scene_id, scene_targets) in by_scene {
+        let scene = context.dataset.scene(&context.opts.split, scene_id);
+        let annotations = SceneAnnotations::read(&scene)?;
         for (&im_id, im_targets) in scene_targets {
-            let missing = |what: &str, path: PathBuf| Error::Run {
-                path,
-                reason: format!("has no entry for image {im_id}, a target ({what})"),
-            };
-            let gts = scene_gt
-                .get(&im_id)
-                .ok_or_else(|| missing("ground truth", scene.scene_gt_path()))?
-                .clone();
-            let cam = scene_camera
-                .get(&im_id)
-                .ok_or_else(|| missing("camera", scene.scene_camera_path()))?;
-            let info = scene_info
-                .get(&im_id)
-                .ok_or_else(|| missing("visibility", scene.scene_gt_info_path()))?;
-            if info.len() != gts.len() {
-                return Err(Error::Run {
-                    path: scene.scene_gt_info_path(),
-                    reason: format!(
-                        "lists {} instances for image {im_id}, scene_gt.json {}",
-                        info.len(),
-                        gts.len()
-                    ),
-                });
-            }
-            let image = ImageGts {
-                k: cam.k,
-                depth_scale: cam.depth_scale,
-                visib: info.iter().map(|i| i.visib_fract).collect(),
-                gts,
-            };
-            let instances: Vec<GtInstance> = image
-                .gts
-                .iter()
-                .zip(&image.visib)
-                .map(|(g, &v)| GtInstance {
-                    obj_id: g.obj_id,
-                    visib_fract: v,
-                })
-                .collect();
-            let im_target_list: Vec<bop19::Target> = im_targets
-                .iter()
-                .map(|(&obj_id, &inst_count)| bop19::Target { obj_id, inst_count })
-                .collect();
-            let valid = bop19::valid_gts(&instances, &im_target_list, -1.0);
-            valid_targets += valid.iter().filter(|v| **v).count();
-            let image_ix = validity.len();
-            validity.push(valid);
-
-            let evaluated: Vec<(u32, Evaluated<'_>)> = im_targets
-                .iter()
-                .map(|(&obj, &inst_count)| {
-                    let all = estimates
-                        .get(&(scene_id, im_id, obj))
-                        .map_or(&[][..], Vec::as_slice);
-                    let scores: Vec<f64> = all.iter().map(|r| r.score).collect();
-                    let rows = bop19::top_estimates(&scores, Some(inst_count))
-                        .into_iter()
-                        .map(|i| all[i])
-                        .collect();
-                    let gt_ids = (0..image.gts.len())
-                        .filter(|&g| image.gts[g].obj_id == obj)
-                        .collect();
-                    (obj, Evaluated { rows, gt_ids })
-                })
-                .collect();
-            evaluated_count += evaluated.iter().map(|(_, e)| e.rows.len()).sum::<usize>();
-
-            // MSSD and MSPD of every evaluated estimate against every gt of its object.
-            let point_errors =
-                if opts.errors.contains(&BopError::Mssd) || opts.errors.contains(&BopError::Mspd) {
-                    let jobs: Vec<ErrorJob<'_>> = evaluated
-                        .iter()
-                        .flat_map(|(obj, e)| {
-                            let model = &models[obj];
-                            let gts = &image.gts;
-                            let k = image.k;
-                            e.rows.iter().flat_map(move |row| {
-                                e.gt_ids.iter().map(move |&g| ErrorJob {
-                                    model,
-                                    r_est: row.r,
-                                    t_est: row.t_mm,
-                                    r_gt: gts[g].r,
-                                    t_gt: gts[g].t_mm,
-                                    k,
-                                })
-                            })
-                        })
-                        .collect();
-                    bop19::pose_errors_batch(&jobs)
-                } else {
-                    Vec::new()
-                };
-            let vsd_errors = if needs_vsd {
-                vsd_errors(
-                    &scene,
-                    im_id,
-                    &image,
-                    &evaluated,
-                    &meshes,
-                    &models,
-                    &vsd_config,
-                )?
-            } else {
-                Vec::new()
-            };
-
-            let mut next_job = 0;
-            for (obj, e) in &evaluated {
-                let diameter = models[obj].diameter_mm;
-                let mut per_error: BTreeMap<BopError, Vec<MatchEstimate>> = BTreeMap::new();
-                let mut per_tau: Vec<Vec<MatchEstimate>> = vec![Vec::new(); taus.len()];
-                for (est_id, row) in e.rows.iter().enumerate() {
-                    let first = next_job;
-                    next_job += e.gt_ids.len();
-                    for &kind in &opts.errors {
-                        let raw: Vec<Vec<f64>> = (first..next_job)
-                            .map(|j| match kind {
-                                BopError::Mssd => vec![point_errors[j].mssd_mm],
-                                BopError::Mspd => vec![point_errors[j].mspd_px],
-                                BopError::Vsd => vsd_errors[j].clone(),
-                            })
-                            .collect();
-                        let gt_keys = || e.gt_ids.iter().map(|g| g.to_string());
-                        files
-                            .entry((kind, scene_id))
-                            .or_default()
-                            .push(EstimateErrors {
-                                scene_id,
-                                im_id,
-                                obj_id: *obj,
-                                est_id,
-                                score: row.score,
-                                errors: gt_keys().zip(raw.iter().cloned()).collect(),
-                                gt_visib_fracts: gt_keys()
-                                    .zip(e.gt_ids.iter().map(|&g| image.visib[g]))
-                                    .collect(),
-                            });
-                        match kind {
-                            BopError::Vsd => {
-                                for (t, tau_errors) in per_tau.iter_mut().enumerate() {
-                                    tau_errors.push(MatchEstimate {
-                                        score: row.score,
-                                        errors: e
-                                            .gt_ids
-                                            .iter()
-                                            .zip(&raw)
-                                            .map(|(&g, r)| (g, r[t]))
-                                            .collect(),
-                                    });
-                                }
-                            }
-                            BopError::Mssd | BopError::Mspd => {
-                                let normalise = |v: f64| match kind {
-                                    BopError::Mssd => bop19::normalise_mssd(v, diameter),
-                                    _ => bop19::normalise_mspd(v, width_factor),
-                                };
-                                per_error.entry(kind).or_default().push(MatchEstimate {
-                                    score: row.score,
-                                    errors: e
-                                        .gt_ids
-                                        .iter()
-                                        .zip(&raw)
-                                        .map(|(&g, r)| (g, normalise(r[0])))
-                                        .collect(),
-                                });
-                            }
-                        }
-                    }
-                }
-                for (kind, ests) in per_error {
-                    groups.entry(kind).or_default().push((image_ix, ests));
-                }
-                if needs_vsd {
-                    for (t, ests) in per_tau.into_iter().enumerate() {
-                        vsd_groups[t].push((image_ix, ests));
-                    }
-                }
-            }
+            let image = annotations.image(&scene, im_id)?;
+            walk.add_image(context, &scene, (scene_id, im_id), &image, im_targets)?;
             done += 1;
             progress.update(done, "");
         }
     }
     progress.finish();
+    Ok(walk)
+}
 
-    let score = |groups: &[(usize, Vec<MatchEstimate>)], thresholds: &[f64]| -> Vec<usize> {
-        let match_groups: Vec<MatchGroup<'_>> = groups
-            .iter()
-            .map(|(image, ests)| MatchGroup {
-                estimates: ests,
-                gt_valid: &validity[*image],
+/// A scene's annotation files, by image.
+struct SceneAnnotations {
+    gt: BTreeMap<u32, Vec<bop_data::GtPose>>,
+    camera: BTreeMap<u32, bop_data::SceneCamera>,
+    info: BTreeMap<u32, Vec<bop_data::GtInfo>>,
+}
+
+impl SceneAnnotations {
+    /// Reads the scene's `scene_gt.json`, `scene_camera.json` and `scene_gt_info.json`.
+    fn read(scene: &bop_data::BopScene) -> Result<Self> {
+        Ok(Self {
+            gt: bop_data::read_scene_gt(&scene.scene_gt_path())?,
+            camera: bop_data::read_scene_camera(&scene.scene_camera_path())?,
+            info: bop_data::read_scene_gt_info(&scene.scene_gt_info_path())?,
+        })
+    }
+
+    /// The evaluation inputs of targeted image `im_id`: an error when a file has no entry for it,
+    /// or when `scene_gt_info.json` lists another number of instances than `scene_gt.json`.
+    fn image(&self, scene: &bop_data::BopScene, im_id: u32) -> Result<ImageGts> {
+        let missing = |what: &str, path: PathBuf| Error::Run {
+            path,
+            reason: format!("has no entry for image {im_id}, a target ({what})"),
+        };
+        let gts = self
+            .gt
+            .get(&im_id)
+            .ok_or_else(|| missing("ground truth", scene.scene_gt_path()))?
+            .clone();
+        let cam = self
+            .camera
+            .get(&im_id)
+            .ok_or_else(|| missing("camera", scene.scene_camera_path()))?;
+        let info = self
+            .info
+            .get(&im_id)
+            .ok_or_else(|| missing("visibility", scene.scene_gt_info_path()))?;
+        if info.len() != gts.len() {
+            return Err(Error::Run {
+                path: scene.scene_gt_info_path(),
+                reason: format!(
+                    "lists {} instances for image {im_id}, scene_gt.json {}",
+                    info.len(),
+                    gts.len()
+                ),
+            });
+        }
+        Ok(ImageGts {
+            k: cam.k,
+            depth_scale: cam.depth_scale,
+            visib: info.iter().map(|i| i.visib_fract).collect(),
+            gts,
+        })
+    }
+}
+
+impl Walk {
+    /// Evaluates one image: which of its ground truths count, the errors of its evaluated
+    /// estimates (filed for the errors files) and its match groups.
+    fn add_image(
+        &mut self,
+        context: &ImageContext<'_>,
+        scene: &bop_data::BopScene,
+        (scene_id, im_id): (u32, u32),
+        image: &ImageGts,
+        im_targets: &BTreeMap<u32, usize>,
+    ) -> Result<()> {
+        let valid = image_valid_gts(image, im_targets);
+        self.valid_targets += valid.iter().filter(|v| **v).count();
+        let image_ix = self.validity.len();
+        self.validity.push(valid);
+
+        let evaluated =
+            evaluated_estimates(context.estimates, (scene_id, im_id), image, im_targets);
+        self.evaluated_count += evaluated.iter().map(|(_, e)| e.rows.len()).sum::<usize>();
+        let errors = &context.opts.errors;
+        let point = if errors.contains(&BopError::Mssd) || errors.contains(&BopError::Mspd) {
+            point_errors(image, &evaluated, context.models)
+        } else {
+            Vec::new()
+        };
+        let vsd = if errors.contains(&BopError::Vsd) {
+            vsd_errors(
+                scene,
+                im_id,
+                image,
+                &evaluated,
+                context.meshes,
+                context.models,
+                &context.vsd_config,
+            )?
+        } else {
+            Vec::new()
+        };
+        let image_errors = ImageErrors {
+            scene_id,
+            im_id,
+            image_ix,
+            image,
+            point,
+            vsd,
+        };
+        let mut first_job = 0;
+        for (obj, e) in &evaluated {
+            self.add_object(context, &image_errors, *obj, e, first_job);
+            first_job += e.rows.len() * e.gt_ids.len();
+        }
+        Ok(())
+    }
+
+    /// Files the errors of object `obj`'s evaluated estimates `e`, whose jobs start at
+    /// `first_job`, and adds the object's match groups: one per error type, one per τ for VSD.
+    fn add_object(
+        &mut self,
+        context: &ImageContext<'_>,
+        image: &ImageErrors<'_>,
+        obj: u32,
+        e: &Evaluated<'_>,
+        first_job: usize,
+    ) {
+        let diameter = context.models[&obj].diameter_mm;
+        let mut per_error: BTreeMap<BopError, Vec<MatchEstimate>> = BTreeMap::new();
+        let mut per_tau: Vec<Vec<MatchEstimate>> = vec![Vec::new(); context.vsd_config.taus.len()];
+        for (est_id, row) in e.rows.iter().enumerate() {
+            let first = first_job + est_id * e.gt_ids.len();
+            let jobs = first..first + e.gt_ids.len();
+            for &kind in &context.opts.errors {
+                let raw = image.raw_errors(kind, jobs.clone());
+                self.files
+                    .entry((kind, image.scene_id))
+                    .or_default()
+                    .push(image.estimate_errors(obj, est_id, row, &e.gt_ids, &raw));
+                match kind {
+                    BopError::Vsd => {
+                        for (t, tau_errors) in per_tau.iter_mut().enumerate() {
+                            tau_errors.push(match_estimate(row, &e.gt_ids, &raw, |r| r[t]));
+                        }
+                    }
+                    BopError::Mssd | BopError::Mspd => {
+                        let normalise = |v: f64| match kind {
+                            BopError::Mssd => bop19::normalise_mssd(v, diameter),
+                            _ => bop19::normalise_mspd(v, context.width_factor),
+                        };
+                        per_error.entry(kind).or_default().push(match_estimate(
+                            row,
+                            &e.gt_ids,
+                            &raw,
+                            |r| normalise(r[0]),
+                        ));
+                    }
+                }
+            }
+        }
+        for (kind, ests) in per_error {
+            self.groups
+                .entry(kind)
+                .or_default()
+                .push((image.image_ix, ests));
+        }
+        if context.opts.errors.contains(&BopError::Vsd) {
+            for (t, ests) in per_tau.into_iter().enumerate() {
+                self.vsd_groups[t].push((image.image_ix, ests));
+            }
+        }
+    }
+}
+
+/// Which ground truths of `image` count, for its targets `im_targets` (BOP19: no visibility
+/// threshold).
+fn image_valid_gts(image: &ImageGts, im_targets: &BTreeMap<u32, usize>) -> Vec<bool> {
+    let instances: Vec<GtInstance> = image
+        .gts
+        .iter()
+        .zip(&image.visib)
+        .map(|(g, &v)| GtInstance {
+            obj_id: g.obj_id,
+            visib_fract: v,
+        })
+        .collect();
+    let im_target_list: Vec<bop19::Target> = im_targets
+        .iter()
+        .map(|(&obj_id, &inst_count)| bop19::Target { obj_id, inst_count })
+        .collect();
+    bop19::valid_gts(&instances, &im_target_list, -1.0)
+}
+
+/// Per targeted object of the image, its `inst_count` best estimates and its ground truths.
+fn evaluated_estimates<'a>(
+    estimates: &EstimatesByTarget<'a>,
+    (scene_id, im_id): (u32, u32),
+    image: &ImageGts,
+    im_targets: &BTreeMap<u32, usize>,
+) -> Vec<(u32, Evaluated<'a>)> {
+    im_targets
+        .iter()
+        .map(|(&obj, &inst_count)| {
+            let all = estimates
+                .get(&(scene_id, im_id, obj))
+                .map_or(&[][..], Vec::as_slice);
+            let scores: Vec<f64> = all.iter().map(|r| r.score).collect();
+            let rows = bop19::top_estimates(&scores, Some(inst_count))
+                .into_iter()
+                .map(|i| all[i])
+                .collect();
+            let gt_ids = (0..image.gts.len())
+                .filter(|&g| image.gts[g].obj_id == obj)
+                .collect();
+            (obj, Evaluated { rows, gt_ids })
+        })
+        .collect()
+}
+
+/// MSSD and MSPD of every evaluated estimate against every gt of its object, in job order.
+fn point_errors(
+    image: &ImageGts,
+    evaluated: &[(u32, Evaluated<'_>)],
+    models: &BTreeMap<u32, EvalModel>,
+) -> Vec<PoseErrors> {
+    let jobs: Vec<ErrorJob<'_>> = evaluated
+        .iter()
+        .flat_map(|(obj, e)| {
+            let model = &models[obj];
+            let gts = &image.gts;
+            let k = image.k;
+            e.rows.iter().flat_map(move |row| {
+                e.gt_ids.iter().map(move |&g| ErrorJob {
+                    model,
+                    r_est: row.r,
+                    t_est: row.t_mm,
+                    r_gt: gts[g].r,
+                    t_gt: gts[g].t_mm,
+                    k,
+                })
             })
-            .collect();
-        thresholds
+        })
+        .collect();
+    bop19::pose_errors_batch(&jobs)
+}
+
+impl ImageErrors<'_> {
+    /// The `kind` errors of `jobs`: one value each, one per τ for VSD.
+    fn raw_errors(&self, kind: BopError, jobs: Range<usize>) -> Vec<Vec<f64>> {
+        jobs.map(|j| match kind {
+            BopError::Mssd => vec![self.point[j].mssd_mm],
+            BopError::Mspd => vec![self.point[j].mspd_px],
+            BopError::Vsd => self.vsd[j].clone(),
+        })
+        .collect()
+    }
+
+    /// The errors files' entry of estimate `est_id` of object `obj`, whose errors against the
+    /// ground truths `gt_ids` are `raw`.
+    fn estimate_errors(
+        &self,
+        obj: u32,
+        est_id: usize,
+        row: &ResultRow,
+        gt_ids: &[usize],
+        raw: &[Vec<f64>],
+    ) -> EstimateErrors {
+        let gt_keys = || gt_ids.iter().map(|g| g.to_string());
+        EstimateErrors {
+            scene_id: self.scene_id,
+            im_id: self.im_id,
+            obj_id: obj,
+            est_id,
+            score: row.score,
+            errors: gt_keys().zip(raw.iter().cloned()).collect(),
+            gt_visib_fracts: gt_keys()
+                .zip(gt_ids.iter().map(|&g| self.image.visib[g]))
+                .collect(),
+        }
+    }
+}
+
+/// The matching's view of an estimate: its score and, against each of `gt_ids`, `error` of its
+/// raw errors there.
+fn match_estimate(
+    row: &ResultRow,
+    gt_ids: &[usize],
+    raw: &[Vec<f64>],
+    error: impl Fn(&[f64]) -> f64,
+) -> MatchEstimate {
+    MatchEstimate {
+        score: row.score,
+        errors: gt_ids
             .iter()
-            .map(|&th| bop19::true_positives(&match_groups, th))
-            .collect()
+            .zip(raw)
+            .map(|(&g, r)| (g, error(r)))
+            .collect(),
+    }
+}
+
+/// Per error type, its true positives at each threshold pooled over the images, its recalls and
+/// its average recall.
+fn per_error_scores(errors: &[BopError], walk: &Walk) -> BTreeMap<String, ErrorScores> {
+    let score = |groups: &[(usize, Vec<MatchEstimate>)], thresholds: &[f64]| {
+        true_positives(groups, &walk.validity, thresholds)
     };
     let mut per_error = BTreeMap::new();
-    for &kind in &opts.errors {
+    for &kind in errors {
         let true_positives: Vec<usize> = match kind {
             BopError::Mssd => score(
-                groups.get(&kind).map_or(&[][..], Vec::as_slice),
+                walk.groups.get(&kind).map_or(&[][..], Vec::as_slice),
                 &bop19::mssd_thresholds(),
             ),
             BopError::Mspd => score(
-                groups.get(&kind).map_or(&[][..], Vec::as_slice),
+                walk.groups.get(&kind).map_or(&[][..], Vec::as_slice),
                 &bop19::mspd_thresholds(),
             ),
-            BopError::Vsd => vsd_groups
+            BopError::Vsd => walk
+                .vsd_groups
                 .iter()
                 .flat_map(|g| score(g, &bop19::vsd_thresholds()))
                 .collect(),
         };
-        let recalls = bop19::recalls(&true_positives, valid_targets);
+        let recalls = bop19::recalls(&true_positives, walk.valid_targets);
         per_error.insert(
             kind.name().to_string(),
             ErrorScores {
@@ -572,6 +795,76 @@ pub fn score(opts: &BopEvalOptions, progress: &mut dyn Progress) -> Result<BopSc
             },
         );
     }
+    per_error
+}
+
+/// The ground truths matched in `groups` at each of `thresholds`.
+fn true_positives(
+    groups: &[(usize, Vec<MatchEstimate>)],
+    validity: &[Vec<bool>],
+    thresholds: &[f64],
+) -> Vec<usize> {
+    let match_groups: Vec<MatchGroup<'_>> = groups
+        .iter()
+        .map(|(image, ests)| MatchGroup {
+            estimates: ests,
+            gt_valid: &validity[*image],
+        })
+        .collect();
+    thresholds
+        .iter()
+        .map(|&th| bop19::true_positives(&match_groups, th))
+        .collect()
+}
+
+/// Writes the per-estimate errors into `out`: `errors/<error>_<scene>.json`, and for VSD one
+/// file per τ, `errors/vsd_tau<τ>_<scene>.json`.
+fn write_error_files(
+    out: &Path,
+    taus: &[f64],
+    files: &BTreeMap<(BopError, u32), Vec<EstimateErrors>>,
+) -> Result<()> {
+    for ((kind, scene_id), list) in files {
+        match kind {
+            BopError::Vsd => {
+                for (t, tau) in taus.iter().enumerate() {
+                    write_json_atomic(
+                        &out.join(format!("errors/vsd_tau{tau:.3}_{scene_id:06}.json")),
+                        &errors_at_tau(list, t),
+                    )?;
+                }
+            }
+            _ => write_json_atomic(
+                &out.join(format!("errors/{}_{scene_id:06}.json", kind.name())),
+                list,
+            )?,
+        }
+    }
+    Ok(())
+}
+
+/// VSD's errors-file entries with only the errors at the `t`-th τ.
+fn errors_at_tau(list: &[EstimateErrors], t: usize) -> Vec<EstimateErrors> {
+    list.iter()
+        .map(|e| EstimateErrors {
+            errors: e
+                .errors
+                .iter()
+                .map(|(g, v)| (g.clone(), vec![v[t]]))
+                .collect(),
+            ..e.clone()
+        })
+        .collect()
+}
+
+/// The scores: the average recalls of `per_error` and, when all three are there, BOP19's;
+/// `seconds` is the time since `started`.
+fn bop_scores(
+    per_error: BTreeMap<String, ErrorScores>,
+    walk: &Walk,
+    rows: &[ResultRow],
+    started: Instant,
+) -> BopScores {
     let ar = |kind: BopError| {
         per_error
             .get(kind.name())
@@ -582,52 +875,18 @@ pub fn score(opts: &BopEvalOptions, progress: &mut dyn Progress) -> Result<BopSc
         (Some(v), Some(s), Some(p)) => Some(bop19::bop19_average_recall(v, s, p)),
         _ => None,
     };
-
-    for ((kind, scene_id), list) in &files {
-        match kind {
-            BopError::Vsd => {
-                for (t, tau) in taus.iter().enumerate() {
-                    let per_tau: Vec<EstimateErrors> = list
-                        .iter()
-                        .map(|e| EstimateErrors {
-                            errors: e
-                                .errors
-                                .iter()
-                                .map(|(g, v)| (g.clone(), vec![v[t]]))
-                                .collect(),
-                            ..e.clone()
-                        })
-                        .collect();
-                    write_json_atomic(
-                        &opts
-                            .out
-                            .join(format!("errors/vsd_tau{tau:.3}_{scene_id:06}.json")),
-                        &per_tau,
-                    )?;
-                }
-            }
-            _ => write_json_atomic(
-                &opts
-                    .out
-                    .join(format!("errors/{}_{scene_id:06}.json", kind.name())),
-                list,
-            )?,
-        }
-    }
-    let scores = BopScores {
+    BopScores {
         bop19_average_recall: overall,
         bop19_average_recall_vsd: vsd,
         bop19_average_recall_mssd: mssd,
         bop19_average_recall_mspd: mspd,
-        bop19_average_time_per_image: average_time_per_image(&rows),
-        targets: valid_targets,
+        bop19_average_time_per_image: average_time_per_image(rows),
+        targets: walk.valid_targets,
         estimates: rows.len(),
-        estimates_evaluated: evaluated_count,
+        estimates_evaluated: walk.evaluated_count,
         per_error,
         seconds: started.elapsed().as_secs_f64(),
-    };
-    write_json_atomic(&opts.out.join("scores_bop19.json"), &scores)?;
-    Ok(scores)
+    }
 }
 
 /// The VSD errors (one per τ) of every evaluated estimate against every gt of its object, in

@@ -16,17 +16,18 @@ use crate::progress::Progress;
 use crate::report::{
     Bop19Figures, Report, ReportFiles, bop_file_name, write_bop_csv, write_report_files,
 };
-use crate::run_folder::load_run;
+use crate::run_folder::{LoadedRun, load_run};
 use adds_metrics::{
     BopRow, ClassDenseSummary, DENSE_BOUNDARY_RADIUS_PX, DensePixel, DenseQuaternionStats,
     DenseSummary, InstanceErrors, InstanceJob, MethodInstances, ModelPoints, SegmentationCounts,
 };
-use convposecnn_model::Architecture;
-use frames::{ClassId, Frame, FrameId, ObjectSet, TrainingTargets};
+use convposecnn_model::{Architecture, ModelOutput};
+use frames::{ClassId, Frame, FrameId, FrameSource, ObjectSet, TrainingTargets};
 use hough_vote::HoughConfig;
 use nalgebra::Isometry3;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The BOP19 `time` of an image whose time was not measured.
@@ -337,20 +338,50 @@ pub fn evaluate_with(
     comm: &dyn Collective,
 ) -> Result<Option<EvalOutcome>> {
     let root = comm.is_root();
-    let aggs = &opts.aggs;
+    let setup = prepare_evaluation(opts)?;
+    if root {
+        crate::atomic::prepare_output_dir(&opts.out)?;
+    }
+    let names = method_names(opts, setup.roi_head);
+    let slice = rank_slice(setup.ids.len(), comm.rank(), comm.world_size());
+    let results = evaluate_frames(opts, &setup, slice, progress)?;
+    let Some(results) = gather_results(results, comm)? else {
+        return Ok(None);
+    };
+    let merged = merge_results(&results, names.len());
+    write_outcome(opts, &setup, &names, &merged, progress).map(Some)
+}
+
+/// The frames an evaluation covers and what it evaluates them with.
+struct Setup {
+    dataset: Arc<dyn FrameSource>,
+    objects: ObjectSet,
+    /// The frames to evaluate, in order.
+    ids: Vec<FrameId>,
+    /// The trained network; `None` for the oracle.
+    run: Option<LoadedRun>,
+    oracle_noise_deg: f64,
+    /// The BOP19 targets file of the split, on a BOP dataset that has one.
+    bop_targets: Option<std::path::PathBuf>,
+    /// The factor the frames are downsampled by: the network's, 1 for the oracle.
+    downsample: u32,
+    points: Vec<ModelPoints>,
+    /// Per class, background first, its model's extents in metres.
+    extents: Vec<[f32; 3]>,
+    /// PoseCNN's rotations come from its RoI head, one method in place of the aggregations.
+    roi_head: bool,
+}
+
+/// Opens the dataset, lists the frames to evaluate, and loads the network (checking that it was
+/// trained for the dataset's objects) and the models.
+fn prepare_evaluation(opts: &EvalOptions) -> Result<Setup> {
     if let EvalSource::Oracle { noise_deg } = opts.source {
         // The one check of EvalSource::oracle, for options built by hand.
         EvalSource::oracle(noise_deg)?;
     }
     let dataset = open_dataset(&opts.data, opts.format)?;
     let objects = dataset.objects().clone();
-    let mut ids = dataset.evaluation_frames(&opts.split, opts.targets.as_deref())?;
-    if let Some(n) = opts.max_frames {
-        ids.truncate(n);
-    }
-    if ids.is_empty() {
-        return Err(Error::invalid("split", &opts.split, "lists no frames"));
-    }
+    let ids = frames_to_evaluate(opts, dataset.as_ref())?;
     let (run, oracle_noise_deg) = match &opts.source {
         EvalSource::Oracle { noise_deg } => (None, *noise_deg),
         EvalSource::Network { checkpoint } => (Some(load_run(checkpoint, opts.device)?), 0.0),
@@ -367,179 +398,367 @@ pub fn evaluate_with(
         .collect::<std::result::Result<_, _>>()?;
     let mut extents = vec![[0f32; 3]];
     extents.extend(models.iter().map(|m| m.extents_m));
-
-    if root {
-        crate::atomic::prepare_output_dir(&opts.out)?;
-    }
-
-    // PoseCNN's rotations come from its RoI head, one method in place of the aggregations.
     let roi_head = run
         .as_ref()
         .is_some_and(|r| r.network.model.architecture() == Architecture::PoseCnn);
-    let names: Vec<String> = if roi_head {
+    Ok(Setup {
+        dataset,
+        objects,
+        ids,
+        run,
+        oracle_noise_deg,
+        bop_targets,
+        downsample,
+        points,
+        extents,
+        roi_head,
+    })
+}
+
+/// The frames of `opts.split` to evaluate, at most `opts.max_frames`; an error when there are
+/// none.
+fn frames_to_evaluate(opts: &EvalOptions, dataset: &dyn FrameSource) -> Result<Vec<FrameId>> {
+    let mut ids = dataset.evaluation_frames(&opts.split, opts.targets.as_deref())?;
+    if let Some(n) = opts.max_frames {
+        ids.truncate(n);
+    }
+    if ids.is_empty() {
+        return Err(Error::invalid("split", &opts.split, "lists no frames"));
+    }
+    Ok(ids)
+}
+
+/// The names of the report's methods: PoseCNN's RoI head, or the aggregations.
+fn method_names(opts: &EvalOptions, roi_head: bool) -> Vec<String> {
+    if roi_head {
         vec![ROI_METHOD.to_string()]
     } else {
-        aggs.iter().map(ToString::to_string).collect()
-    };
-    let slice = rank_slice(ids.len(), comm.rank(), comm.world_size());
+        opts.aggs.iter().map(ToString::to_string).collect()
+    }
+}
+
+/// Evaluates the frames `slice` of `setup.ids`, reporting each to `progress`.
+fn evaluate_frames(
+    opts: &EvalOptions,
+    setup: &Setup,
+    slice: std::ops::Range<usize>,
+    progress: &mut dyn Progress,
+) -> Result<Vec<FrameResult>> {
     let mut results = Vec::with_capacity(slice.len());
     progress.start("eval", slice.len() as u64);
-    for (n, id) in ids[slice.clone()].iter().enumerate() {
-        let mut rng = frame_rng(opts.seed, slice.start + n);
-        let mut segmentation = SegmentationCounts::new();
-        let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
-        let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
-            std::collections::BTreeMap::new();
-        let mut bop_rows = Vec::new();
-        let frame = load_frame(dataset.as_ref(), id, downsample)?;
-        let targets = frame.targets()?;
-        let started = Instant::now();
-        let (mut fields, output) = match &run {
-            None => (
-                oracle_fields(&targets, objects.num_classes(), oracle_noise_deg, &mut rng)?,
-                None,
-            ),
-            Some(r) => {
-                let out = r.network.forward(&[&frame.color], false)?;
-                let fields = fields_from_output(&out, targets.width, targets.height)?.remove(0);
-                (fields, Some(out))
-            }
-        };
-        let forward_s = started.elapsed().as_secs_f64();
-        segmentation.add_frame(&fields.labels, &frame.label)?;
-        // PoseCNN has no dense quaternions to diagnose.
-        let pixels = if roi_head {
-            Vec::new()
-        } else {
-            dense_pixels(&fields, &targets)?
-        };
-        dense.add_frame(&targets.label, targets.width, targets.height, &pixels)?;
-        let mut by_class: std::collections::BTreeMap<u8, Vec<DensePixel>> = Default::default();
-        for p in &pixels {
-            by_class.entry(targets.label[p.pixel]).or_default().push(*p);
-        }
-        for (class, class_pixels) in by_class {
-            dense_per_class
-                .entry(class)
-                .or_insert_with(|| DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX))
-                .add_frame(&targets.label, targets.width, targets.height, &class_pixels)?;
-        }
-        if opts.gt_seg {
-            fields.labels = frame.label.clone();
-            fields.confidence = vec![1.0; fields.labels.len()];
-        }
-        let base_hough = hough_config_for(fields.width, fields.height, opts.multi_instance);
-        let cfg = EstimateConfig {
-            hough: HoughConfig {
-                label_threshold: opts.min_pixels.unwrap_or(base_hough.label_threshold),
-                subpixel: opts.refine_centre,
-                ..base_hough
-            },
-            // The segmentation does not tell instances of one class apart; their Hough inliers do.
-            selection: if opts.multi_instance {
-                QuaternionSelection::HoughInliers
-            } else {
-                opts.selection
-            },
-            aggs: aggs.clone(),
-        };
-        let poses: FramePoses = match (&run, &output) {
-            (Some(r), Some(out)) if roi_head => estimate_roi_poses(
-                &fields,
-                &extents,
-                &camera_of(&frame),
-                &cfg.hough,
-                |detections| r.network.roi_quaternions(out, detections),
-            )?,
-            _ => estimate_poses(&fields, &extents, &camera_of(&frame), &cfg, &mut rng),
-        };
-        let (scene, image) = bop_ids(id);
-        let time_s = if opts.timings {
-            forward_s
-                + poses.hough_time.as_secs_f64()
-                + poses.methods.first().map_or(0.0, |m| m.time.as_secs_f64())
-        } else {
-            BOP_TIME_NOT_MEASURED
-        };
-        if let Some(first) = poses.methods.first() {
-            for p in &first.poses {
-                // The dataset's own object id (BOP's obj_id; YCB-Video's class id).
-                let Some(object) = objects.get(ClassId(p.class_id)) else {
-                    continue;
-                };
-                bop_rows.push(BopRow::from_pose(
-                    scene,
-                    image,
-                    object.dataset_id,
-                    f64::from(p.score),
-                    &p.cam_from_obj,
-                    time_s,
-                ));
-            }
-        }
-        results.push(FrameResult {
-            per_method: frame_instance_errors(&frame, &points, &poses, opts.multi_instance),
-            segmentation,
-            dense,
-            dense_per_class,
-            bop_rows,
-            forward_s,
-        });
+    for (n, id) in setup.ids[slice.clone()].iter().enumerate() {
+        results.push(evaluate_frame(opts, setup, id, slice.start + n)?);
         progress.update(n as u64 + 1, "");
     }
     progress.finish();
-    let Some(results) = gather_results(results, comm)? else {
-        return Ok(None);
-    };
+    Ok(results)
+}
 
-    let mut per_method: Vec<Vec<InstanceErrors>> = vec![Vec::new(); names.len()];
+/// Evaluates frame `id`, the `index`-th of the evaluation: its fields, their statistics, its
+/// poses, its rows of the results CSV and its instances' errors.
+fn evaluate_frame(
+    opts: &EvalOptions,
+    setup: &Setup,
+    id: &FrameId,
+    index: usize,
+) -> Result<FrameResult> {
+    let mut rng = frame_rng(opts.seed, index);
+    let frame = load_frame(setup.dataset.as_ref(), id, setup.downsample)?;
+    let targets = frame.targets()?;
+    let started = Instant::now();
+    let (mut fields, output) = frame_fields(setup, &frame, &targets, &mut rng)?;
+    let forward_s = started.elapsed().as_secs_f64();
+    let FrameStatistics {
+        segmentation,
+        dense,
+        dense_per_class,
+    } = frame_statistics(setup.roi_head, &fields, &frame, &targets)?;
+    if opts.gt_seg {
+        fields.labels = frame.label.clone();
+        fields.confidence = vec![1.0; fields.labels.len()];
+    }
+    let poses = frame_poses(opts, setup, &fields, output.as_ref(), &frame, &mut rng)?;
+    let bop_rows = frame_bop_rows(opts, &setup.objects, id, &poses, forward_s);
+    Ok(FrameResult {
+        per_method: frame_instance_errors(&frame, &setup.points, &poses, opts.multi_instance),
+        segmentation,
+        dense,
+        dense_per_class,
+        bop_rows,
+        forward_s,
+    })
+}
+
+/// The dense fields of `frame`: the network's, with its output for PoseCNN's RoI head, or the
+/// oracle's from the ground truth `targets`.
+fn frame_fields(
+    setup: &Setup,
+    frame: &Frame,
+    targets: &TrainingTargets,
+    rng: &mut StdRng,
+) -> Result<(DenseFields, Option<ModelOutput>)> {
+    match &setup.run {
+        None => Ok((
+            oracle_fields(
+                targets,
+                setup.objects.num_classes(),
+                setup.oracle_noise_deg,
+                rng,
+            )?,
+            None,
+        )),
+        Some(r) => {
+            let out = r.network.forward(&[&frame.color], false)?;
+            let fields = fields_from_output(&out, targets.width, targets.height)?.remove(0);
+            Ok((fields, Some(out)))
+        }
+    }
+}
+
+/// One frame's segmentation counts and dense quaternion statistics.
+struct FrameStatistics {
+    segmentation: SegmentationCounts,
+    dense: DenseQuaternionStats,
+    dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats>,
+}
+
+/// The segmentation counts of the labels of `fields`, and the statistics of its dense
+/// quaternions over the frame and per ground-truth class.
+fn frame_statistics(
+    roi_head: bool,
+    fields: &DenseFields,
+    frame: &Frame,
+    targets: &TrainingTargets,
+) -> Result<FrameStatistics> {
     let mut segmentation = SegmentationCounts::new();
     let mut dense = DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX);
     let mut dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats> =
         std::collections::BTreeMap::new();
+    segmentation.add_frame(&fields.labels, &frame.label)?;
+    // PoseCNN has no dense quaternions to diagnose.
+    let pixels = if roi_head {
+        Vec::new()
+    } else {
+        dense_pixels(fields, targets)?
+    };
+    dense.add_frame(&targets.label, targets.width, targets.height, &pixels)?;
+    let mut by_class: std::collections::BTreeMap<u8, Vec<DensePixel>> = Default::default();
+    for p in &pixels {
+        by_class.entry(targets.label[p.pixel]).or_default().push(*p);
+    }
+    for (class, class_pixels) in by_class {
+        dense_per_class
+            .entry(class)
+            .or_insert_with(|| DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX))
+            .add_frame(&targets.label, targets.width, targets.height, &class_pixels)?;
+    }
+    Ok(FrameStatistics {
+        segmentation,
+        dense,
+        dense_per_class,
+    })
+}
+
+/// The poses of `frame`: PoseCNN's from its RoI head on the network's `output`, else those of
+/// the aggregations of `fields`.
+fn frame_poses(
+    opts: &EvalOptions,
+    setup: &Setup,
+    fields: &DenseFields,
+    output: Option<&ModelOutput>,
+    frame: &Frame,
+    rng: &mut StdRng,
+) -> Result<FramePoses> {
+    let cfg = estimate_config(opts, fields);
+    match (&setup.run, output) {
+        (Some(r), Some(out)) if setup.roi_head => estimate_roi_poses(
+            fields,
+            &setup.extents,
+            &camera_of(frame),
+            &cfg.hough,
+            |detections| r.network.roi_quaternions(out, detections),
+        ),
+        _ => Ok(estimate_poses(
+            fields,
+            &setup.extents,
+            &camera_of(frame),
+            &cfg,
+            rng,
+        )),
+    }
+}
+
+/// How `opts` estimates poses from `fields`: the Hough layer sized for the fields, and the
+/// quaternion selection and the aggregations.
+fn estimate_config(opts: &EvalOptions, fields: &DenseFields) -> EstimateConfig {
+    let base_hough = hough_config_for(fields.width, fields.height, opts.multi_instance);
+    EstimateConfig {
+        hough: HoughConfig {
+            label_threshold: opts.min_pixels.unwrap_or(base_hough.label_threshold),
+            subpixel: opts.refine_centre,
+            ..base_hough
+        },
+        // The segmentation does not tell instances of one class apart; their Hough inliers do.
+        selection: if opts.multi_instance {
+            QuaternionSelection::HoughInliers
+        } else {
+            opts.selection
+        },
+        aggs: opts.aggs.clone(),
+    }
+}
+
+/// The results-CSV rows of frame `id`: the poses of the first method, timed (forward pass, Hough
+/// voting and that method) with `opts.timings`.
+fn frame_bop_rows(
+    opts: &EvalOptions,
+    objects: &ObjectSet,
+    id: &FrameId,
+    poses: &FramePoses,
+    forward_s: f64,
+) -> Vec<BopRow> {
+    let (scene, image) = bop_ids(id);
+    let time_s = if opts.timings {
+        forward_s
+            + poses.hough_time.as_secs_f64()
+            + poses.methods.first().map_or(0.0, |m| m.time.as_secs_f64())
+    } else {
+        BOP_TIME_NOT_MEASURED
+    };
     let mut bop_rows = Vec::new();
-    let mut forward_total = 0.0;
-    for r in &results {
-        for (all, errors) in per_method.iter_mut().zip(&r.per_method) {
+    if let Some(first) = poses.methods.first() {
+        for p in &first.poses {
+            // The dataset's own object id (BOP's obj_id; YCB-Video's class id).
+            let Some(object) = objects.get(ClassId(p.class_id)) else {
+                continue;
+            };
+            bop_rows.push(BopRow::from_pose(
+                scene,
+                image,
+                object.dataset_id,
+                f64::from(p.score),
+                &p.cam_from_obj,
+                time_s,
+            ));
+        }
+    }
+    bop_rows
+}
+
+/// Every frame's results merged in frame order.
+struct MergedResults {
+    /// Per method, the errors of every ground-truth instance.
+    per_method: Vec<Vec<InstanceErrors>>,
+    segmentation: SegmentationCounts,
+    dense: DenseQuaternionStats,
+    dense_per_class: std::collections::BTreeMap<u8, DenseQuaternionStats>,
+    bop_rows: Vec<BopRow>,
+    /// The sum of the frames' forward times in seconds.
+    forward_total: f64,
+}
+
+/// Merges the frames' `results` in their order, for `methods` methods.
+fn merge_results(results: &[FrameResult], methods: usize) -> MergedResults {
+    let mut merged = MergedResults {
+        per_method: vec![Vec::new(); methods],
+        segmentation: SegmentationCounts::new(),
+        dense: DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX),
+        dense_per_class: std::collections::BTreeMap::new(),
+        bop_rows: Vec::new(),
+        forward_total: 0.0,
+    };
+    for r in results {
+        for (all, errors) in merged.per_method.iter_mut().zip(&r.per_method) {
             all.extend_from_slice(errors);
         }
-        segmentation.merge(&r.segmentation);
-        dense.merge(&r.dense);
+        merged.segmentation.merge(&r.segmentation);
+        merged.dense.merge(&r.dense);
         for (class, stats) in &r.dense_per_class {
-            dense_per_class
+            merged
+                .dense_per_class
                 .entry(*class)
                 .or_insert_with(|| DenseQuaternionStats::new(DENSE_BOUNDARY_RADIUS_PX))
                 .merge(stats);
         }
-        bop_rows.extend_from_slice(&r.bop_rows);
-        forward_total += r.forward_s;
+        merged.bop_rows.extend_from_slice(&r.bop_rows);
+        merged.forward_total += r.forward_s;
     }
+    merged
+}
 
+/// Writes the report files of the merged results into `opts.out`: the results CSV, its BOP19
+/// scores where the dataset has targets, and the report.
+fn write_outcome(
+    opts: &EvalOptions,
+    setup: &Setup,
+    names: &[String],
+    merged: &MergedResults,
+    progress: &mut dyn Progress,
+) -> Result<EvalOutcome> {
     let methods: Vec<MethodInstances<'_>> = names
         .iter()
-        .zip(&per_method)
+        .zip(&merged.per_method)
         .map(|(name, instances)| MethodInstances { name, instances })
         .collect();
+    let mut report = build_report(&setup.objects, setup.ids.len(), merged, &methods)?;
+    let dataset_name = opts.data.file_name().map_or_else(
+        || "dataset".to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let title = report_title(opts, &dataset_name);
+    let bop_csv = write_bop_csv(
+        &opts.out,
+        &merged.bop_rows,
+        &bop_file_name(&dataset_name, &opts.split),
+    )?;
+    let bop_scores = score_bop_csv(opts, setup, &bop_csv, progress)?;
+    if let Some(scores) = &bop_scores {
+        report.bop19 = Some(bop19_figures(scores));
+    }
+    let files = write_report_files(&opts.out, &title, &report, &methods, bop_csv)?;
+    Ok(EvalOutcome {
+        report,
+        files,
+        forward_s: merged.forward_total / setup.ids.len() as f64,
+        bop_scores,
+    })
+}
+
+/// The report of `frames` frames' merged results under `methods`, with the dense diagnostics of
+/// each class.
+fn build_report(
+    objects: &ObjectSet,
+    frames: usize,
+    merged: &MergedResults,
+    methods: &[MethodInstances<'_>],
+) -> Result<Report> {
     // ADD-S for the dataset's own symmetric objects (BOP: those with symmetries in models_info.json).
     let symmetric = objects.symmetric_classes();
     let class_names = objects.class_names();
-    let eval =
-        adds_metrics::build_report(ids.len(), &segmentation, &class_names, &symmetric, &methods)?;
+    let eval = adds_metrics::build_report(
+        frames,
+        &merged.segmentation,
+        &class_names,
+        &symmetric,
+        methods,
+    )?;
     let dense = DenseSummary {
-        per_class: dense_per_class
+        per_class: merged
+            .dense_per_class
             .iter()
             .map(|(class, stats)| {
                 let name = objects.name(ClassId(*class));
                 ClassDenseSummary::new(*class, name, &stats.summary())
             })
             .collect(),
-        ..dense.summary()
+        ..merged.dense.summary()
     };
-    let mut report = Report::from_eval(&eval, dense);
-    let dataset_name = opts.data.file_name().map_or_else(
-        || "dataset".to_string(),
-        |n| n.to_string_lossy().into_owned(),
-    );
+    Ok(Report::from_eval(&eval, dense))
+}
+
+/// The report's title: the dataset's folder name, the split and the mode (oracle, GT
+/// segmentation).
+fn report_title(opts: &EvalOptions, dataset_name: &str) -> String {
     let mode = if matches!(opts.source, EvalSource::Oracle { .. }) {
         " (oracle)"
     } else if opts.gt_seg {
@@ -547,43 +766,38 @@ pub fn evaluate_with(
     } else {
         ""
     };
-    let title = format!("ConvPoseCNN on {dataset_name}, split {}{mode}", opts.split);
-    let bop_csv = write_bop_csv(
-        &opts.out,
-        &bop_rows,
-        &bop_file_name(&dataset_name, &opts.split),
-    )?;
+    format!("ConvPoseCNN on {dataset_name}, split {}{mode}", opts.split)
+}
+
+/// The BOP19 scores of the results CSV `bop_csv`, written into `opts.out`'s [`BOP19_FOLDER`];
+/// `None` without targets or with no BOP error asked for.
+fn score_bop_csv(
+    opts: &EvalOptions,
+    setup: &Setup,
+    bop_csv: &std::path::Path,
+    progress: &mut dyn Progress,
+) -> Result<Option<BopScores>> {
     // With --max-frames the targets of the frames left out would count as misses.
-    let bop_targets = match (bop_targets, opts.max_frames) {
-        (Some(path), Some(_)) => Some(evaluated_targets(&path, &ids, &opts.out)?),
-        (targets, _) => targets,
+    let bop_targets = match (&setup.bop_targets, opts.max_frames) {
+        (Some(path), Some(_)) => Some(evaluated_targets(path, &setup.ids, &opts.out)?),
+        (targets, _) => targets.clone(),
     };
-    let bop_scores = match bop_targets {
-        Some(targets) if !opts.bop_errors.is_empty() => {
-            let errors = errors_the_images_allow(opts, &ids);
-            let scores = crate::bop19::score(
-                &BopEvalOptions {
-                    dataset: opts.data.clone(),
-                    results: bop_csv.clone(),
-                    targets: Some(targets),
-                    split: opts.split.clone(),
-                    errors,
-                    out: opts.out.join(BOP19_FOLDER),
-                },
-                progress,
-            )?;
-            report.bop19 = Some(bop19_figures(&scores));
-            Some(scores)
-        }
-        _ => None,
+    let Some(targets) = bop_targets.filter(|_| !opts.bop_errors.is_empty()) else {
+        return Ok(None);
     };
-    let files = write_report_files(&opts.out, &title, &report, &methods, bop_csv)?;
-    Ok(Some(EvalOutcome {
-        report,
-        files,
-        forward_s: forward_total / ids.len() as f64,
-        bop_scores,
-    }))
+    let errors = errors_the_images_allow(opts, &setup.ids);
+    let scores = crate::bop19::score(
+        &BopEvalOptions {
+            dataset: opts.data.clone(),
+            results: bop_csv.to_path_buf(),
+            targets: Some(targets),
+            split: opts.split.clone(),
+            errors,
+            out: opts.out.join(BOP19_FOLDER),
+        },
+        progress,
+    )?;
+    Ok(Some(scores))
 }
 
 /// Every rank's frame results, in rank order (which is frame order), at rank 0; `None` on the
