@@ -10,7 +10,7 @@ use crate::network::fields_from_output;
 use crate::options::{ImageSize, InferOptions, MAX_IMAGE_PIXELS};
 use crate::report::plot::{ColourScale, segment, with_colour_scale, with_legend};
 use crate::report::write_png;
-use crate::run_folder::load_run;
+use crate::run_folder::{LoadedRun, load_run};
 use convposecnn_model::Architecture;
 use frames::{ClassId, FrameMeta, Intrinsics, ObjectSet};
 use hough_vote::CameraIntrinsics;
@@ -175,7 +175,6 @@ fn bop_scene_camera(image: &Path) -> Result<Option<(PathBuf, [f64; 4])>> {
 /// Estimates the poses in one image and writes `poses.json`, `boxes.png`, `segmentation.png`,
 /// `angular_error.png` and `quat_norm.png`.
 pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
-    let spec = opts.agg;
     refuse_outputs_over_inputs(
         &opts.out,
         &OUTPUT_FILES,
@@ -184,15 +183,59 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
     let run = load_run(&opts.checkpoint, opts.device)?;
     let original = read_image(&opts.image)?;
     let (w0, h0) = original.dimensions();
-    let size = network_size((w0, h0), opts.max_input, run.downsample.max(1)).ok_or_else(|| {
+    let (image, size) = network_input(opts, original, run.downsample.max(1))?;
+    let meta = match sibling_meta(&opts.image) {
+        Some(path) => Some(ycb_data::mat::read_meta(&path)?.frame),
+        None => None,
+    };
+    let (full, intrinsics_from) =
+        image_intrinsics(opts, meta.as_ref(), run.camera.as_ref(), (w0, h0))?;
+    let camera = network_camera(full, (w0, h0), size)?;
+    crate::atomic::prepare_output_dir(&opts.out)?;
+    // The objects of the run's network: YCB-Video's, or those of the BOP dataset it trained on.
+    let box_extents = run.objects.extents_by_class();
+    let (fields, poses, method) = estimate_image_poses(opts, &run, &image, &box_extents, &camera)?;
+    let gt: Vec<(u8, Isometry3<f32>)> = meta.as_ref().map(gt_poses).unwrap_or_default();
+
+    let file = PosesFile {
+        image: opts.image.clone(),
+        image_size_px: [w0, h0],
+        network_size_px: [size.0, size.1],
+        aggregation: method,
+        image_intrinsics: full,
+        intrinsics_from,
+        intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
+        poses: poses.iter().map(|p| pose_json(p, &run.objects)).collect(),
+    };
+    let pictures = Pictures {
+        image: &image,
+        fields: &fields,
+        poses: &poses,
+        gt: &gt,
+        camera: &camera,
+        objects: &run.objects,
+        box_extents: &box_extents,
+    };
+    let files = write_outputs(&opts.out, &file, &pictures)?;
+    Ok(InferOutcome { poses: file, files })
+}
+
+/// The image as the network sees it, shrunk to fit `--max-size` and downsampled by the run's
+/// `factor`, and that size; refuses an image that would lose a side.
+fn network_input(
+    opts: &InferOptions,
+    original: RgbImage,
+    factor: u32,
+) -> Result<(RgbImage, (u32, u32))> {
+    let (w0, h0) = original.dimensions();
+    let size = network_size((w0, h0), opts.max_input, factor).ok_or_else(|| {
         Error::invalid(
             "image",
             opts.image.display(),
             format!(
                 "is {w0}x{h0}: too small or too narrow for the network once shrunk to fit {} and \
-                 downsampled by the run's factor {}",
+                 downsampled by the run's factor {factor}",
                 opts.max_input,
-                run.downsample.max(1)
             ),
         )
     })?;
@@ -206,13 +249,13 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
             image::imageops::FilterType::Triangle,
         )
     };
-    let meta = match sibling_meta(&opts.image) {
-        Some(path) => Some(ycb_data::mat::read_meta(&path)?.frame),
-        None => None,
-    };
-    let (full, intrinsics_from) =
-        image_intrinsics(opts, meta.as_ref(), run.camera.as_ref(), (w0, h0))?;
-    let scaled = scaled_intrinsics(full, (w0, h0), size);
+    Ok((image, size))
+}
+
+/// The image's intrinsics `full` (at its size `from`) scaled to the network's size `to`, in the
+/// single precision of Hough voting; refused unless its focal lengths and principal point stay usable.
+fn network_camera(full: [f64; 4], from: (u32, u32), to: (u32, u32)) -> Result<CameraIntrinsics> {
+    let scaled = scaled_intrinsics(full, from, to);
     let camera = CameraIntrinsics {
         fx: scaled[0] as f32,
         fy: scaled[1] as f32,
@@ -232,21 +275,31 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
             format!(
                 "scaled to the network's {}x{} they are not finite positive focal lengths and a \
                  finite principal point in single precision",
-                size.0, size.1
+                to.0, to.1
             ),
         ));
     }
-    crate::atomic::prepare_output_dir(&opts.out)?;
-    // The objects of the run's network: YCB-Video's, or those of the BOP dataset it trained on.
-    let box_extents = run.objects.extents_by_class();
+    Ok(camera)
+}
+
+/// The network's dense fields of `image` and the poses estimated from them: by the RoI head in a
+/// PoseCNN run (whose quaternions then fill the fields' quaternions, for the pictures), else by
+/// `--agg` over the dense quaternions; and the method's name.
+fn estimate_image_poses(
+    opts: &InferOptions,
+    run: &LoadedRun,
+    image: &RgbImage,
+    box_extents: &[[f64; 3]],
+    camera: &CameraIntrinsics,
+) -> Result<(DenseFields, Vec<PoseEstimate>, String)> {
     let extents: Vec<[f32; 3]> = box_extents.iter().map(|e| e.map(|v| v as f32)).collect();
-    let out = run.network.forward(&[&image], false)?;
+    let out = run.network.forward(&[image], false)?;
     let (w, h) = (image.width() as usize, image.height() as usize);
     let mut fields = fields_from_output(&out, w, h)?.remove(0);
     let hough = hough_config_for(fields.width, fields.height, false);
     let (mut result, method) = if run.network.model.architecture() == Architecture::PoseCnn {
         let mut per_class: Vec<(u8, [f32; 4])> = Vec::new();
-        let result = estimate_roi_poses(&fields, &extents, &camera, &hough, |detections| {
+        let result = estimate_roi_poses(&fields, &extents, camera, &hough, |detections| {
             let q = run.network.roi_quaternions(&out, detections)?;
             per_class = detections
                 .iter()
@@ -262,127 +315,156 @@ pub fn infer(opts: &InferOptions) -> Result<InferOutcome> {
         let cfg = EstimateConfig {
             hough,
             selection: opts.selection,
-            aggs: vec![spec],
+            aggs: vec![opts.agg],
         };
         let mut rng = rand::rngs::StdRng::seed_from_u64(0);
         (
-            estimate_poses(&fields, &extents, &camera, &cfg, &mut rng),
-            spec.to_string(),
+            estimate_poses(&fields, &extents, camera, &cfg, &mut rng),
+            opts.agg.to_string(),
         )
     };
     let poses = result.methods.pop().map(|m| m.poses).unwrap_or_default();
-    let gt: Vec<(u8, Isometry3<f32>)> = meta.as_ref().map(gt_poses).unwrap_or_default();
+    Ok((fields, poses, method))
+}
 
-    let file = PosesFile {
-        image: opts.image.clone(),
-        image_size_px: [w0, h0],
-        network_size_px: [size.0, size.1],
-        aggregation: method,
-        image_intrinsics: full,
-        intrinsics_from,
-        intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
-        poses: poses.iter().map(|p| pose_json(p, &run.objects)).collect(),
-    };
-    let out = &opts.out;
-    // `poses.json` goes last, so its presence means the pictures beside it belong to it.
+/// Writes the pictures into `out`, then `poses.json`; returns the files in the order of
+/// [`OUTPUT_FILES`].
+fn write_outputs(out: &Path, file: &PosesFile, pictures: &Pictures) -> Result<Vec<PathBuf>> {
     let [
-        poses_name,
-        boxes_name,
-        segmentation_name,
-        error_name,
-        norm_name,
-    ] = OUTPUT_FILES;
-    let poses_path = out.join(poses_name);
+        poses_path,
+        boxes_path,
+        segmentation_path,
+        error_path,
+        norm_path,
+    ] = OUTPUT_FILES.map(|name| out.join(name));
+    // `poses.json` goes last, so its presence means the pictures beside it belong to it.
     remove_if_present(&poses_path)?;
-    let mut boxes = image.clone();
-    for (class, pose) in &gt {
-        draw_box(&mut boxes, &box_extents, *class, pose, &camera, ORANGE);
-    }
-    for p in &poses {
-        draw_box(
-            &mut boxes,
-            &box_extents,
-            p.class_id,
-            &p.cam_from_obj,
-            &camera,
-            GREEN,
-        );
-    }
-    // Each box is labelled with its object's number; the legend names the numbers.
-    let mut labelled: Vec<(Rgb<u8>, String)> = Vec::new();
-    for p in &poses {
-        let class = ClassId(p.class_id);
-        let number = run
-            .objects
-            .get(class)
-            .map_or(u32::from(p.class_id), |o| o.dataset_id)
-            .to_string();
-        draw_label(&mut boxes, &number, class_colour(p.class_id), p, &camera);
-        labelled.push((
-            class_colour(p.class_id),
-            format!("{number}: {}", run.objects.name(class)),
-        ));
-    }
-    let boxes_path = out.join(boxes_name);
-    let mut legend: Vec<(Rgb<u8>, &str)> = if gt.is_empty() {
-        vec![(GREEN, "estimated pose (the object's 3d box)")]
-    } else {
-        vec![
-            (GREEN, "estimated pose (the object's 3d box)"),
-            (ORANGE, "ground truth (the image's -meta.mat)"),
-        ]
-    };
-    legend.extend(labelled.iter().map(|(c, n)| (*c, n.as_str())));
-    write_png(&boxes_path, &with_legend(&boxes, &legend))?;
-    let segmentation_path = out.join(segmentation_name);
-    let (overlay, present) = segmentation_overlay(&image, &fields);
-    let mut names: Vec<(Rgb<u8>, String)> = present
-        .iter()
-        .map(|&c| (class_colour(c), run.objects.name(ClassId(c)).to_string()))
-        .collect();
-    if names.is_empty() {
-        names.push((Rgb([0, 0, 0]), "no object pixel".to_string()));
-    }
-    let entries: Vec<(Rgb<u8>, &str)> = names.iter().map(|(c, n)| (*c, n.as_str())).collect();
-    write_png(&segmentation_path, &with_legend(&overlay, &entries))?;
-    let error_path = out.join(error_name);
-    let error_scale = ColourScale {
-        title: if gt.is_empty() {
-            "angle to the object's estimated rotation [deg]".to_string()
+    write_png(&boxes_path, &pictures.boxes())?;
+    write_png(&segmentation_path, &pictures.segmentation())?;
+    write_png(&error_path, &pictures.angular_error())?;
+    write_png(&norm_path, &pictures.quat_norm())?;
+    write_json_atomic(&poses_path, file)?;
+    Ok(vec![
+        poses_path,
+        boxes_path,
+        segmentation_path,
+        error_path,
+        norm_path,
+    ])
+}
+
+/// What `infer`'s pictures show: the network's input and fields, the estimated poses and the
+/// ground truth of a `-meta.mat`, in the network's camera.
+struct Pictures<'a> {
+    image: &'a RgbImage,
+    fields: &'a DenseFields,
+    poses: &'a [PoseEstimate],
+    gt: &'a [(u8, Isometry3<f32>)],
+    camera: &'a CameraIntrinsics,
+    objects: &'a ObjectSet,
+    /// The objects' box extents by class id, in metres.
+    box_extents: &'a [[f64; 3]],
+}
+
+impl Pictures<'_> {
+    /// `boxes.png`: the input with the ground-truth boxes and the estimated ones, each estimate
+    /// labelled with its object's number, and a legend.
+    fn boxes(&self) -> RgbImage {
+        let mut boxes = self.image.clone();
+        for (class, pose) in self.gt {
+            draw_box(
+                &mut boxes,
+                self.box_extents,
+                *class,
+                pose,
+                self.camera,
+                ORANGE,
+            );
+        }
+        for p in self.poses {
+            draw_box(
+                &mut boxes,
+                self.box_extents,
+                p.class_id,
+                &p.cam_from_obj,
+                self.camera,
+                GREEN,
+            );
+        }
+        // Each box is labelled with its object's number; the legend names the numbers.
+        let mut labelled: Vec<(Rgb<u8>, String)> = Vec::new();
+        for p in self.poses {
+            let class = ClassId(p.class_id);
+            let number = self
+                .objects
+                .get(class)
+                .map_or(u32::from(p.class_id), |o| o.dataset_id)
+                .to_string();
+            draw_label(
+                &mut boxes,
+                &number,
+                class_colour(p.class_id),
+                p,
+                self.camera,
+            );
+            labelled.push((
+                class_colour(p.class_id),
+                format!("{number}: {}", self.objects.name(class)),
+            ));
+        }
+        let mut legend: Vec<(Rgb<u8>, &str)> = if self.gt.is_empty() {
+            vec![(GREEN, "estimated pose (the object's 3d box)")]
         } else {
-            "angle to the object's ground-truth rotation [deg]".to_string()
-        },
-        min: 0.0,
-        max: f64::from(ERROR_MAP_MAX_DEG),
-        black: "black: background, or no rotation to compare".to_string(),
-    };
-    write_png(
-        &error_path,
-        &with_colour_scale(&angular_error_map(&fields, &poses, &gt), ramp, &error_scale),
-    )?;
-    let norm_path = out.join(norm_name);
-    let (norm_picture, max_norm) = norm_map(&fields);
-    let norm_scale = ColourScale {
-        title: "norm of the raw quaternion (no unit)".to_string(),
-        min: 0.0,
-        max: f64::from(max_norm),
-        black: "black: background".to_string(),
-    };
-    write_png(
-        &norm_path,
-        &with_colour_scale(&norm_picture, ramp, &norm_scale),
-    )?;
-    write_json_atomic(&poses_path, &file)?;
-    Ok(InferOutcome {
-        poses: file,
-        files: vec![
-            poses_path,
-            boxes_path,
-            segmentation_path,
-            error_path,
-            norm_path,
-        ],
-    })
+            vec![
+                (GREEN, "estimated pose (the object's 3d box)"),
+                (ORANGE, "ground truth (the image's -meta.mat)"),
+            ]
+        };
+        legend.extend(labelled.iter().map(|(c, n)| (*c, n.as_str())));
+        with_legend(&boxes, &legend)
+    }
+
+    /// `segmentation.png`: the segmentation overlay, with the present objects named below.
+    fn segmentation(&self) -> RgbImage {
+        let (overlay, present) = segmentation_overlay(self.image, self.fields);
+        let mut names: Vec<(Rgb<u8>, String)> = present
+            .iter()
+            .map(|&c| (class_colour(c), self.objects.name(ClassId(c)).to_string()))
+            .collect();
+        if names.is_empty() {
+            names.push((Rgb([0, 0, 0]), "no object pixel".to_string()));
+        }
+        let entries: Vec<(Rgb<u8>, &str)> = names.iter().map(|(c, n)| (*c, n.as_str())).collect();
+        with_legend(&overlay, &entries)
+    }
+
+    /// `angular_error.png`: the angular-error map with its colour scale.
+    fn angular_error(&self) -> RgbImage {
+        let scale = ColourScale {
+            title: if self.gt.is_empty() {
+                "angle to the object's estimated rotation [deg]".to_string()
+            } else {
+                "angle to the object's ground-truth rotation [deg]".to_string()
+            },
+            min: 0.0,
+            max: f64::from(ERROR_MAP_MAX_DEG),
+            black: "black: background, or no rotation to compare".to_string(),
+        };
+        let map = angular_error_map(self.fields, self.poses, self.gt);
+        with_colour_scale(&map, ramp, &scale)
+    }
+
+    /// `quat_norm.png`: the quaternion-norm map with its colour scale.
+    fn quat_norm(&self) -> RgbImage {
+        let (picture, max_norm) = norm_map(self.fields);
+        let scale = ColourScale {
+            title: "norm of the raw quaternion (no unit)".to_string(),
+            min: 0.0,
+            max: f64::from(max_norm),
+            black: "black: background".to_string(),
+        };
+        with_colour_scale(&picture, ramp, &scale)
+    }
 }
 
 /// The files `infer` writes into `--out`, in the order of [`InferOutcome::files`].

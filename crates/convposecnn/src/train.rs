@@ -22,12 +22,14 @@ use crate::run_folder::{
     save_progress, state_for_checkpoint, truncate_log,
 };
 use crate::step::{Example, Losses, StepOutcome, Trainer, shape_points};
+use candle_core::Device;
 use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::{Architecture, LossConfig, SgdConfig, SgdMomentum};
 use frames::augment::{AugmentConfig, BackgroundSource};
-use frames::{BadFramePolicy, BatchSampler, Loader, LoaderConfig};
-use std::path::PathBuf;
-use std::time::Instant;
+use frames::{BadFramePolicy, Batch, BatchSampler, FrameSource, Loader, LoaderConfig};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 /// What a training run did.
 #[derive(Debug, Clone)]
@@ -228,48 +230,134 @@ pub fn train_with(
     let run = opts.out.as_path();
     let root = comm.is_root();
     let world = comm.world_size();
-    let checkpoint_path = run.join(CHECKPOINT_FILE);
     // A resumed run is locked before anything is read; a fresh one once its folder exists.
-    let mut lock = None;
-    let config = if opts.resume {
-        if !checkpoint_path.is_file() {
-            return Err(Error::Run {
-                path: run.to_path_buf(),
-                reason: format!("--resume needs {CHECKPOINT_FILE} here"),
-            });
-        }
-        if root {
-            lock = Some(RunLock::acquire(run)?);
-        }
-        let mut c = read_run_config(run)?;
-        // An edited run.json gets the checks of a fresh run.
-        c.check().map_err(|e| Error::Run {
-            path: run.join(RUN_FILE),
-            reason: e.to_string(),
-        })?;
-        let ignored = ignored_on_resume(opts, &c);
-        if !ignored.is_empty() && root {
-            log::warn!(
-                "--resume keeps the settings saved in {}; ignoring {}",
-                run.join(RUN_FILE).display(),
-                ignored.join(", ")
-            );
-        }
-        c.data = opts.run.data.clone();
-        c
+    let (mut config, mut lock) = if opts.resume {
+        resumed_config(opts, root)?
     } else {
-        if root {
-            // A folder another process trains into is named as in use, before it is named as a run.
-            RunLock::refuse_if_held(run)?;
-            refuse_existing_run(run)?;
-        }
-        opts.run.check()?;
-        RunConfig {
-            world_size: world,
-            sampler_version: SAMPLER_VERSION,
-            ..opts.run.clone()
-        }
+        (fresh_config(opts, root, world)?, None)
     };
+    let local = local_batch_of_run(&config, run, world)?;
+    let dataset = open_training_dataset(&mut config, run, opts.resume)?;
+    check_training_set(dataset.as_ref(), &config)?;
+    // Loaded before anything is written: a bad validation frame leaves no run folder behind.
+    let val_batches = validation_frames(dataset.as_ref(), &config, root)?;
+    // The background folder is listed before anything is written, too.
+    let share = (comm.rank() * local, local);
+    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config, share)?)?;
+
+    let dev = device(opts.device)?;
+    // On GPUs in an `nccl` build, NCCL sums the gradients; MPI does everything else.
+    let device_group = comm.for_device(&dev)?;
+    let comm: &dyn Collective = device_group.as_deref().unwrap_or(comm);
+    let (net, mut optimizer) = new_network(&config, &dev)?;
+    let mut state = if opts.resume {
+        resume_state(run, &config, &net, &mut optimizer, comm, root, world)?
+    } else {
+        lock = start_run_folder(opts, &config, dataset.root(), &net, root)?;
+        fresh_state()
+    };
+    let start_step = state.step;
+    let mut trainer = new_trainer(dataset.as_ref(), net, optimizer, &config)?;
+    let mut checkpoint_bytes = if root {
+        save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?
+    } else {
+        0
+    };
+    let steps = Steps {
+        run,
+        log_path: run.join(LOG_FILE),
+        config: &config,
+        end: opts.iters,
+        time_limit: opts.time_limit,
+        started: Instant::now(),
+        val_batches: &val_batches,
+        root,
+        comm,
+    };
+    let (last_loss, timed_out) = steps.run(
+        &mut trainer,
+        &mut state,
+        &mut checkpoint_bytes,
+        sampler,
+        progress,
+    )?;
+    let state_hash = if world > 1 {
+        Some(check_ranks_agree(&trainer, comm, state.step)?)
+    } else {
+        None
+    };
+    // The folder stays locked until everything of this run is written.
+    drop(lock);
+    Ok(TrainSummary {
+        out: run.to_path_buf(),
+        start_step,
+        step: state.step,
+        last_loss,
+        best_val_loss: state.best_val_loss,
+        best_val_iou: state.best_val_iou,
+        select_on: config.select_on,
+        stopped_early: state.stopped_early,
+        timed_out,
+        seconds: steps.started.elapsed().as_secs_f64(),
+        checkpoint_bytes,
+        processes: world,
+        state_hash,
+    })
+}
+
+/// A resumed run's saved settings, checked as a fresh run's, with this command line's `--data`;
+/// rank 0 locks the folder before reading them and returns the lock.
+fn resumed_config(opts: &TrainOptions, root: bool) -> Result<(RunConfig, Option<RunLock>)> {
+    let run = opts.out.as_path();
+    if !run.join(CHECKPOINT_FILE).is_file() {
+        return Err(Error::Run {
+            path: run.to_path_buf(),
+            reason: format!("--resume needs {CHECKPOINT_FILE} here"),
+        });
+    }
+    let lock = if root {
+        Some(RunLock::acquire(run)?)
+    } else {
+        None
+    };
+    let mut c = read_run_config(run)?;
+    // An edited run.json gets the checks of a fresh run.
+    c.check().map_err(|e| Error::Run {
+        path: run.join(RUN_FILE),
+        reason: e.to_string(),
+    })?;
+    let ignored = ignored_on_resume(opts, &c);
+    if !ignored.is_empty() && root {
+        log::warn!(
+            "--resume keeps the settings saved in {}; ignoring {}",
+            run.join(RUN_FILE).display(),
+            ignored.join(", ")
+        );
+    }
+    c.data = opts.run.data.clone();
+    Ok((c, lock))
+}
+
+/// A fresh run's checked settings from the command line, once rank 0 has found `--out` neither in
+/// use nor holding a run.
+fn fresh_config(opts: &TrainOptions, root: bool, world: usize) -> Result<RunConfig> {
+    let run = opts.out.as_path();
+    if root {
+        // A folder another process trains into is named as in use, before it is named as a run.
+        RunLock::refuse_if_held(run)?;
+        refuse_existing_run(run)?;
+    }
+    opts.run.check()?;
+    Ok(RunConfig {
+        world_size: world,
+        sampler_version: SAMPLER_VERSION,
+        ..opts.run.clone()
+    })
+}
+
+/// This process's images of the global batch, after refusing the runs that `world` processes
+/// cannot train exactly.
+fn local_batch_of_run(config: &RunConfig, run: &Path, world: usize) -> Result<usize> {
     let local = local_batch(config.batch, world)?;
     if world > 1 && config.arch == Architecture::PoseCnn {
         return Err(Error::invalid(
@@ -290,8 +378,17 @@ pub fn train_with(
             ),
         });
     }
+    Ok(local)
+}
+
+/// Opens the run's dataset and checks that it holds the objects of a resumed run's network; a
+/// fresh run takes the dataset's objects into `config`.
+fn open_training_dataset(
+    config: &mut RunConfig,
+    run: &Path,
+    resume: bool,
+) -> Result<Arc<dyn FrameSource>> {
     let dataset = crate::dataset::open_dataset(&config.data, config.format)?;
-    let mut config = config;
     match &config.objects {
         // A resumed run's network has the classes it was built with.
         Some(saved) if saved.objects() != dataset.objects().objects() => {
@@ -304,7 +401,7 @@ pub fn train_with(
             });
         }
         Some(_) => {}
-        None if opts.resume && dataset.objects() != &ycb_data::ycb_video_objects() => {
+        None if resume && dataset.objects() != &ycb_data::ycb_video_objects() => {
             return Err(Error::Run {
                 path: run.join(RUN_FILE),
                 reason: "the run trains YCB-Video's 21 classes; the dataset has other objects"
@@ -313,6 +410,11 @@ pub fn train_with(
         }
         None => config.objects = Some(dataset.objects().clone()),
     }
+    Ok(dataset)
+}
+
+/// Refuses a run with neither real nor synthetic training frames.
+fn check_training_set(dataset: &dyn FrameSource, config: &RunConfig) -> Result<()> {
     let train_ids = dataset.image_set(&config.train_split)?;
     let synthetic = match &config.syn_split {
         _ if config.syn_ratio == 0.0 => Vec::new(),
@@ -329,85 +431,124 @@ pub fn train_with(
             },
         ));
     }
-    // Rank 0 alone validates.
+    Ok(())
+}
+
+/// The validation frames, loaded: on rank 0, which alone validates; none on the other ranks.
+fn validation_frames(
+    dataset: &dyn FrameSource,
+    config: &RunConfig,
+    root: bool,
+) -> Result<Vec<Example>> {
     let val_ids = if root {
         evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames)
     } else {
         Vec::new()
     };
-
-    // Loaded before anything is written: a bad validation frame leaves no run folder behind.
-    let val_batches: Vec<Example> = val_ids
+    val_ids
         .iter()
         .map(|id| {
-            let frame = load_frame(dataset.as_ref(), id, config.downsample)?;
+            let frame = load_frame(dataset, id, config.downsample)?;
             Ok(Example {
                 targets: frame.targets()?,
                 color: frame.color,
             })
         })
-        .collect::<Result<_>>()?;
-    // The background folder is listed before anything is written, too.
-    let share = (comm.rank() * local, local);
-    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config, share)?)?;
+        .collect()
+}
 
-    let dev = device(opts.device)?;
-    // On GPUs in an `nccl` build, NCCL sums the gradients; MPI does everything else.
-    let device_group = comm.for_device(&dev)?;
-    let comm: &dyn Collective = device_group.as_deref().unwrap_or(comm);
-    let net = Network::new(&config.model_config(), &dev, config.seed)?;
+/// The run's network, initialised from its seed, and its momentum SGD; a run of an older sampler
+/// draws its dropout masks over the whole batch.
+fn new_network(config: &RunConfig, dev: &Device) -> Result<(Network, SgdMomentum)> {
+    let net = Network::new(&config.model_config(), dev, config.seed)?;
     let sgd = SgdConfig {
         learning_rate: config.lr,
         lr_step: config.lr_step,
         ..SgdConfig::posecnn()
     };
-    let mut optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), sgd);
-    let log_path = run.join(LOG_FILE);
+    let optimizer = SgdMomentum::new(convposecnn_model::trainable_vars(&net.varmap, &[]), sgd);
     if config.sampler_version < SAMPLER_VERSION {
         net.model.dropout().set_keying(DropoutKeying::WholeBatch);
     }
-    let mut state = if opts.resume {
-        let step = net.load_checkpoint(&checkpoint_path, Some(&mut optimizer))?;
-        let state = state_for_checkpoint(run, step)?;
-        // Every rank has read the checkpoint and its state before rank 0 rewrites them.
-        comm.broadcast_u64(&mut [0])?;
-        if root {
-            crate::atomic::remove_interrupted_writes(run)?;
-            truncate_log(&log_path, step)?;
-        }
-        net.model.dropout().set_calls(state.dropout_calls);
-        if world != config.world_size && root {
-            log::info!(
-                "resuming a run started with {} process(es) with {world}",
-                config.world_size
-            );
-        }
-        state
-    } else {
-        if let Some(path) = &opts.vgg16 {
-            net.load_vgg16(path)?;
-        }
-        if root {
-            std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
-            lock = Some(RunLock::acquire(run)?);
-            // Another process may have started a run here between the first check and the lock.
-            refuse_existing_run(run)?;
-            write_json_atomic(&run.join(RUN_FILE), &config)?;
-            keep_dataset_camera(dataset.root(), run)?;
-            write_atomic(&log_path, b"")?;
-        }
-        TrainState {
-            step: 0,
-            dropout_calls: 0,
-            best_val_loss: None,
-            best_val_iou: None,
-            bad_validations: 0,
-            stopped_early: false,
-        }
-    };
-    let start_step = state.step;
+    Ok((net, optimizer))
+}
+
+/// Loads a resumed run's checkpoint into `net` and `optimizer` and returns the training state saved
+/// with it; once every rank has read both, rank 0 clears interrupted writes and later log lines.
+fn resume_state(
+    run: &Path,
+    config: &RunConfig,
+    net: &Network,
+    optimizer: &mut SgdMomentum,
+    comm: &dyn Collective,
+    root: bool,
+    world: usize,
+) -> Result<TrainState> {
+    let step = net.load_checkpoint(&run.join(CHECKPOINT_FILE), Some(optimizer))?;
+    let state = state_for_checkpoint(run, step)?;
+    // Every rank has read the checkpoint and its state before rank 0 rewrites them.
+    comm.broadcast_u64(&mut [0])?;
+    if root {
+        crate::atomic::remove_interrupted_writes(run)?;
+        truncate_log(&run.join(LOG_FILE), step)?;
+    }
+    net.model.dropout().set_calls(state.dropout_calls);
+    if world != config.world_size && root {
+        log::info!(
+            "resuming a run started with {} process(es) with {world}",
+            config.world_size
+        );
+    }
+    Ok(state)
+}
+
+/// Starts a fresh run: the `--vgg16` backbone, if given, then on rank 0 the locked run folder
+/// with `run.json`, the dataset's camera and an empty log; returns rank 0's lock.
+fn start_run_folder(
+    opts: &TrainOptions,
+    config: &RunConfig,
+    dataset_root: &Path,
+    net: &Network,
+    root: bool,
+) -> Result<Option<RunLock>> {
+    if let Some(path) = &opts.vgg16 {
+        net.load_vgg16(path)?;
+    }
+    if !root {
+        return Ok(None);
+    }
+    let run = opts.out.as_path();
+    std::fs::create_dir_all(run).map_err(|e| Error::io(run, e))?;
+    let lock = RunLock::acquire(run)?;
+    // Another process may have started a run here between the first check and the lock.
+    refuse_existing_run(run)?;
+    write_json_atomic(&run.join(RUN_FILE), config)?;
+    keep_dataset_camera(dataset_root, run)?;
+    write_atomic(&run.join(LOG_FILE), b"")?;
+    Ok(Some(lock))
+}
+
+/// The training state of a fresh run.
+fn fresh_state() -> TrainState {
+    TrainState {
+        step: 0,
+        dropout_calls: 0,
+        best_val_loss: None,
+        best_val_iou: None,
+        bad_validations: 0,
+        stopped_early: false,
+    }
+}
+
+/// The trainer of `net` and `optimizer` with the run's losses (and the model points they need).
+fn new_trainer(
+    dataset: &dyn FrameSource,
+    net: Network,
+    optimizer: SgdMomentum,
+    config: &RunConfig,
+) -> Result<Trainer> {
     let points = if config.rot_loss.needs_model_points() {
-        shape_points(dataset.as_ref(), &net)?
+        shape_points(dataset, &net)?
     } else {
         Vec::new()
     };
@@ -415,7 +556,7 @@ pub fn train_with(
         hard_pixel_threshold: config.seg_hard_threshold,
         ..LossConfig::paper(config.rot_loss)
     };
-    let mut trainer = Trainer::new(
+    Ok(Trainer::new(
         net,
         loss,
         points,
@@ -423,152 +564,206 @@ pub fn train_with(
         config.warmup_steps,
         config.max_grad_norm,
         config.seed,
-    );
-    let mut checkpoint_bytes = if root {
-        save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?
-    } else {
-        0
-    };
-    let end = opts.iters;
-    let started = Instant::now();
-    let mut last_loss = None;
-    let mut timed_out = false;
-    let mut val_note = String::new();
-    if state.step < end && !state.stopped_early {
+    ))
+}
+
+/// What the training steps of one invocation read: the run, its end, its clock and validation
+/// frames, and this process's place among `comm`'s.
+struct Steps<'a> {
+    run: &'a Path,
+    log_path: PathBuf,
+    config: &'a RunConfig,
+    /// The step to train up to (`--iters`).
+    end: u64,
+    time_limit: Option<Duration>,
+    /// When this invocation's steps began: after its first checkpoint.
+    started: Instant,
+    /// Empty on ranks other than 0.
+    val_batches: &'a [Example],
+    root: bool,
+    comm: &'a dyn Collective,
+}
+
+impl Steps<'_> {
+    /// Trains from `state.step` up to the end, early stopping or the time limit; rank 0 logs,
+    /// validates, checkpoints and broadcasts its decision after each step. Returns the last loss
+    /// and whether the time limit ended the run before its end.
+    fn run(
+        &self,
+        trainer: &mut Trainer,
+        state: &mut TrainState,
+        checkpoint_bytes: &mut u64,
+        sampler: BatchSampler,
+        progress: &mut dyn Progress,
+    ) -> Result<(Option<f64>, bool)> {
+        let mut last_loss = None;
+        let mut timed_out = false;
+        if state.step >= self.end || state.stopped_early {
+            return Ok((last_loss, timed_out));
+        }
         let batches = Loader::start_at(sampler, state.step)?;
-        progress.start("train", end);
+        progress.start("train", self.end);
         progress.update(state.step, "");
+        let mut val_note = String::new();
         for batch in batches {
-            let batch = batch.map_err(|e| Error::Run {
-                path: run.to_path_buf(),
-                reason: format!(
-                    "training stopped after step {}: {e}; its last checkpoint is kept, so fix the frame \
-                     and pass --resume to continue, or remove the folder to start over",
-                    state.step
-                ),
-            })?;
-            let batch: Vec<Example> = batch.samples.into_iter().map(Example::from).collect();
-            let StepOutcome {
-                losses,
-                lr,
-                grad_norm,
-            } = trainer.step(&batch, state.step, comm)?;
+            let batch = self.training_batch(batch, state.step)?;
+            let outcome = trainer.step(&batch, state.step, self.comm)?;
             state.step += 1;
-            last_loss = Some(losses.total);
-            let out_of_time = opts
+            last_loss = Some(outcome.losses.total);
+            let out_of_time = self
                 .time_limit
-                .is_some_and(|limit| started.elapsed() >= limit);
-            let last = state.step == end;
-            if !root {
-                // Rank 0's decision: [stopped early, out of time].
-                let mut decision = [0u64; 2];
-                comm.broadcast_u64(&mut decision)?;
-                state.stopped_early = decision[0] != 0;
-                if state.stopped_early || last || decision[1] != 0 {
-                    timed_out = decision[1] != 0 && state.step < end;
-                    break;
-                }
-                continue;
-            }
-            append_log(
-                &log_path,
-                &LogLine::Train {
-                    step: state.step,
-                    loss: losses.total,
-                    seg: losses.seg,
-                    vertex: losses.vertex,
-                    rot: losses.rot,
-                    lr,
-                    grad_norm,
-                },
-            )?;
-            progress.update(
-                state.step,
-                &format!(
-                    "loss {:.4} seg {:.4} vertex {:.4} rot {:.4}{val_note}",
-                    losses.total, losses.seg, losses.vertex, losses.rot
-                ),
-            );
-            let last = last || out_of_time;
-            let validate_now = last || (config.val_every > 0 && state.step % config.val_every == 0);
-            if validate_now && !val_batches.is_empty() {
-                let (v, seg_iou) = validate(&trainer, &val_batches)?;
-                append_log(
-                    &log_path,
-                    &LogLine::Val {
-                        step: state.step,
-                        loss: v.total,
-                        seg: v.seg,
-                        vertex: v.vertex,
-                        rot: v.rot,
-                        seg_iou,
-                    },
-                )?;
-                val_note = format!(
-                    " | val loss {:.4} IoU {}",
-                    v.total,
-                    seg_iou.map_or("-".to_string(), |i| format!("{i:.3}"))
-                );
-                let lower_loss = state.best_val_loss.is_none_or(|(best, _)| v.total < best);
-                // Frames whose objects no pixel shows or predicts have no IoU: 0 here.
-                let iou = seg_iou.unwrap_or(0.0);
-                let higher_iou = state.best_val_iou.is_none_or(|(best, _)| iou > best);
-                if lower_loss {
-                    state.best_val_loss = Some((v.total, state.step));
-                }
-                if higher_iou {
-                    state.best_val_iou = Some((iou, state.step));
-                }
-                let improved = match config.select_on {
-                    Selection::ValLoss => lower_loss,
-                    Selection::ValIou => higher_iou,
-                };
-                if improved {
-                    state.bad_validations = 0;
-                    trainer
-                        .net
-                        .save_checkpoint(&run.join(BEST_FILE), None, state.step)?;
-                } else {
-                    state.bad_validations += 1;
-                    if config.patience > 0 && state.bad_validations >= config.patience {
-                        state.stopped_early = true;
+                .is_some_and(|limit| self.started.elapsed() >= limit);
+            let last = state.step == self.end;
+            if !self.root {
+                match self.follow_root(state, last)? {
+                    Some(out_of_time) => {
+                        timed_out = out_of_time;
+                        break;
                     }
+                    None => continue,
                 }
             }
-            comm.broadcast_u64(&mut [u64::from(state.stopped_early), u64::from(out_of_time)])?;
-            if state.stopped_early || last || state.step % config.checkpoint_every.max(1) == 0 {
-                checkpoint_bytes =
-                    save_progress(run, &mut state, &trainer.net, &trainer.optimizer)?;
+            self.log_step(state.step, &outcome, progress, &val_note)?;
+            let last = last || out_of_time;
+            let val_every = self.config.val_every;
+            let validate_now = last || (val_every > 0 && state.step.is_multiple_of(val_every));
+            if validate_now && !self.val_batches.is_empty() {
+                val_note = self.validate_and_keep_best(trainer, state)?;
+            }
+            self.comm
+                .broadcast_u64(&mut [u64::from(state.stopped_early), u64::from(out_of_time)])?;
+            let checkpoint_every = self.config.checkpoint_every.max(1);
+            if state.stopped_early || last || state.step.is_multiple_of(checkpoint_every) {
+                *checkpoint_bytes =
+                    save_progress(self.run, state, &trainer.net, &trainer.optimizer)?;
             }
             if state.stopped_early || last {
-                timed_out = out_of_time && state.step < end;
+                timed_out = out_of_time && state.step < self.end;
                 break;
             }
         }
         progress.finish();
+        Ok((last_loss, timed_out))
     }
-    let state_hash = if world > 1 {
-        Some(check_ranks_agree(&trainer, comm, state.step)?)
-    } else {
-        None
+
+    /// The loader's batch as examples; a frame that failed to load stops the run at `step`.
+    fn training_batch(&self, batch: frames::Result<Batch>, step: u64) -> Result<Vec<Example>> {
+        let batch = batch.map_err(|e| Error::Run {
+            path: self.run.to_path_buf(),
+            reason: format!(
+                "training stopped after step {step}: {e}; its last checkpoint is kept, so fix the \
+                 frame and pass --resume to continue, or remove the folder to start over"
+            ),
+        })?;
+        Ok(batch.samples.into_iter().map(Example::from).collect())
+    }
+
+    /// On ranks other than 0: takes rank 0's decision after a step; `Some(timed out)` when the run
+    /// ends here.
+    fn follow_root(&self, state: &mut TrainState, last: bool) -> Result<Option<bool>> {
+        // Rank 0's decision: [stopped early, out of time].
+        let mut decision = [0u64; 2];
+        self.comm.broadcast_u64(&mut decision)?;
+        state.stopped_early = decision[0] != 0;
+        let ends = state.stopped_early || last || decision[1] != 0;
+        Ok(ends.then(|| decision[1] != 0 && state.step < self.end))
+    }
+
+    /// Rank 0's record of a step: its `train.jsonl` line and the progress line.
+    fn log_step(
+        &self,
+        step: u64,
+        outcome: &StepOutcome,
+        progress: &mut dyn Progress,
+        val_note: &str,
+    ) -> Result<()> {
+        let StepOutcome {
+            losses,
+            lr,
+            grad_norm,
+        } = *outcome;
+        append_log(
+            &self.log_path,
+            &LogLine::Train {
+                step,
+                loss: losses.total,
+                seg: losses.seg,
+                vertex: losses.vertex,
+                rot: losses.rot,
+                lr,
+                grad_norm,
+            },
+        )?;
+        progress.update(
+            step,
+            &format!(
+                "loss {:.4} seg {:.4} vertex {:.4} rot {:.4}{val_note}",
+                losses.total, losses.seg, losses.vertex, losses.rot
+            ),
+        );
+        Ok(())
+    }
+
+    /// Rank 0's validation after a step: its `train.jsonl` line, the bests and early stopping in
+    /// `state`, and `best.safetensors` when the selected metric improved; returns the progress note.
+    fn validate_and_keep_best(&self, trainer: &Trainer, state: &mut TrainState) -> Result<String> {
+        let (v, seg_iou) = validate(trainer, self.val_batches)?;
+        append_log(
+            &self.log_path,
+            &LogLine::Val {
+                step: state.step,
+                loss: v.total,
+                seg: v.seg,
+                vertex: v.vertex,
+                rot: v.rot,
+                seg_iou,
+            },
+        )?;
+        let note = format!(
+            " | val loss {:.4} IoU {}",
+            v.total,
+            seg_iou.map_or("-".to_string(), |i| format!("{i:.3}"))
+        );
+        if record_validation(state, self.config, v.total, seg_iou) {
+            trainer
+                .net
+                .save_checkpoint(&self.run.join(BEST_FILE), None, state.step)?;
+        }
+        Ok(note)
+    }
+}
+
+/// Records a validation's loss and segmentation IoU in `state`: the bests, the validations without
+/// improvement and early stopping; returns whether the metric `best.safetensors` follows improved.
+fn record_validation(
+    state: &mut TrainState,
+    config: &RunConfig,
+    loss: f64,
+    seg_iou: Option<f64>,
+) -> bool {
+    let lower_loss = state.best_val_loss.is_none_or(|(best, _)| loss < best);
+    // Frames whose objects no pixel shows or predicts have no IoU: 0 here.
+    let iou = seg_iou.unwrap_or(0.0);
+    let higher_iou = state.best_val_iou.is_none_or(|(best, _)| iou > best);
+    if lower_loss {
+        state.best_val_loss = Some((loss, state.step));
+    }
+    if higher_iou {
+        state.best_val_iou = Some((iou, state.step));
+    }
+    let improved = match config.select_on {
+        Selection::ValLoss => lower_loss,
+        Selection::ValIou => higher_iou,
     };
-    // The folder stays locked until everything of this run is written.
-    drop(lock);
-    Ok(TrainSummary {
-        out: run.to_path_buf(),
-        start_step,
-        step: state.step,
-        last_loss,
-        best_val_loss: state.best_val_loss,
-        best_val_iou: state.best_val_iou,
-        select_on: config.select_on,
-        stopped_early: state.stopped_early,
-        timed_out,
-        seconds: started.elapsed().as_secs_f64(),
-        checkpoint_bytes,
-        processes: world,
-        state_hash,
-    })
+    if improved {
+        state.bad_validations = 0;
+    } else {
+        state.bad_validations += 1;
+        if config.patience > 0 && state.bad_validations >= config.patience {
+            state.stopped_early = true;
+        }
+    }
+    improved
 }
 
 /// FNV-1a over the bytes of every trained variable and momentum buffer, in name order.
