@@ -77,18 +77,12 @@ pub fn synth(opts: &SynthOptions, progress: &mut dyn Progress) -> Result<SynthSu
         ..ycb_synth::SynthConfig::small(&opts.out)
             .with_resolution(opts.width as usize, opts.height as usize)
     };
-    let mut started = false;
-    let mut report = |done: usize, total: usize| {
-        if !started {
-            progress.start("synth", total as u64);
-            started = true;
-        }
-        progress.update(done as u64, "");
-    };
+    let mut report = reporter(progress, "synth");
     let written = match opts.format {
         DatasetFormat::Ycb => ycb_synth::generate(&cfg, &mut report).map(SynthWritten::Ycb),
         DatasetFormat::Bop => ycb_synth::generate_bop(&cfg, &mut report).map(SynthWritten::Bop),
     };
+    drop(report);
     progress.finish();
     let written = written?;
     if let SynthWritten::Ycb(summary) = &written
@@ -114,15 +108,21 @@ pub fn render_dataset_models(
     cfg: &ycb_synth::ModelRenderConfig,
     progress: &mut dyn Progress,
 ) -> Result<ycb_synth::ModelRenderSummary> {
+    let mut report = reporter(progress, "render");
+    let summary = ycb_synth::render_models(cfg, &mut report);
+    drop(report);
+    progress.finish();
+    Ok(summary?)
+}
+
+/// A generator's `progress(done, total)` callback on `progress`: started, as `what`, at the first call.
+fn reporter<'a>(progress: &'a mut dyn Progress, what: &'a str) -> impl FnMut(usize, usize) + 'a {
     let mut started = false;
-    let mut report = |done: usize, total: usize| {
+    move |done, total| {
         if !started {
-            progress.start("render", total as u64);
+            progress.start(what, total as u64);
             started = true;
         }
         progress.update(done as u64, "");
-    };
-    let summary = ycb_synth::render_models(cfg, &mut report);
-    progress.finish();
-    Ok(summary?)
+    }
 }

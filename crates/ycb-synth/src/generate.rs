@@ -583,33 +583,15 @@ impl FrameContext<'_> {
         light: &crate::raster::Light,
     ) {
         let (scene, style, background) = &self.scenes[video];
-        let world_from_cam = frame.cam_from_world.inverse();
-        let r = &mut frame.rendered;
-        for v in 0..r.height {
-            for u in 0..r.width {
-                let i = v * r.width + u;
-                if r.label[i] != 0 {
-                    continue;
-                }
-                if let Some(image) = self.backgrounds.get(*background) {
-                    r.color[3 * i..3 * i + 3].copy_from_slice(&image[3 * i..3 * i + 3]);
-                } else {
-                    let px = background_pixel(
-                        style,
-                        scene,
-                        &world_from_cam,
-                        &self.intrinsics,
-                        light,
-                        u,
-                        v,
-                    );
-                    for k in 0..3 {
-                        r.color[3 * i + k] = (px.rgb[k] * 255.0).round().clamp(0.0, 255.0) as u8;
-                    }
-                    r.depth_m[i] = px.depth_m;
-                }
-            }
-        }
+        let image = self.backgrounds.get(*background).map(Vec::as_slice);
+        paint_background(
+            &mut frame.rendered,
+            image,
+            (style, scene),
+            &frame.cam_from_world,
+            &self.intrinsics,
+            light,
+        );
     }
 
     /// Renders and writes one frame; returns how many views were drawn again.
@@ -735,5 +717,35 @@ impl FrameContext<'_> {
             ));
         }
         text
+    }
+}
+
+/// Paints the pixels no object covers: from `image` (RGB8 of the frame's size) where there is
+/// one, else the procedural table and wall of `style` around `table`'s centre, with their depth.
+pub(crate) fn paint_background(
+    r: &mut RenderedFrame,
+    image: Option<&[u8]>,
+    (style, table): (&BackgroundStyle, &Scene),
+    cam_from_world: &Isometry3<f64>,
+    intrinsics: &Intrinsics,
+    light: &crate::raster::Light,
+) {
+    let world_from_cam = cam_from_world.inverse();
+    for v in 0..r.height {
+        for u in 0..r.width {
+            let i = v * r.width + u;
+            if r.label[i] != 0 {
+                continue;
+            }
+            if let Some(image) = image {
+                r.color[3 * i..3 * i + 3].copy_from_slice(&image[3 * i..3 * i + 3]);
+            } else {
+                let px = background_pixel(style, table, &world_from_cam, intrinsics, light, u, v);
+                for k in 0..3 {
+                    r.color[3 * i + k] = (px.rgb[k] * 255.0).round().clamp(0.0, 255.0) as u8;
+                }
+                r.depth_m[i] = px.depth_m;
+            }
+        }
     }
 }

@@ -30,16 +30,17 @@ use bop_data::{
 };
 use frames::Intrinsics;
 use frames::files::{depth_png_from_m, write_rgb8_png};
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::bop::BOP_DEPTH_SCALE;
 use crate::error::{Result, SynthError};
+use crate::generate::paint_background;
 use crate::generate::{create_dir, load_backgrounds, run_jobs, stream_rng};
 use crate::mesh::Mesh;
-use crate::raster::{Drawable, Paint, RenderedFrame, render_drawables};
-use crate::scene::{BackgroundStyle, Scene, background_pixel, sample_light};
+use crate::raster::{Drawable, Paint, render_drawables};
+use crate::scene::{BackgroundStyle, Scene, camera_looking_at, sample_light};
 
 /// Views tried per image before the run gives up.
 const MAX_VIEW_ATTEMPTS: usize = 300;
@@ -415,24 +416,8 @@ fn sample_view(
                 elevation.sin(),
             );
     let aim = centre + Vector3::from_fn(|_, _| rng.random_range(-AIM_JITTER_M..=AIM_JITTER_M));
-    let forward = (aim - eye).normalize();
-    // Looking straight down, the image's right is the world's x.
-    let right = forward
-        .cross(&Vector3::z())
-        .try_normalize(1e-9)
-        .unwrap_or_else(Vector3::x);
-    let down = forward.cross(&right);
-    let roll = Rotation3::from_axis_angle(
-        &Vector3::z_axis(),
-        rng.random_range(-MAX_ROLL_RAD..=MAX_ROLL_RAD),
-    );
-    let world_from_cam_rot =
-        Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward])) * roll;
-    Isometry3::from_parts(
-        Translation3::from(eye.coords),
-        UnitQuaternion::from_rotation_matrix(&world_from_cam_rot),
-    )
-    .inverse()
+    let roll = rng.random_range(-MAX_ROLL_RAD..=MAX_ROLL_RAD);
+    camera_looking_at(eye, aim, roll)
 }
 
 /// What every image of a run shares.
@@ -463,7 +448,15 @@ impl RenderContext<'_> {
         let (w, h) = (self.camera.width, self.camera.height);
         let mut frame =
             render_drawables(&drawables, &self.intrinsics, w as usize, h as usize, &light);
-        self.paint_background(&mut frame, scene, &cam_from_world, &light);
+        let background = self.backgrounds.get(scene.background).map(Vec::as_slice);
+        paint_background(
+            &mut frame,
+            background,
+            (&scene.style, &scene.table),
+            &cam_from_world,
+            &self.intrinsics,
+            &light,
+        );
 
         let dir = root.join(format!("{scene_id:06}"));
         write_rgb8_png(&dir.join(format!("rgb/{im_id:06}.png")), &frame.color, w, h)?;
@@ -546,42 +539,6 @@ impl RenderContext<'_> {
                  widen the distance range or place fewer objects per scene"
             ),
         })
-    }
-
-    fn paint_background(
-        &self,
-        frame: &mut RenderedFrame,
-        scene: &ModelScene,
-        cam_from_world: &Isometry3<f64>,
-        light: &crate::raster::Light,
-    ) {
-        let world_from_cam = cam_from_world.inverse();
-        let image = self.backgrounds.get(scene.background);
-        for v in 0..frame.height {
-            for u in 0..frame.width {
-                let i = v * frame.width + u;
-                if frame.label[i] != 0 {
-                    continue;
-                }
-                if let Some(image) = image {
-                    frame.color[3 * i..3 * i + 3].copy_from_slice(&image[3 * i..3 * i + 3]);
-                    continue;
-                }
-                let px = background_pixel(
-                    &scene.style,
-                    &scene.table,
-                    &world_from_cam,
-                    &self.intrinsics,
-                    light,
-                    u,
-                    v,
-                );
-                for k in 0..3 {
-                    frame.color[3 * i + k] = (px.rgb[k] * 255.0).round().clamp(0.0, 255.0) as u8;
-                }
-                frame.depth_m[i] = px.depth_m;
-            }
-        }
     }
 }
 

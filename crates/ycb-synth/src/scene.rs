@@ -335,13 +335,20 @@ pub fn sample_camera(scene: &Scene, rng: &mut impl Rng) -> Isometry3<f64> {
         rng.random_range(-0.03..0.03),
         rng.random_range(-0.02..0.02),
     );
-    let forward = (scene.centre + jitter - eye).normalize();
+    let roll = rng.random_range(-0.2..0.2);
+    camera_looking_at(eye, scene.centre + jitter, roll)
+}
+
+/// `cam_from_world` of a camera at `eye` looking at `aim` (x right, y down, z forward; the world's
+/// z is up), turned by `roll` radians about its axis. Looking straight down, its x is the world's.
+pub(crate) fn camera_looking_at(eye: Point3<f64>, aim: Point3<f64>, roll: f64) -> Isometry3<f64> {
+    let forward = (aim - eye).normalize();
     let right = forward
         .cross(&Vector3::z())
         .try_normalize(1e-9)
         .unwrap_or_else(Vector3::x);
     let down = forward.cross(&right);
-    let roll = Rotation3::from_axis_angle(&Vector3::z_axis(), rng.random_range(-0.2..0.2));
+    let roll = Rotation3::from_axis_angle(&Vector3::z_axis(), roll);
     let world_from_cam_rot =
         Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[right, down, forward])) * roll;
     let world_from_cam = Isometry3::from_parts(
