@@ -527,6 +527,9 @@ struct BenchArgs {
     json: bool,
 }
 
+/// Set, the binary parses its command line and exits without running it: 0 when clap accepts it.
+const PARSE_ONLY_ENV: &str = "CONVPOSECNN_PARSE_ONLY";
+
 fn main() -> ExitCode {
     memory::retain_freed_memory();
     threads::one_candle_thread();
@@ -542,6 +545,10 @@ fn main() -> ExitCode {
                 .collect()
         })
         .unwrap_or_default();
+    if std::env::var_os(PARSE_ONLY_ENV).is_some() {
+        // The documentation's command lines are checked against this parser (its tests).
+        return ExitCode::SUCCESS;
+    }
     diagnostics::init_logging();
     match run(cli.command, typed) {
         Ok(()) => ExitCode::SUCCESS,
