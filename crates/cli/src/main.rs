@@ -660,6 +660,8 @@ fn train(a: TrainArgs, typed: Vec<String>) -> Result<()> {
             syn_ratio: a.syn_ratio,
             syn_split: a.syn_split,
             select_on: a.select_on,
+            recipe: None,
+            recipe_departures: Vec::new(),
             val_every: a.val_every,
             val_frames: a.val_frames,
             patience: a.patience,

@@ -345,3 +345,90 @@ fn files_that_are_not_vgg16_weights_are_refused_listing_what_is_wrong() {
         &[arg(&path), "non-finite weights", "`features.0.weight`"],
     );
 }
+
+/// torchvision's VGG16 convs (`features.N`) at their real widths, He-uniform from a fixed
+/// sequence: a stand-in for the ImageNet file, which no test may download.
+fn full_width_vgg16(path: &Path) {
+    let widths = [
+        64, 64, 128, 128, 256, 256, 256, 512, 512, 512, 512, 512, 512,
+    ];
+    let indices = [0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28];
+    let mut x = 0x2545_f491_u32;
+    let mut tensors = Vec::new();
+    let mut cin = 3;
+    for (index, cout) in indices.into_iter().zip(widths) {
+        let bound = (6.0 / (9.0 * cin as f32)).sqrt();
+        let weights: Vec<f32> = (0..cout * cin * 9)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                (x as f32 / u32::MAX as f32 * 2.0 - 1.0) * bound
+            })
+            .collect();
+        tensors.push((
+            format!("features.{index}.weight"),
+            vec![cout, cin, 3, 3],
+            weights,
+        ));
+        tensors.push((
+            format!("features.{index}.bias"),
+            vec![cout],
+            vec![0.0; cout],
+        ));
+        cin = cout;
+    }
+    let named: Vec<(&str, &[usize], Vec<f32>)> = tensors
+        .iter()
+        .map(|(n, s, v)| (n.as_str(), s.as_slice(), v.clone()))
+        .collect();
+    Safetensors::from_f32(&named).write(path);
+}
+
+#[test]
+fn the_paper_recipe_trains_the_full_network_from_vgg16_and_records_its_departures() {
+    if !crate::common::run_slow_tests("the paper recipe") {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let weights = tmp.path().join("vgg16.safetensors");
+    full_width_vgg16(&weights);
+    let run_dir = tmp.path().join("run");
+    // The recipe fixes the length; the time limit of 0 stops it after its first step.
+    let out = run(&[
+        "train",
+        "--data",
+        arg(small_dataset()),
+        "--out",
+        arg(&run_dir),
+        "--recipe",
+        "paper",
+        "--vgg16",
+        arg(&weights),
+        "--time-limit-min",
+        "0",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("--recipe paper departs from the paper here: synthetic frames are composited onto procedural textures"),
+        "{stderr}"
+    );
+    let config = json(&run_dir.join("run.json"));
+    assert_eq!(config["preset"], "full");
+    assert_eq!(config["lr"], 0.001);
+    assert_eq!(config["batch"], 2);
+    assert_eq!(config["syn_ratio"], 0.8);
+    assert_eq!(config["warmup_steps"], 0);
+    assert_eq!(config["max_grad_norm"], Value::Null);
+    assert_eq!(config["recipe"], "paper");
+    assert!(
+        config["recipe_departures"][0]
+            .as_str()
+            .is_some_and(|d| d.contains("procedural textures")),
+        "{config}"
+    );
+    let steps = crate::common::train_losses(&run_dir);
+    assert_eq!(steps.len(), 1, "{steps:?}");
+    assert!(steps[0].1.is_finite());
+}

@@ -499,6 +499,19 @@ pub mod paper {
     pub const PATIENCE: u32 = 6;
 }
 
+/// What a run of the paper's recipe cannot take from the paper, as `run.json` records it.
+fn paper_departures(run: &RunConfig) -> Vec<String> {
+    let mut departures = Vec::new();
+    if run.backgrounds.is_none() {
+        departures.push(
+            "synthetic frames are composited onto procedural textures, not onto SUN2012 and \
+             ObjectNet3D photographs as in the paper (give them with --backgrounds DIR)"
+                .to_string(),
+        );
+    }
+    departures
+}
+
 impl FromStr for Recipe {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
@@ -535,6 +548,11 @@ impl Recipe {
                 run.warmup_steps = 0;
                 run.max_grad_norm = None;
                 opts.iters = paper::ITERATIONS;
+                run.recipe = Some("paper".to_string());
+                run.recipe_departures = paper_departures(run);
+                for departure in &run.recipe_departures {
+                    log::warn!("--recipe paper departs from the paper here: {departure}");
+                }
             }
         }
         Ok(())

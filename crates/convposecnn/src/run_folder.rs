@@ -75,6 +75,13 @@ pub struct RunConfig {
     /// onto backgrounds.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub syn_split: Option<String>,
+    /// The named recipe the run was started with (`paper`), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recipe: Option<String>,
+    /// Where that recipe could not be followed, in words (a `--recipe paper` run without
+    /// `--backgrounds`: procedural textures behind the synthetic frames).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub recipe_departures: Vec<String>,
     /// What `best.safetensors` and early stopping follow (runs from before the field: the
     /// validation loss).
     #[serde(default, skip_serializing_if = "Selection::is_val_loss")]
