@@ -94,24 +94,73 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
     } else {
         FULL
     };
-    let root = project_root().join("runs/demo");
-    let data = root.join("data");
-    let untrained = root.join("untrained");
-    let trained = root.join("trained");
-    for dir in [&data, &untrained, &trained] {
-        if dir.exists() {
-            std::fs::remove_dir_all(dir)
-                .with_context(|| format!("removing the previous {}", dir.display()))?;
+    let folders = Folders::new(&project_root().join("runs/demo"));
+    folders.remove_previous()?;
+    let started = std::time::Instant::now();
+    synthesize_dataset(&folders, &plan)?;
+    make_untrained_network(&folders)?;
+    evaluate_on_keyframes(
+        "evaluate the untrained network on the held-out keyframes",
+        &folders.data,
+        &folders.untrained,
+    )?;
+    let train_minutes = train_on_cpu(&folders, &plan)?;
+    evaluate_on_keyframes(
+        "evaluate the trained network on the held-out keyframes",
+        &folders.data,
+        &folders.trained,
+    )?;
+    let keyframe = first_keyframe(&folders.data)?;
+    picture_keyframe(&folders, &keyframe)?;
+    let improved = print_comparison(&folders)?;
+    print_outputs(&folders, &keyframe, train_minutes, started);
+    check_learning(&plan, improved, &folders)
+}
+
+/// The demo's folders below `runs/demo`: the dataset and the two networks' run folders.
+struct Folders {
+    data: PathBuf,
+    untrained: PathBuf,
+    trained: PathBuf,
+}
+
+impl Folders {
+    fn new(root: &Path) -> Self {
+        Self {
+            data: root.join("data"),
+            untrained: root.join("untrained"),
+            trained: root.join("trained"),
         }
     }
-    let p = |p: &PathBuf| p.display().to_string();
-    let started = std::time::Instant::now();
 
+    /// Removes what a previous demo left in the three folders.
+    fn remove_previous(&self) -> Result<()> {
+        for dir in [&self.data, &self.untrained, &self.trained] {
+            if dir.exists() {
+                std::fs::remove_dir_all(dir)
+                    .with_context(|| format!("removing the previous {}", dir.display()))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The folder of the trained network's pictures.
+    fn infer(&self) -> PathBuf {
+        self.trained.join("infer")
+    }
+}
+
+/// A path as a command-line argument.
+fn arg(path: &Path) -> String {
+    path.display().to_string()
+}
+
+fn synthesize_dataset(folders: &Folders, plan: &Plan) -> Result<()> {
     step(
         "synthesize the dataset",
         &[
             "--out",
-            &p(&data),
+            &arg(&folders.data),
             "--frames",
             plan.frames,
             "--width",
@@ -126,46 +175,57 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
             "0",
         ],
         "synth",
-    )?;
+    )
+}
+
+/// The small network as initialised, written as a run folder by a 0-step `train`.
+fn make_untrained_network(folders: &Folders) -> Result<()> {
     step(
         "the untrained small network",
         &[
             "--data",
-            &p(&data),
+            &arg(&folders.data),
             "--out",
-            &p(&untrained),
+            &arg(&folders.untrained),
             "--preset",
             "small",
             "--iters",
             "0",
         ],
         "train",
-    )?;
-    let untrained_eval = untrained.join("eval");
+    )
+}
+
+/// Evaluates the network of the run folder `run` on the keyframes of `data` into `run/eval`.
+fn evaluate_on_keyframes(what: &str, data: &Path, run: &Path) -> Result<()> {
     step(
-        "evaluate the untrained network on the held-out keyframes",
+        what,
         &[
             "--data",
-            &p(&data),
+            &arg(data),
             "--split",
             "keyframe",
             "--checkpoint",
-            &p(&untrained),
+            &arg(run),
             "--agg",
             AGGS,
             "--out",
-            &p(&untrained_eval),
+            &arg(&run.join("eval")),
         ],
         "eval",
-    )?;
+    )
+}
+
+/// Trains the small preset into the trained run folder; returns the minutes it took.
+fn train_on_cpu(folders: &Folders, plan: &Plan) -> Result<f64> {
     let train_started = std::time::Instant::now();
     step(
         "train the small preset on the CPU",
         &[
             "--data",
-            &p(&data),
+            &arg(&folders.data),
             "--out",
-            &p(&trained),
+            &arg(&folders.trained),
             "--preset",
             "small",
             "--iters",
@@ -179,50 +239,46 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         .collect::<Vec<_>>(),
         "train",
     )?;
-    let train_minutes = train_started.elapsed().as_secs_f64() / 60.0;
-    let trained_eval = trained.join("eval");
-    step(
-        "evaluate the trained network on the held-out keyframes",
-        &[
-            "--data",
-            &p(&data),
-            "--split",
-            "keyframe",
-            "--checkpoint",
-            &p(&trained),
-            "--agg",
-            AGGS,
-            "--out",
-            &p(&trained_eval),
-        ],
-        "eval",
-    )?;
+    Ok(train_started.elapsed().as_secs_f64() / 60.0)
+}
+
+/// The first frame of the dataset's keyframe list, trimmed.
+fn first_keyframe(data: &Path) -> Result<String> {
     let keyframes = std::fs::read_to_string(data.join("image_sets/keyframe.txt"))
         .context("reading the keyframe list")?;
     let Some(first) = keyframes.lines().find(|l| !l.trim().is_empty()) else {
         bail!("the synthesized dataset has no keyframes");
     };
-    let image = data
+    Ok(first.trim().to_string())
+}
+
+/// The trained network's pictures of one held-out keyframe.
+fn picture_keyframe(folders: &Folders, keyframe: &str) -> Result<()> {
+    let image = folders
+        .data
         .join("data")
-        .join(format!("{}-color.png", first.trim()));
-    let infer_out = trained.join("infer");
+        .join(format!("{keyframe}-color.png"));
     step(
         "pictures of one held-out keyframe",
         &[
             "--checkpoint",
-            &p(&trained),
+            &arg(&folders.trained),
             "--image",
-            &p(&image),
+            &arg(&image),
             "--agg",
             "markley-norm",
             "--out",
-            &p(&infer_out),
+            &arg(&folders.infer()),
         ],
         "infer",
-    )?;
+    )
+}
 
-    let before = read_report(&untrained_eval.join("report.json"))?;
-    let after = read_report(&trained_eval.join("report.json"))?;
+/// Prints the untrained and the trained network's AUCs side by side; returns whether every
+/// method's ADD-S AUC gained at least [`REQUIRED_GAIN`] points.
+fn print_comparison(folders: &Folders) -> Result<bool> {
+    let before = read_report(&folders.untrained.join("eval/report.json"))?;
+    let after = read_report(&folders.trained.join("eval/report.json"))?;
     println!(
         "\nConvPoseCNN small preset, {} held-out keyframes ({} instances), AUC in % (untrained -> trained)",
         before["frames"], before["instances"]
@@ -245,42 +301,63 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
         .iter()
         .zip(methods_after)
     {
-        let pair = |key: &str| format!("{:.1} -> {:.1}", number(b, key), number(a, key));
-        let cm = |v: &Value| {
-            v["mean_translation_error_m"]
-                .as_f64()
-                .map_or("-".to_string(), |t| format!("{:.1}", t * 100.0))
-        };
-        println!(
-            "| {} | {} | {} | {} | {} | {} -> {} |",
-            a["name"].as_str().unwrap_or("?"),
-            pair("auc_add"),
-            pair("auc_adds"),
-            pair("rot_auc_add"),
-            pair("rot_auc_adds"),
-            cm(b),
-            cm(a)
-        );
+        print_method_row(b, a);
         improved &= number(a, "auc_adds") >= number(b, "auc_adds") + REQUIRED_GAIN;
     }
+    Ok(improved)
+}
+
+/// One row of the comparison: method `b` of the untrained report, `a` of the trained one.
+fn print_method_row(b: &Value, a: &Value) {
+    let pair = |key: &str| format!("{:.1} -> {:.1}", number(b, key), number(a, key));
+    let cm = |v: &Value| {
+        v["mean_translation_error_m"]
+            .as_f64()
+            .map_or("-".to_string(), |t| format!("{:.1}", t * 100.0))
+    };
+    println!(
+        "| {} | {} | {} | {} | {} | {} -> {} |",
+        a["name"].as_str().unwrap_or("?"),
+        pair("auc_add"),
+        pair("auc_adds"),
+        pair("rot_auc_add"),
+        pair("rot_auc_adds"),
+        cm(b),
+        cm(a)
+    );
+}
+
+/// How long it took and where the reports, curves and pictures are.
+fn print_outputs(
+    folders: &Folders,
+    keyframe: &str,
+    train_minutes: f64,
+    started: std::time::Instant,
+) {
+    let untrained_eval = folders.untrained.join("eval");
+    let trained_eval = folders.trained.join("eval");
     println!(
         "\ntraining took {train_minutes:.1} min; the whole demo {:.1} min",
         started.elapsed().as_secs_f64() / 60.0
     );
     println!(
         "reports: {} and {}",
-        p(&untrained_eval.join("report.md")),
-        p(&trained_eval.join("report.md"))
+        arg(&untrained_eval.join("report.md")),
+        arg(&trained_eval.join("report.md"))
     );
     println!(
         "curves:  {}/curve_{{add,adds,rotation,translation}}.png",
-        p(&trained_eval)
+        arg(&trained_eval)
     );
     println!(
-        "pictures of {}: {}/{{boxes,angular_error,quat_norm}}.png",
-        first.trim(),
-        p(&infer_out)
+        "pictures of {keyframe}: {}/{{boxes,angular_error,quat_norm}}.png",
+        arg(&folders.infer())
     );
+}
+
+/// Fails the full demo when training did not raise every method's ADD-S AUC enough; the smoke
+/// test only says that the chain ran.
+fn check_learning(plan: &Plan, improved: bool, folders: &Folders) -> Result<()> {
     if !plan.require_gain {
         println!("smoke test (--quick): the chain ran; 20 steps are not expected to learn");
         return Ok(());
@@ -288,7 +365,7 @@ pub(crate) fn run(args: &[String]) -> Result<()> {
     if !improved {
         bail!(
             "the trained network's ADD-S AUC is not {REQUIRED_GAIN} points above the untrained one's for every method; see {}",
-            p(&trained.join("train.jsonl"))
+            arg(&folders.trained.join("train.jsonl"))
         );
     }
     Ok(())

@@ -438,6 +438,26 @@ fn document(models: &[Model], quick: bool, minutes: &str, minutes_total: Option<
     let mut out = String::new();
     let l2 = model(models, "l2");
     let shape = model(models, "shape");
+    write_introduction(&mut out, models, quick, minutes, minutes_total);
+    write_dense_norms(&mut out, models);
+    write_dense_norm_finding(&mut out, l2);
+    write_l2_mean_explanation(&mut out, l2);
+    write_weighting(&mut out, l2);
+    write_pruning(&mut out, l2);
+    write_clustering(&mut out, l2);
+    write_shape_results(&mut out, shape);
+    write_final_results(&mut out, models);
+    out
+}
+
+/// The title, where and how the document was written, what the run did and how to read it.
+fn write_introduction(
+    out: &mut String,
+    models: &[Model],
+    quick: bool,
+    minutes: &str,
+    minutes_total: Option<f64>,
+) {
     let _ = writeln!(
         out,
         "# The paper's experiments, reproduced on synthetic data\n"
@@ -471,8 +491,11 @@ with every aggregation of the paper's tables, once with the predicted and once w
         "The paper's numbers are for the full network trained about 300,000 iterations on YCB-Video, ours for a network a quarter as wide \
 trained minutes on a toy dataset: compare directions, not values. AUCs in %.\n"
     );
+}
 
-    // The dense diagnostics, the paper's central observation.
+/// The dense diagnostics, the paper's central observation: one line per model with dense
+/// quaternions, then the same within each class.
+fn write_dense_norms(out: &mut String, models: &[Model]) {
     let _ = writeln!(
         out,
         "## Dense quaternion norms (\"Final Results\", Figure \"Qualitative results\")\n"
@@ -495,30 +518,48 @@ output, such as L2).\n"
     out.push_str("| loss | class | pixels | Spearman(norm, error) | mean norm, boundary | mean norm, interior |\n");
     out.push_str("| --- | --- | ---: | ---: | ---: | ---: |\n");
     for m in &dense_models {
-        let empty = Vec::new();
-        for c in m.predicted["dense"]["per_class"]
-            .as_array()
-            .unwrap_or(&empty)
-        {
-            let f = |k: &str| c[k].as_f64().map_or("–".to_string(), |v| fmt(v, 3));
-            let _ = writeln!(
-                out,
-                "| {} | {} | {} | {} | {} | {} |",
-                m.loss,
-                c["name"].as_str().unwrap_or("?"),
-                c["pixels"],
-                f("norm_error_spearman"),
-                f("norm_boundary"),
-                f("norm_interior")
-            );
-        }
+        write_dense_class_rows(out, m);
     }
+}
+
+/// One row of the per-class dense table for each class of `m`'s predicted-segmentation report.
+fn write_dense_class_rows(out: &mut String, m: &Model) {
+    let empty = Vec::new();
+    for c in m.predicted["dense"]["per_class"]
+        .as_array()
+        .unwrap_or(&empty)
+    {
+        let f = |k: &str| c[k].as_f64().map_or("–".to_string(), |v| fmt(v, 3));
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} |",
+            m.loss,
+            c["name"].as_str().unwrap_or("?"),
+            c["pixels"],
+            f("norm_error_spearman"),
+            f("norm_boundary"),
+            f("norm_interior")
+        );
+    }
+}
+
+/// The mean raw norm of the L2 model's dense quaternions at boundaries and inside objects, NaN
+/// where absent.
+fn l2_boundary_interior_norms(l2: &Model) -> (f64, f64) {
     let d = &l2.predicted["dense"];
-    let spearman = d["norm_error_spearman"].as_f64().unwrap_or(f64::NAN);
-    let (boundary, interior) = (
+    (
         d["norm_boundary"].as_f64().unwrap_or(f64::NAN),
         d["norm_interior"].as_f64().unwrap_or(f64::NAN),
-    );
+    )
+}
+
+/// Whether the paper's norm finding holds for the L2 model: the norm falls as the error rises,
+/// and is lower at boundaries.
+fn write_dense_norm_finding(out: &mut String, l2: &Model) {
+    let spearman = l2.predicted["dense"]["norm_error_spearman"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    let (boundary, interior) = l2_boundary_interior_norms(l2);
     let _ = writeln!(
         out,
         "\nFor the L2 model, a Spearman correlation below −0.2 (norm falls as error rises) {} ({}), and a lower norm at \
@@ -529,11 +570,15 @@ boundaries than inside {} ({} against {}).\n",
         fmt(boundary, 3),
         fmt(interior, 3)
     );
-    // Whether the L2 branch learned more than the mean of its targets: a network that predicts one
-    // quaternion m = E[g] per class has the raw L2 E|m − g|² = 1 − |m|², so a training loss at
-    // 1 − (mean norm)² means the branch cannot yet tell orientations apart, and its norm has no
-    // certainty to carry.
+}
+
+/// Whether the L2 branch learned more than the mean of its targets: a network that predicts one
+/// quaternion m = E[g] per class has the raw L2 E|m − g|² = 1 − |m|², so a training loss at
+/// 1 − (mean norm)² means the branch cannot yet tell orientations apart, and its norm has no
+/// certainty to carry.
+fn write_l2_mean_explanation(out: &mut String, l2: &Model) {
     let (first, last) = l2.rot_loss_first_last;
+    let (boundary, interior) = l2_boundary_interior_norms(l2);
     let d = &l2.predicted["dense"];
     let (nb, ni) = (
         d["boundary_pixels"].as_f64().unwrap_or(f64::NAN),
@@ -560,12 +605,15 @@ network trained about 300,000 iterations from ImageNet weights."
             "They differ, so the branch predicts more than the class-wise mean."
         }
     );
+}
 
+/// Table "Weighting strategies" and whether norm weights beat unit weights.
+fn write_weighting(out: &mut String, l2: &Model) {
     let _ = writeln!(
         out,
         "## Weighting strategies for ConvPoseCNN L2 (Table \"Weighting strategies\")\n"
     );
-    four_column_table(&mut out, &WEIGHTING, &l2.predicted);
+    four_column_table(out, &WEIGHTING, &l2.predicted);
     let unit = aucs(&l2.predicted, "markley")[1];
     let norm = aucs(&l2.predicted, "markley-norm")[1];
     let _ = writeln!(
@@ -575,12 +623,16 @@ network trained about 300,000 iterations from ImageNet weights."
         fmt(norm, 1),
         fmt(unit, 1)
     );
+}
 
+/// Table "Quaternion pruning" and whether some pruning beats none.
+fn write_pruning(out: &mut String, l2: &Model) {
     let _ = writeln!(
         out,
         "## Quaternion pruning for ConvPoseCNN L2 (Table \"Quaternion pruning\")\n"
     );
-    four_column_table(&mut out, &PRUNING, &l2.predicted);
+    four_column_table(out, &PRUNING, &l2.predicted);
+    let norm = aucs(&l2.predicted, "markley-norm")[1];
     let best_pruned = PRUNING[1..5]
         .iter()
         .map(|(n, _, _)| aucs(&l2.predicted, n)[1])
@@ -592,12 +644,15 @@ network trained about 300,000 iterations from ImageNet weights."
         fmt(best_pruned, 1),
         fmt(norm, 1)
     );
+}
 
+/// Table "Clustering strategies" and whether W-RANSAC beats RANSAC at most thresholds.
+fn write_clustering(out: &mut String, l2: &Model) {
     let _ = writeln!(
         out,
         "## Clustering strategies for ConvPoseCNN L2 (Table \"Clustering strategies\")\n"
     );
-    four_column_table(&mut out, &CLUSTERING, &l2.predicted);
+    four_column_table(out, &CLUSTERING, &l2.predicted);
     let thresholds = ["0.1", "0.2", "0.3"];
     let weighted_wins = thresholds
         .iter()
@@ -612,12 +667,15 @@ network trained about 300,000 iterations from ImageNet weights."
         thresholds.len(),
         holds(weighted_wins * 2 > thresholds.len())
     );
+}
 
+/// Table "Results for ConvPoseCNN Shape" and whether norm weighting helps and pruning does not.
+fn write_shape_results(out: &mut String, shape: &Model) {
     let _ = writeln!(
         out,
         "## Results for ConvPoseCNN Shape (Table \"Results for ConvPoseCNN Shape\")\n"
     );
-    four_column_table(&mut out, &SHAPE, &shape.predicted);
+    four_column_table(out, &SHAPE, &shape.predicted);
     let average = aucs(&shape.predicted, "naive")[1];
     let shape_norm = aucs(&shape.predicted, "markley-norm")[1];
     let shape_pruned = aucs(&shape.predicted, "pruned(0.9)")[1];
@@ -631,7 +689,11 @@ network trained about 300,000 iterations from ImageNet weights."
         fmt(shape_pruned, 1),
         fmt(shape_norm, 1)
     );
+}
 
+/// Table "6D pose, translation, rotation, and segmentation results" and whether the ground-truth
+/// segmentation raises every AUC of every model.
+fn write_final_results(out: &mut String, models: &[Model]) {
     let _ = writeln!(
         out,
         "## Final results, full network and GT segmentation (Table \"6D pose, translation, rotation, and segmentation results\")\n"
@@ -642,37 +704,10 @@ network trained about 300,000 iterations from ImageNet weights."
     let mut raised_notes = Vec::new();
     for row in &FINAL {
         let m = model(models, row.loss);
-        for (gt, paper, report) in [
-            (false, row.full, &m.predicted),
-            (true, row.gt_seg, &m.gt_seg),
-        ] {
-            let here = final_values(report, row.method);
-            let segm = if gt { "GT" } else { "predicted" };
-            let _ = write!(out, "| {} (paper) | {segm} | `{}` |", row.label, row.method);
-            for (k, v) in paper.iter().enumerate() {
-                let _ = write!(out, " {} |", fmt(*v, if k >= 6 { 4 } else { 2 }));
-            }
-            let _ = write!(
-                out,
-                "\n| {} (here) | {segm} | `{}` |",
-                row.label, row.method
-            );
-            for (k, v) in here.iter().enumerate() {
-                let _ = write!(out, " {} |", fmt(*v, if k >= 6 { 4 } else { 1 }));
-            }
-            out.push('\n');
-        }
-        let (p, g) = (aucs(&m.predicted, row.method), aucs(&m.gt_seg, row.method));
-        let raised = (0..4).all(|k| g[k] > p[k]);
+        write_final_rows(out, row, m);
+        let (raised, note) = gt_seg_gain(row, m);
         all_raised &= raised;
-        raised_notes.push(format!(
-            "{}: {}",
-            row.loss,
-            (0..4)
-                .map(|k| format!("{} → {}", fmt(p[k], 1), fmt(g[k], 1)))
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
+        raised_notes.push(note);
     }
     let _ = writeln!(
         out,
@@ -681,7 +716,47 @@ The paper: with the ground-truth segmentation every model improves. GT segmentat
         holds(all_raised),
         raised_notes.join("; ")
     );
-    out
+}
+
+/// The paper's and this project's rows of one model, with the predicted and then with the
+/// ground-truth segmentation.
+fn write_final_rows(out: &mut String, row: &FinalRow, m: &Model) {
+    for (gt, paper, report) in [
+        (false, row.full, &m.predicted),
+        (true, row.gt_seg, &m.gt_seg),
+    ] {
+        let here = final_values(report, row.method);
+        let segm = if gt { "GT" } else { "predicted" };
+        let _ = write!(out, "| {} (paper) | {segm} | `{}` |", row.label, row.method);
+        for (k, v) in paper.iter().enumerate() {
+            let _ = write!(out, " {} |", fmt(*v, if k >= 6 { 4 } else { 2 }));
+        }
+        let _ = write!(
+            out,
+            "\n| {} (here) | {segm} | `{}` |",
+            row.label, row.method
+        );
+        for (k, v) in here.iter().enumerate() {
+            let _ = write!(out, " {} |", fmt(*v, if k >= 6 { 4 } else { 1 }));
+        }
+        out.push('\n');
+    }
+}
+
+/// Whether the ground-truth segmentation raises all four AUCs of `row`'s method, and the note
+/// `loss: predicted → GT, …` that shows it.
+fn gt_seg_gain(row: &FinalRow, m: &Model) -> (bool, String) {
+    let (p, g) = (aucs(&m.predicted, row.method), aucs(&m.gt_seg, row.method));
+    let raised = (0..4).all(|k| g[k] > p[k]);
+    let note = format!(
+        "{}: {}",
+        row.loss,
+        (0..4)
+            .map(|k| format!("{} → {}", fmt(p[k], 1), fmt(g[k], 1)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    (raised, note)
 }
 
 /// AUC P, AUC S, rotation-only AUC P and S, NonSymC AUC P, SymC AUC S, translation error in metres and IoU.
