@@ -236,8 +236,9 @@ struct TrainArgs {
     /// BOP `train_pbr`].
     #[arg(long, value_name = "NAME")]
     train_split: Option<String>,
-    /// Image set or BOP split folder to validate on [default: `val`, BOP `train_pbr`: BOP has no
-    /// validation split].
+    /// Image set or BOP split folder to validate on [default: `held-out`: the last tenth of the
+    /// training split's videos or scenes (of a single video or scene: its last tenth of frames),
+    /// which training then never draws and no evaluation scores].
     #[arg(long, value_name = "NAME")]
     val_split: Option<String>,
     /// Validate every N iterations (0: only at the end).

@@ -120,6 +120,8 @@ fn a_damaged_validation_frame_stops_training_before_anything_is_written() {
             arg(&run),
             "--iters",
             "1",
+            "--val-split",
+            "val",
             "--val-frames",
             "1",
         ],

@@ -61,17 +61,24 @@ pub enum SplitPurpose {
     Test,
 }
 
+/// `--val-split held-out`: validate on the last tenth of the training split's videos or scenes
+/// (a split of one video or scene: its last tenth of frames), which training then never draws.
+pub const HELD_OUT_SPLIT: &str = "held-out";
+
+/// The share of the training split's videos or scenes that [`HELD_OUT_SPLIT`] keeps back.
+pub const HELD_OUT_SHARE: f64 = 0.1;
+
 impl DatasetFormat {
-    /// The split a command uses when none is given: YCB-Video's image sets `train`, `val` and
-    /// `keyframe` (its test set); BOP's `train_pbr` renders for training and validation (BOP has
-    /// no validation split, so validation sees training renders and early stopping watches the
-    /// fit, not generalisation; pass `--val-split` to choose another) and `test`.
+    /// The split a command uses when none is given: YCB-Video's image sets `train` and
+    /// `keyframe` (its test set), BOP's `train_pbr` and `test`; validation, in both, on
+    /// [`HELD_OUT_SPLIT`]: frames held out of the training split, which no evaluation scores
+    /// (YCB-Video's `val` set is every frame of the test videos whose keyframes `eval` scores).
     pub fn default_split(self, purpose: SplitPurpose) -> &'static str {
         match (self, purpose) {
             (Self::Ycb, SplitPurpose::Train) => "train",
-            (Self::Ycb, SplitPurpose::Validate) => "val",
+            (Self::Ycb | Self::Bop, SplitPurpose::Validate) => HELD_OUT_SPLIT,
             (Self::Ycb, SplitPurpose::Test) => "keyframe",
-            (Self::Bop, SplitPurpose::Train | SplitPurpose::Validate) => "train_pbr",
+            (Self::Bop, SplitPurpose::Train) => "train_pbr",
             (Self::Bop, SplitPurpose::Test) => "test",
         }
     }

@@ -14,7 +14,7 @@ use crate::distributed::{Collective, SingleProcess, local_batch};
 use crate::error::{Error, Result};
 use crate::frames::load_frame;
 use crate::network::{Network, device, fields_from_output};
-use crate::options::TrainOptions;
+use crate::options::{HELD_OUT_SHARE, HELD_OUT_SPLIT, TrainOptions};
 use crate::progress::Progress;
 use crate::run_folder::{
     BEST_FILE, CHECKPOINT_FILE, LOG_FILE, LogLine, RUN_FILE, RunConfig, RunLock, SAMPLER_VERSION,
@@ -26,7 +26,10 @@ use candle_core::Device;
 use convposecnn_model::heads::DropoutKeying;
 use convposecnn_model::{Architecture, LossConfig, SgdConfig, SgdMomentum};
 use frames::augment::{AugmentConfig, BackgroundSource};
-use frames::{BadFramePolicy, Batch, BatchSampler, FrameSource, Loader, LoaderConfig};
+use frames::{
+    BadFramePolicy, Batch, BatchSampler, FrameId, FrameSource, Loader, LoaderConfig,
+    held_out_frames,
+};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -116,13 +119,18 @@ impl std::fmt::Display for TrainSummary {
 /// two batches ahead, so that steps do not wait on PNG decoding and the other core stays with the step.
 /// `share` is the part of the global batch this process computes: its first global position and
 /// its number of images.
-fn loader_config(config: &RunConfig, share: (usize, usize)) -> Result<LoaderConfig> {
+fn loader_config(
+    config: &RunConfig,
+    share: (usize, usize),
+    held_out: &[FrameId],
+) -> Result<LoaderConfig> {
     Ok(LoaderConfig {
         batch_size: share.1,
         first_position: share.0,
         synthetic_probability: config.syn_ratio,
         real_image_set: config.train_split.clone(),
         synthetic_image_set: config.syn_split.clone(),
+        held_out: held_out.to_vec(),
         background: match &config.backgrounds {
             Some(dir) => BackgroundSource::from_folder(dir)?,
             None => BackgroundSource::Procedural,
@@ -239,11 +247,12 @@ pub fn train_with(
     let local = local_batch_of_run(&config, run, world)?;
     let dataset = open_training_dataset(&mut config, run, opts.resume)?;
     check_training_set(dataset.as_ref(), &config)?;
+    let held_out = held_out_of_training(dataset.as_ref(), &config)?;
     // Loaded before anything is written: a bad validation frame leaves no run folder behind.
-    let val_batches = validation_frames(dataset.as_ref(), &config, root)?;
+    let val_batches = validation_frames(dataset.as_ref(), &config, &held_out, root)?;
     // The background folder is listed before anything is written, too.
     let share = (comm.rank() * local, local);
-    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config, share)?)?;
+    let sampler = BatchSampler::new(dataset.clone(), loader_config(&config, share, &held_out)?)?;
 
     let dev = device(opts.device)?;
     // On GPUs in an `nccl` build, NCCL sums the gradients; MPI does everything else.
@@ -434,16 +443,42 @@ fn check_training_set(dataset: &dyn FrameSource, config: &RunConfig) -> Result<(
     Ok(())
 }
 
+/// The frames `--val-split held-out` validates on and training never draws: the last tenth of
+/// the training split's videos or scenes (`frames::held_out_frames`); none for another split.
+fn held_out_of_training(dataset: &dyn FrameSource, config: &RunConfig) -> Result<Vec<FrameId>> {
+    if config.val_split != HELD_OUT_SPLIT {
+        return Ok(Vec::new());
+    }
+    let held_out = held_out_frames(&dataset.image_set(&config.train_split)?, HELD_OUT_SHARE);
+    if held_out.is_empty() {
+        return Err(Error::invalid(
+            "val-split",
+            HELD_OUT_SPLIT,
+            format!(
+                "training split `{}` has too few frames to hold any out; name a split with --val-split",
+                config.train_split
+            ),
+        ));
+    }
+    log::info!(
+        "validating on {} frames held out of `{}` (its last tenth of videos or scenes), which training does not draw",
+        held_out.len(),
+        config.train_split
+    );
+    Ok(held_out)
+}
+
 /// The validation frames, loaded: on rank 0, which alone validates; none on the other ranks.
 fn validation_frames(
     dataset: &dyn FrameSource,
     config: &RunConfig,
+    held_out: &[FrameId],
     root: bool,
 ) -> Result<Vec<Example>> {
-    let val_ids = if root {
-        evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames)
-    } else {
-        Vec::new()
+    let val_ids = match () {
+        _ if !root => Vec::new(),
+        _ if config.val_split == HELD_OUT_SPLIT => evenly_spaced(held_out, config.val_frames),
+        _ => evenly_spaced(&dataset.image_set(&config.val_split)?, config.val_frames),
     };
     val_ids
         .iter()

@@ -22,7 +22,9 @@ pub mod targets;
 pub use camera::Intrinsics;
 pub use error::{Error, Result};
 pub use frame::{BoxAnnotation, Frame, FrameId, FrameOptions, ObjectModel, SplitName};
-pub use loader::{BadFramePolicy, Batch, BatchSampler, Loader, LoaderConfig, Sample};
+pub use loader::{
+    BadFramePolicy, Batch, BatchSampler, Loader, LoaderConfig, Sample, held_out_frames,
+};
 pub use meta::FrameMeta;
 pub use objects::{ClassId, MAX_OBJECTS, ObjectInfo, ObjectSet};
 pub use resize::downsample_frame;

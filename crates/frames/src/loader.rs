@@ -50,6 +50,9 @@ pub struct LoaderConfig {
     /// onto backgrounds; `Some(set)`, the frames of an image set or BOP split of rendered images
     /// (`train_pbr`), taken with the backgrounds they were rendered with.
     pub synthetic_image_set: Option<String>,
+    /// Frames of the real image set that are never drawn: those a run validates on
+    /// ([`held_out_frames`]).
+    pub held_out: Vec<FrameId>,
     /// Backgrounds pasted behind synthetic frames.
     pub background: BackgroundSource,
     /// Colour augmentation, `None` for none.
@@ -78,6 +81,7 @@ impl LoaderConfig {
             synthetic_probability: 0.8,
             real_image_set: "train".to_string(),
             synthetic_image_set: None,
+            held_out: Vec::new(),
             background: BackgroundSource::Procedural,
             augment: Some(AugmentConfig::posecnn()),
             downsample: 1,
@@ -101,6 +105,33 @@ pub struct Sample {
     pub targets: TrainingTargets,
     /// K at the image's resolution.
     pub intrinsic_matrix: Matrix3<f64>,
+}
+
+/// The frames a run validates on when it holds them out of its training split: every frame of
+/// the last `share` of its videos (YCB-Video) or scenes (BOP), at least one, in the split's
+/// order; a split of a single video or scene gives its last `share` of frames, one block, as
+/// neighbouring frames are nearly the same view. Empty for an empty split.
+pub fn held_out_frames(ids: &[FrameId], share: f64) -> Vec<FrameId> {
+    let group = |id: &FrameId| match *id {
+        FrameId::Video { video, .. } => Some(video),
+        FrameId::Bop { scene, .. } => Some(scene),
+        FrameId::Synthetic { .. } => None,
+    };
+    let mut groups: Vec<Option<u32>> = ids.iter().map(group).collect();
+    groups.sort_unstable();
+    groups.dedup();
+    let keep_back = |n: usize| ((n as f64 * share).ceil() as usize).clamp(1, n.max(1));
+    if groups.len() > 1 {
+        let held: Vec<Option<u32>> = groups.split_off(groups.len() - keep_back(groups.len()));
+        ids.iter()
+            .filter(|id| held.contains(&group(id)))
+            .copied()
+            .collect()
+    } else if ids.len() > 1 {
+        ids[ids.len() - keep_back(ids.len())..].to_vec()
+    } else {
+        Vec::new()
+    }
 }
 
 /// One batch; `index` counts from 0 in loader order.
@@ -147,6 +178,14 @@ impl BatchSampler {
                 Vec::new()
             }
             Err(e) => return Err(e),
+        };
+        let real = if config.held_out.is_empty() {
+            real
+        } else {
+            let held_out: std::collections::HashSet<&FrameId> = config.held_out.iter().collect();
+            real.into_iter()
+                .filter(|id| !held_out.contains(id))
+                .collect()
         };
         let synthetic = match &config.synthetic_image_set {
             Some(set) => dataset.image_set(set)?,

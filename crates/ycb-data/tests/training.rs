@@ -217,3 +217,31 @@ fn augmentation_changes_the_pixels_but_not_the_frames_or_their_targets() {
         "augmentation changed only {changed_pixels} of {total} pixels"
     );
 }
+
+#[test]
+fn frames_held_out_for_validation_are_never_drawn() {
+    let mut config = LoaderConfig::posecnn(11);
+    config.synthetic_probability = 0.0;
+    let (dir, whole) = tiny_sampler(6, 0, config.clone());
+    let dataset = std::sync::Arc::new(Dataset::open(dir.path()).expect("open"));
+    let train = frames::FrameSource::image_set(dataset.as_ref(), "train").expect("train");
+    let held_out = frames::held_out_frames(&train, 0.1);
+    assert!(!held_out.is_empty() && held_out.len() < train.len());
+    let drawn = |sampler: &BatchSampler| -> std::collections::BTreeSet<String> {
+        (0..40)
+            .flat_map(|step| sampler.batch(step).expect("batch").samples)
+            .map(|s| s.id.to_string())
+            .collect()
+    };
+    // Without holding out, 80 draws reach the held-out frames; with it, never.
+    let all = drawn(&whole);
+    assert!(held_out.iter().any(|id| all.contains(&id.to_string())));
+    config.held_out = held_out.clone();
+    let sampler = BatchSampler::new(dataset, config).expect("sampler");
+    let kept = drawn(&sampler);
+    assert!(
+        held_out.iter().all(|id| !kept.contains(&id.to_string())),
+        "{kept:?}"
+    );
+    assert!(kept.len() > 1);
+}
