@@ -178,8 +178,9 @@ struct TrainArgs {
     )]
     rot_loss: RotationLoss,
     /// The rotation branch: `convposecnn` (dense quaternions, the paper's) or `posecnn`
-    /// (PoseCNN's RoI head on the Hough layer's boxes, trained on ground-truth boxes with
-    /// ShapeMatch; --rot-loss then defaults to shape-posecnn).
+    /// (PoseCNN's RoI head on the Hough layer's boxes, trained with ShapeMatch on jittered
+    /// ground-truth boxes, where PoseCNN trains on the Hough layer's RoIs; --rot-loss then
+    /// defaults to shape-posecnn).
     #[arg(
         long,
         value_name = "convposecnn|posecnn",

@@ -290,8 +290,9 @@ fn training_batch(opts: &BenchOptions, image: &RgbImage) -> Vec<Example> {
 }
 
 /// The step `train` takes, with the paper's loss and PoseCNN's optimiser, no warm-up or clipping.
-/// PoseCNN trains its RoI head with ShapeMatch on the two objects' ground-truth boxes, whose
-/// model points are drawn from `rng`.
+/// The PoseCNN baseline trains its RoI head with ShapeMatch on the two objects' ground-truth
+/// boxes (as `train` does; PoseCNN itself trains on the Hough layer's RoIs), whose model points
+/// are drawn from `rng`.
 fn bench_trainer(
     opts: &BenchOptions,
     net: Network,

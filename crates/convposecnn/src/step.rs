@@ -249,9 +249,10 @@ impl Trainer {
 }
 
 /// The largest shift of a ground-truth RoI's corner in training, as a fraction of the box's
-/// width (x) or height (y). PoseCNN trains its RoI head on ground-truth boxes; the jitter, which
-/// keeps the head from learning exact boxes that the Hough layer's boxes never are, is this
-/// project's (uniform, independent per corner), as PoseCNN's own could not be checked here.
+/// width (x) or height (y). PoseCNN-TF trains its RoI head on the Hough layer's RoIs
+/// (`posecnn-facts.md` §1.4); training on ground-truth boxes is this project's departure, and
+/// the jitter (uniform, independent per corner) keeps the head from learning exact boxes that
+/// the Hough layer's boxes never are.
 pub(crate) const ROI_JITTER_FRACTION: f32 = 0.05;
 
 /// The generator of one training step's RoI jitter.
