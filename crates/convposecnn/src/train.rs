@@ -154,71 +154,75 @@ fn evenly_spaced<T: Clone>(ids: &[T], n: usize) -> Vec<T> {
     (0..n).map(|i| ids[i * ids.len() / n].clone()).collect()
 }
 
-/// How a resumed run prints one of its settings, for the warning that names ignored options.
-type ShowSetting = fn(&RunConfig) -> String;
-
-/// The flags a resumed run's saved settings override, each with how it prints a setting.
-const RESUMED_SETTINGS: [(&str, ShowSetting); 24] = [
-    ("--preset", |c| c.preset.to_string()),
-    ("--arch", |c| c.arch.to_string()),
-    ("--format", |c| {
-        c.format
-            .map_or_else(|| "recognised".to_string(), |f| f.to_string())
-    }),
-    ("--rot-loss", |c| c.rot_loss.to_string()),
-    ("--lr", |c| c.lr.to_string()),
-    ("--batch", |c| c.batch.to_string()),
-    ("--seed", |c| c.seed.to_string()),
-    ("--downsample", |c| c.downsample.to_string()),
-    ("--syn-ratio", |c| c.syn_ratio.to_string()),
-    ("--syn-split", |c| {
-        c.syn_split.clone().unwrap_or_else(|| "none".to_string())
-    }),
-    ("--select-on", |c| c.select_on.to_string()),
-    ("--train-split", |c| c.train_split.clone()),
-    ("--val-split", |c| c.val_split.clone()),
-    ("--val-every", |c| c.val_every.to_string()),
-    ("--val-frames", |c| c.val_frames.to_string()),
-    ("--patience", |c| c.patience.to_string()),
-    ("--checkpoint-every", |c| c.checkpoint_every.to_string()),
-    ("--warmup-steps", |c| c.warmup_steps.to_string()),
-    ("--max-grad-norm", |c| optional(c.max_grad_norm)),
-    ("--lr-step", |c| {
-        if c.lr_step == u64::MAX {
-            "none".to_string()
-        } else {
-            c.lr_step.to_string()
-        }
-    }),
-    ("--seg-hard-threshold", |c| optional(c.seg_hard_threshold)),
-    ("--seg-score", |c| c.seg_score.to_string()),
-    ("--backgrounds", |c| {
-        c.backgrounds
-            .as_ref()
-            .map_or("none".to_string(), |p| p.display().to_string())
-    }),
-    ("--no-augment", |c| (!c.augment).to_string()),
+/// The fields of `run.json` that no option of `train` sets: the dataset (a resumed run takes this
+/// command line's) and what the start of a run records.
+const RECORDED_NOT_OPTIONS: [&str; 5] = [
+    "data",
+    "objects",
+    "world_size",
+    "sampler_version",
+    "recipe_departures",
 ];
 
-fn optional(v: Option<f64>) -> String {
-    v.map_or("none".to_string(), |v| v.to_string())
-}
-
 /// The options of a resumed run's command line that differ from its saved settings, which win.
+/// Every field of `run.json` is the option of its name (`rot_loss` is `--rot-loss`), except
+/// `augment`, which `--no-augment` turns off, and [`RECORDED_NOT_OPTIONS`]; so a new setting of
+/// [`RunConfig`] is covered as soon as it exists.
 fn ignored_on_resume(opts: &TrainOptions, saved: &RunConfig) -> Vec<String> {
-    let typed = |flag: &str| {
-        let id = flag.trim_start_matches('-').replace('-', "_");
+    let typed = |id: &str| {
         opts.typed_options
             .as_ref()
-            .is_none_or(|typed| typed.contains(&id))
+            .is_none_or(|typed| typed.iter().any(|t| t == id))
     };
-    RESUMED_SETTINGS
-        .iter()
-        .filter_map(|(flag, show)| {
-            let (given, kept) = (show(&opts.run), show(saved));
-            (given != kept && typed(flag)).then(|| format!("{flag} {given} (the run has {kept})"))
+    let (given, kept) = (settings(&opts.run), settings(saved));
+    let names: std::collections::BTreeSet<&String> = given.keys().chain(kept.keys()).collect();
+    names
+        .into_iter()
+        .filter(|name| !RECORDED_NOT_OPTIONS.contains(&name.as_str()))
+        .filter_map(|name| {
+            let (g, k) = (given.get(name).cloned(), kept.get(name).cloned());
+            if g == k {
+                return None;
+            }
+            let (option, g, k) = match name.as_str() {
+                "augment" => ("no_augment", g.map(negated), k.map(negated)),
+                _ => (name.as_str(), g, k),
+            };
+            typed(option).then(|| {
+                format!(
+                    "--{} {} (the run has {})",
+                    option.replace('_', "-"),
+                    shown(g),
+                    shown(k)
+                )
+            })
         })
         .collect()
+}
+
+/// A run's settings as `run.json` writes them, field by field.
+fn settings(config: &RunConfig) -> serde_json::Map<String, serde_json::Value> {
+    match serde_json::to_value(config) {
+        Ok(serde_json::Value::Object(fields)) => fields,
+        _ => serde_json::Map::new(),
+    }
+}
+
+/// `--no-augment`'s value from `augment`'s.
+fn negated(value: serde_json::Value) -> serde_json::Value {
+    serde_json::Value::Bool(value.as_bool().is_some_and(|on| !on))
+}
+
+/// A setting as the resume warning prints it: `none` for an absent value (and for `--lr-step`'s
+/// never, `u64::MAX`), `the default` for a field `run.json` leaves out at its default.
+fn shown(value: Option<serde_json::Value>) -> String {
+    match value {
+        None => "the default".to_string(),
+        Some(serde_json::Value::Null) => "none".to_string(),
+        Some(serde_json::Value::String(text)) => text,
+        Some(number) if number.as_u64() == Some(u64::MAX) => "none".to_string(),
+        Some(other) => other.to_string(),
+    }
 }
 
 /// Trains as `opts` says in this one process; see the module docs for the run folder's files.
@@ -879,7 +883,48 @@ fn validate(trainer: &Trainer, frames: &[Example]) -> Result<(Losses, Option<f64
 
 #[cfg(test)]
 mod tests {
-    use super::evenly_spaced;
+    use super::{evenly_spaced, ignored_on_resume};
+    use crate::options::{DeviceKind, TrainOptions};
+    use crate::run_folder::RunConfig;
+
+    #[test]
+    fn a_resume_names_every_typed_setting_it_ignores_and_no_other() {
+        let saved: RunConfig =
+            serde_json::from_str(include_str!("../../../models/lmo-small/run.json"))
+                .expect("the shipped run.json");
+        let mut given = saved.clone();
+        given.data = "elsewhere".into();
+        given.lr = 0.5;
+        given.seg_score = convposecnn_model::SegmentationScore::Relu;
+        given.augment = !saved.augment;
+        given.lr_step = 80_000;
+        given.val_every = 7;
+        let opts = |typed: &[&str]| TrainOptions {
+            run: given.clone(),
+            out: "run".into(),
+            iters: 1,
+            vgg16: None,
+            device: DeviceKind::Cpu,
+            resume: true,
+            typed_options: Some(typed.iter().map(|t| t.to_string()).collect()),
+            time_limit: None,
+        };
+        let typed = ["data", "lr", "seg_score", "no_augment", "lr_step"];
+        assert_eq!(
+            ignored_on_resume(&opts(&typed), &saved),
+            [
+                format!(
+                    "--no-augment {} (the run has {})",
+                    saved.augment, !saved.augment
+                ),
+                "--lr 0.5 (the run has 0.01)".to_string(),
+                "--lr-step 80000 (the run has none)".to_string(),
+                "--seg-score the default (the run has linear)".to_string(),
+            ]
+        );
+        // A setting that differs only by its default, not typed, is not named.
+        assert!(ignored_on_resume(&opts(&[]), &saved).is_empty());
+    }
 
     #[test]
     fn evenly_spaced_spans_the_list_without_repeats() {
