@@ -7,7 +7,7 @@ use std::sync::Arc;
 use frames::FrameSource;
 
 use crate::error::{Error, Result};
-use crate::options::DatasetFormat;
+use std::str::FromStr;
 
 /// How a root folder in one format's layout is recognised.
 struct Recognition {
@@ -95,5 +95,74 @@ pub fn detect_format(root: &Path) -> Result<DatasetFormat> {
                 list(several, |r| r.format.to_string(), "|")
             ),
         }),
+    }
+}
+
+/// A dataset's file layout: YCB-Video's own (`data/`, `image_sets/`, `-meta.mat`) or the BOP
+/// format (`camera.json`, `models/models_info.json`, scene folders of `scene_gt.json`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetFormat {
+    /// YCB-Video's original layout.
+    Ycb,
+    /// The BOP layout (bop_toolkit's `docs/bop_datasets_format.md`).
+    Bop,
+}
+
+impl FromStr for DatasetFormat {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "ycb" => Ok(Self::Ycb),
+            "bop" => Ok(Self::Bop),
+            _ => Err(Error::invalid(
+                "dataset format",
+                s,
+                "expected `ycb` or `bop`",
+            )),
+        }
+    }
+}
+
+/// What a split is used for, to pick its default name in each layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitPurpose {
+    /// The frames trained on.
+    Train,
+    /// The frames validated on during training.
+    Validate,
+    /// The frames evaluated.
+    Test,
+}
+
+/// `--val-split held-out`: validate on the last tenth of the training split's videos or scenes
+/// (a split of one video or scene: its last tenth of frames), which training then never draws.
+pub const HELD_OUT_SPLIT: &str = "held-out";
+
+/// The share of the training split's videos or scenes that [`HELD_OUT_SPLIT`] keeps back.
+pub const HELD_OUT_SHARE: f64 = 0.1;
+
+impl DatasetFormat {
+    /// The split a command uses when none is given: YCB-Video's image sets `train` and
+    /// `keyframe` (its test set), BOP's `train_pbr` and `test`; validation, in both, on
+    /// [`HELD_OUT_SPLIT`]: frames held out of the training split, which no evaluation scores
+    /// (YCB-Video's `val` set is every frame of the test videos whose keyframes `eval` scores).
+    pub fn default_split(self, purpose: SplitPurpose) -> &'static str {
+        match (self, purpose) {
+            (Self::Ycb, SplitPurpose::Train) => "train",
+            (Self::Ycb | Self::Bop, SplitPurpose::Validate) => HELD_OUT_SPLIT,
+            (Self::Ycb, SplitPurpose::Test) => "keyframe",
+            (Self::Bop, SplitPurpose::Train) => "train_pbr",
+            (Self::Bop, SplitPurpose::Test) => "test",
+        }
+    }
+}
+
+impl std::fmt::Display for DatasetFormat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Ycb => "ycb",
+            Self::Bop => "bop",
+        })
     }
 }

@@ -3,7 +3,6 @@
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
 use crate::estimate::DenseFields;
-use crate::options::DeviceKind;
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use convposecnn_model::ops::roi_pool::Roi;
@@ -12,6 +11,7 @@ use convposecnn_model::{
 };
 use image::RgbImage;
 use std::path::Path;
+use std::str::FromStr;
 
 /// The candle device of a [`DeviceKind`].
 pub fn device(kind: DeviceKind) -> Result<Device> {
@@ -585,5 +585,25 @@ mod tests {
             fresh.model.input_normalisation(),
             InputNormalisation::Torchvision
         );
+    }
+}
+
+/// Where the network runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceKind {
+    /// The CPU (always available).
+    Cpu,
+    /// The first CUDA GPU (needs the `cuda` build).
+    Cuda,
+}
+
+impl FromStr for DeviceKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
+        }
     }
 }

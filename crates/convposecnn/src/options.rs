@@ -24,74 +24,12 @@ pub use convposecnn_model::SegmentationScore;
 /// spelling).
 pub use convposecnn_model::RotationLoss;
 
-/// A dataset's file layout: YCB-Video's own (`data/`, `image_sets/`, `-meta.mat`) or the BOP
-/// format (`camera.json`, `models/models_info.json`, scene folders of `scene_gt.json`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DatasetFormat {
-    /// YCB-Video's original layout.
-    Ycb,
-    /// The BOP layout (bop_toolkit's `docs/bop_datasets_format.md`).
-    Bop,
-}
-
-impl FromStr for DatasetFormat {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "ycb" => Ok(Self::Ycb),
-            "bop" => Ok(Self::Bop),
-            _ => Err(Error::invalid(
-                "dataset format",
-                s,
-                "expected `ycb` or `bop`",
-            )),
-        }
-    }
-}
-
-/// What a split is used for, to pick its default name in each layout.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SplitPurpose {
-    /// The frames trained on.
-    Train,
-    /// The frames validated on during training.
-    Validate,
-    /// The frames evaluated.
-    Test,
-}
-
-/// `--val-split held-out`: validate on the last tenth of the training split's videos or scenes
-/// (a split of one video or scene: its last tenth of frames), which training then never draws.
-pub const HELD_OUT_SPLIT: &str = "held-out";
-
-/// The share of the training split's videos or scenes that [`HELD_OUT_SPLIT`] keeps back.
-pub const HELD_OUT_SHARE: f64 = 0.1;
-
-impl DatasetFormat {
-    /// The split a command uses when none is given: YCB-Video's image sets `train` and
-    /// `keyframe` (its test set), BOP's `train_pbr` and `test`; validation, in both, on
-    /// [`HELD_OUT_SPLIT`]: frames held out of the training split, which no evaluation scores
-    /// (YCB-Video's `val` set is every frame of the test videos whose keyframes `eval` scores).
-    pub fn default_split(self, purpose: SplitPurpose) -> &'static str {
-        match (self, purpose) {
-            (Self::Ycb, SplitPurpose::Train) => "train",
-            (Self::Ycb | Self::Bop, SplitPurpose::Validate) => HELD_OUT_SPLIT,
-            (Self::Ycb, SplitPurpose::Test) => "keyframe",
-            (Self::Bop, SplitPurpose::Train) => "train_pbr",
-            (Self::Bop, SplitPurpose::Test) => "test",
-        }
-    }
-}
-
-impl std::fmt::Display for DatasetFormat {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Self::Ycb => "ycb",
-            Self::Bop => "bop",
-        })
-    }
-}
+/// The dataset layouts, split purposes and the held-out validation split (`dataset`'s).
+pub use crate::dataset::{DatasetFormat, HELD_OUT_SHARE, HELD_OUT_SPLIT, SplitPurpose};
+/// Where the network runs (`network`'s).
+pub use crate::network::DeviceKind;
+/// The batch limit (`run_folder`'s, where a run's settings are checked).
+pub use crate::run_folder::{MAX_BATCH, check_batch};
 
 /// Parses `--refine-centre`: `rays` (the least-squares intersection of the inliers' rays) or
 /// `centroid:R` (the vote-weighted centroid within R cells).
@@ -113,34 +51,12 @@ pub fn parse_refinement(text: &str) -> Result<SubpixelRefinement> {
     }
 }
 
-/// Where the network runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DeviceKind {
-    /// The CPU (always available).
-    Cpu,
-    /// The first CUDA GPU (needs the `cuda` build).
-    Cuda,
-}
-
-impl FromStr for DeviceKind {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "cpu" => Ok(Self::Cpu),
-            "cuda" => Ok(Self::Cuda),
-            _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
-        }
-    }
-}
-
 /// The most pixels `infer` decodes from one image: 100 megapixels, 300 MB as 8-bit RGB. The image's
 /// header is checked against it before any pixel is decoded.
 pub const MAX_IMAGE_PIXELS: u64 = 100_000_000;
 /// The longest side, in pixels, of a network input that `bench --width/--height` and `infer --max-size`
 /// accept. One 4096×4096 image through the full preset already needs tens of GB.
 pub const MAX_NETWORK_SIDE_PX: u32 = 4096;
-/// The most images in one batch (`bench --batch`, `train --batch`; the paper trains with 2).
-pub const MAX_BATCH: usize = 64;
 /// The network input size `infer` shrinks images to by default: YCB-Video's 640×480, the resolution of
 /// the frames the paper trains on.
 pub const INFER_INPUT_PX: ImageSize = ImageSize {
@@ -156,18 +72,6 @@ pub fn check_network_size(what: &'static str, width: u32, height: u32) -> Result
             what,
             format!("{width}x{height}"),
             format!("each side must be 1 to {MAX_NETWORK_SIDE_PX} pixels"),
-        ));
-    }
-    Ok(())
-}
-
-/// Refuses a batch of `batch` images unless it is in 1..=[`MAX_BATCH`].
-pub fn check_batch(batch: usize) -> Result<()> {
-    if batch == 0 || batch > MAX_BATCH {
-        return Err(Error::invalid(
-            "batch",
-            batch,
-            format!("must be 1 to {MAX_BATCH} images"),
         ));
     }
     Ok(())

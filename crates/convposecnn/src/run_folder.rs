@@ -5,11 +5,13 @@
 //! The training loop (`train`) writes a run folder; `eval`, `infer` and `bench` read one through here.
 
 use crate::atomic::{write_atomic, write_json_atomic};
+use crate::dataset::DatasetFormat;
 use crate::error::{Error, Result};
+use crate::network::DeviceKind;
 use crate::network::{Network, device};
-use crate::options::{DatasetFormat, DeviceKind, Preset, RotationLoss};
 use convposecnn_model::SgdMomentum;
 use convposecnn_model::{Architecture, ModelConfig, SegmentationScore};
+use convposecnn_model::{Preset, RotationLoss};
 use frames::ObjectSet;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -442,7 +444,7 @@ impl RunConfig {
     /// The checks every run's settings pass, fresh or read back from `run.json`.
     pub fn check(&self) -> Result<()> {
         let opts = self;
-        crate::options::check_batch(opts.batch)?;
+        check_batch(opts.batch)?;
         if !(opts.lr.is_finite() && opts.lr > 0.0) {
             return Err(Error::invalid("learning rate", opts.lr, "must be positive"));
         }
@@ -655,4 +657,19 @@ mod tests {
             "a finished run still holds a run"
         );
     }
+}
+
+/// The most images in one batch (`bench --batch`, `train --batch`; the paper trains with 2).
+pub const MAX_BATCH: usize = 64;
+
+/// Refuses a batch of `batch` images unless it is in 1..=[`MAX_BATCH`].
+pub fn check_batch(batch: usize) -> Result<()> {
+    if batch == 0 || batch > MAX_BATCH {
+        return Err(Error::invalid(
+            "batch",
+            batch,
+            format!("must be 1 to {MAX_BATCH} images"),
+        ));
+    }
+    Ok(())
 }
