@@ -479,6 +479,26 @@ pub fn softmax_argmax(logits: &[f32], classes: usize, area: usize) -> (Vec<u8>, 
     (labels, confidence)
 }
 
+/// Where the network runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceKind {
+    /// The CPU (always available).
+    Cpu,
+    /// The first CUDA GPU (needs the `cuda` build).
+    Cuda,
+}
+
+impl FromStr for DeviceKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "cpu" => Ok(Self::Cpu),
+            "cuda" => Ok(Self::Cuda),
+            _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -585,25 +605,5 @@ mod tests {
             fresh.model.input_normalisation(),
             InputNormalisation::Torchvision
         );
-    }
-}
-
-/// Where the network runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DeviceKind {
-    /// The CPU (always available).
-    Cpu,
-    /// The first CUDA GPU (needs the `cuda` build).
-    Cuda,
-}
-
-impl FromStr for DeviceKind {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "cpu" => Ok(Self::Cpu),
-            "cuda" => Ok(Self::Cuda),
-            _ => Err(Error::invalid("device", s, "expected `cpu` or `cuda`")),
-        }
     }
 }

@@ -631,6 +631,21 @@ pub(crate) fn state_for_checkpoint(run: &Path, step: u64) -> Result<TrainState> 
     })
 }
 
+/// The most images in one batch (`bench --batch`, `train --batch`; the paper trains with 2).
+pub const MAX_BATCH: usize = 64;
+
+/// Refuses a batch of `batch` images unless it is in 1..=[`MAX_BATCH`].
+pub fn check_batch(batch: usize) -> Result<()> {
+    if batch == 0 || batch > MAX_BATCH {
+        return Err(Error::invalid(
+            "batch",
+            batch,
+            format!("must be 1 to {MAX_BATCH} images"),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -657,19 +672,4 @@ mod tests {
             "a finished run still holds a run"
         );
     }
-}
-
-/// The most images in one batch (`bench --batch`, `train --batch`; the paper trains with 2).
-pub const MAX_BATCH: usize = 64;
-
-/// Refuses a batch of `batch` images unless it is in 1..=[`MAX_BATCH`].
-pub fn check_batch(batch: usize) -> Result<()> {
-    if batch == 0 || batch > MAX_BATCH {
-        return Err(Error::invalid(
-            "batch",
-            batch,
-            format!("must be 1 to {MAX_BATCH} images"),
-        ));
-    }
-    Ok(())
 }
