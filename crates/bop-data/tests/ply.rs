@@ -272,7 +272,7 @@ fn vertex_colours_are_read_in_both_encodings_and_only_when_all_three_are_declare
     let ascii = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n\
 property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\n\
 element face 0\nproperty list uchar int vertex_indices\nend_header\n\
-1 2 3 148 57 57 255\n4 5 6 0 255 300\n";
+1 2 3 148 57 57 255\n4 5 6 0 255 300 255\n";
     // 300 is out of a uchar's range: clamped, as any colour integer.
     let mesh = parse_ply(ascii, Path::new("m.ply")).unwrap();
     assert_eq!(mesh.colors, vec![[148, 57, 57], [0, 255, 255]]);
