@@ -573,7 +573,7 @@ boundaries than inside {} ({} against {}).\n",
 }
 
 /// Whether the L2 branch learned more than the mean of its targets: a network that predicts one
-/// quaternion m = E[g] per class has the raw L2 E|m − g|² = 1 − |m|², so a training loss at
+/// quaternion m = E\[g\] per class has the raw L2 E|m − g|² = 1 − |m|², so a training loss at
 /// 1 − (mean norm)² means the branch cannot yet tell orientations apart, and its norm has no
 /// certainty to carry.
 fn write_l2_mean_explanation(out: &mut String, l2: &Model) {

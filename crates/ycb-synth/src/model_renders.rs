@@ -189,7 +189,7 @@ struct ImageAnnotations {
 }
 
 /// Renders `cfg.images` images of the dataset's models and writes them as split `cfg.split`
-/// of the dataset (see the [module docs](self)). `progress(done, total)` follows the images.
+/// of the dataset (placement, cameras and files as `model_renders.rs` describes them). `progress(done, total)` follows the images.
 pub fn render_models(
     cfg: &ModelRenderConfig,
     progress: &mut dyn FnMut(usize, usize),
