@@ -42,7 +42,16 @@ fn renders_of_the_lm_o_models_are_a_split_that_the_reader_and_the_loader_take() 
         (2, 4, 32, 8)
     );
     assert_eq!((summary.width, summary.height), (640, 480));
-    assert!(!dir.path().join(".train_pbr.partial").exists());
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .expect("the dataset")
+        .flatten()
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(".train_pbr.partial")
+        })
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
 
     let frames = BopFrames::open(dir.path()).expect("the reader opens the dataset");
     let ids = frames.image_set("train_pbr").expect("train_pbr");

@@ -13,7 +13,8 @@
 //! other, and every placed object is an annotated instance, as in BOP's PBR sets.
 //!
 //! Backgrounds are the procedural table and wall of the YCB generator, or pictures from a
-//! folder. The split is written into `.SPLIT.partial/` beside it and renamed when complete, so
+//! folder. The split is written into `.SPLIT.partial-PID/` beside it (one per process, so two
+//! runs at once never share one) and renamed when complete, so
 //! an interrupted run leaves no half-written split; an existing split is refused.
 //!
 //! Departures from BOP's PBR sets: no physics (objects stand, never tumble), Lambert shading of
@@ -189,7 +190,8 @@ struct ImageAnnotations {
 }
 
 /// Renders `cfg.images` images of the dataset's models and writes them as split `cfg.split`
-/// of the dataset (placement, cameras and files as `model_renders.rs` describes them). `progress(done, total)` follows the images.
+/// of the dataset (placement, cameras and files as `model_renders.rs` describes them);
+/// `progress(done, total)` follows the images. A failure removes this run's partial folder.
 pub fn render_models(
     cfg: &ModelRenderConfig,
     progress: &mut dyn FnMut(usize, usize),
@@ -204,34 +206,26 @@ pub fn render_models(
     };
     let (split_dir, partial) = claim_split(cfg)?;
 
-    let scenes: Vec<ModelScene> = (0..cfg.images.div_ceil(cfg.images_per_scene))
-        .map(|scene| sample_model_scene(cfg, &models, backgrounds.len(), scene))
-        .collect();
-    for scene in 0..scenes.len() {
-        let dir = partial.join(format!("{scene:06}"));
-        for sub in ["rgb", "depth", "mask", "mask_visib"] {
-            create_dir(&dir.join(sub))?;
+    let written = write_split(cfg, &camera, &models, &backgrounds, &partial, progress);
+    let (scenes, instances, redrawn_views) = match written {
+        Ok(counts) => counts,
+        Err(e) => {
+            // The folder is this process's own, and incomplete.
+            let _ = std::fs::remove_dir_all(&partial);
+            return Err(e);
         }
-    }
-    let context = RenderContext {
-        cfg,
-        camera: &camera,
-        intrinsics: intrinsics_of(&camera),
-        models: &models,
-        scenes: &scenes,
-        backgrounds: &backgrounds,
     };
-    let jobs: Vec<usize> = (0..cfg.images).collect();
-    let annotations = run_jobs(
-        &jobs,
-        |&image| context.write_image(&partial, image),
-        progress,
-    )?;
-    let (instances, redrawn_views) = write_annotations(cfg, &camera, &partial, annotations)?;
-    std::fs::rename(&partial, &split_dir).map_err(|e| SynthError::io(&split_dir, e))?;
+    if let Err(e) = std::fs::rename(&partial, &split_dir) {
+        let _ = std::fs::remove_dir_all(&partial);
+        return Err(if split_dir.exists() {
+            split_exists(&split_dir)
+        } else {
+            SynthError::io(&split_dir, e)
+        });
+    }
     Ok(ModelRenderSummary {
         split_dir,
-        scenes: scenes.len(),
+        scenes,
         images: cfg.images,
         instances,
         objects: models.len(),
@@ -241,28 +235,70 @@ pub fn render_models(
     })
 }
 
-/// The split folder and the `.SPLIT.partial` folder it is written in: the split must not exist;
-/// a partial folder left by an interrupted run is removed.
+/// Renders every image into `partial` and writes the scenes' annotation files; returns the
+/// scenes, instances and redrawn views.
+fn write_split(
+    cfg: &ModelRenderConfig,
+    camera: &DatasetCamera,
+    models: &[RenderModel],
+    backgrounds: &[Vec<u8>],
+    partial: &Path,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(usize, usize, usize)> {
+    let scenes: Vec<ModelScene> = (0..cfg.images.div_ceil(cfg.images_per_scene))
+        .map(|scene| sample_model_scene(cfg, models, backgrounds.len(), scene))
+        .collect();
+    for scene in 0..scenes.len() {
+        let dir = partial.join(format!("{scene:06}"));
+        for sub in ["rgb", "depth", "mask", "mask_visib"] {
+            create_dir(&dir.join(sub))?;
+        }
+    }
+    let context = RenderContext {
+        cfg,
+        camera,
+        intrinsics: intrinsics_of(camera),
+        models,
+        scenes: &scenes,
+        backgrounds,
+    };
+    let jobs: Vec<usize> = (0..cfg.images).collect();
+    let annotations = run_jobs(
+        &jobs,
+        |&image| context.write_image(partial, image),
+        progress,
+    )?;
+    let (instances, redrawn_views) = write_annotations(cfg, camera, partial, annotations)?;
+    Ok((scenes.len(), instances, redrawn_views))
+}
+
+/// The split folder and this process's `.SPLIT.partial-PID` folder it is written in; the split
+/// must not exist. Of two runs at once only the first to finish can rename its folder into place.
 fn claim_split(cfg: &ModelRenderConfig) -> Result<(PathBuf, PathBuf)> {
     let split_dir = cfg.dataset.join(&cfg.split);
     if split_dir.exists() {
-        return Err(SynthError::Config {
-            reason: format!(
-                "{} already exists; remove it or write another split (--split)",
-                split_dir.display()
-            ),
-        });
+        return Err(split_exists(&split_dir));
     }
-    let partial = cfg.dataset.join(format!(".{}.partial", cfg.split));
+    let partial = cfg
+        .dataset
+        .join(format!(".{}.partial-{}", cfg.split, std::process::id()));
+    // Left by an interrupted run of the same process id: nobody else writes it.
     match std::fs::remove_dir_all(&partial) {
-        Ok(()) => log::warn!(
-            "{}: removed the unfinished split of an interrupted run",
-            partial.display()
-        ),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(e) => return Err(SynthError::io(&partial, e)),
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(SynthError::io(&partial, e));
+        }
+        _ => {}
     }
     Ok((split_dir, partial))
+}
+
+fn split_exists(split_dir: &Path) -> SynthError {
+    SynthError::Config {
+        reason: format!(
+            "{} already exists; remove it or write another split (--split)",
+            split_dir.display()
+        ),
+    }
 }
 
 /// The models of `models/`, in metres, with their vertex colours (mid-grey for a model without).
